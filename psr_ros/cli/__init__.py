@@ -1,0 +1,1 @@
+"""The `psr` command: one entry point, one module per subcommand group."""

@@ -1,0 +1,1 @@
+"""ROS-free science core: numpy/scipy only, usable offline on bags."""

@@ -1,0 +1,167 @@
+"""What every psr_ros node shares: declared parameters, QoS profiles, topic names, main()."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+# Topic and service names, relative to the node's namespace (default /psr).
+RIG_SAMPLE = 'rig/sample'
+RIG_JOINT_STATES = 'rig/joint_states'
+TAILPLANE_COMMAND = 'tailplane/command'
+ESTIMATOR_ESTIMATE = 'estimator/estimate'
+SWEEP_STATUS = 'sweep/status'
+SWEEP_POINTS = 'sweep/points'
+RIG_ARM = 'rig/arm'
+RIG_ESTOP = 'rig/estop'
+SWEEP_START = 'sweep/start'
+SWEEP_ABORT = 'sweep/abort'
+FIT_DERIVATIVES = 'fit/derivatives'
+FIT_LIMIT_CYCLE_MODEL = 'fit/limit_cycle_model'
+DIAGNOSTICS = '/diagnostics'
+
+# Rig samples: reliable with a deep queue, so a recorder that stalls for a few seconds at
+# 1 kHz loses nothing (a depth-10 reliable queue was seen to drop under CPU starvation).
+SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# Commands and status: reliable, shallow; only the latest matters.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE)
+# Mirrors for plotting tools: best effort, never back-pressure the driver.
+MIRROR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """A declared parameter: default, description, optional numeric range and check.
+
+    Attributes:
+        name: Parameter name.
+        default: Default value (its type is the parameter's type).
+        description: What it means, with its unit.
+        minimum: Lower bound for numbers (inclusive), or None.
+        maximum: Upper bound for numbers (inclusive), or None.
+        read_only: Fixed after start-up.
+        check: Extra validation: returns an error text, or None when the value is fine.
+    """
+
+    name: str
+    default: Any
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    read_only: bool = False
+    check: Callable[[Any], str | None] | None = None
+
+    def descriptor(self) -> ParameterDescriptor:
+        descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if isinstance(self.default, float) and (self.minimum is not None
+                                                or self.maximum is not None):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(self.minimum if self.minimum is not None else -sys.float_info.max),
+                to_value=float(self.maximum if self.maximum is not None else sys.float_info.max),
+                step=0.0)]
+        return descriptor
+
+    def problem(self, value: Any) -> str | None:
+        """Why `value` is unacceptable, or None."""
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if self.minimum is not None and value < self.minimum:
+                return f'{self.name} = {value} is below the minimum {self.minimum}'
+            if self.maximum is not None and value > self.maximum:
+                return f'{self.name} = {value} is above the maximum {self.maximum}'
+        return self.check(value) if self.check is not None else None
+
+
+class ParameterizedNode(Node):
+    """A Node whose parameters are declared from specs and validated on every change.
+
+    Subclasses list PARAMETERS and may override `on_parameters_changed` to apply new values.
+    Initial values that fail validation raise ValueError at start-up, naming the parameter.
+    """
+
+    PARAMETERS: Sequence[ParameterSpec] = ()
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._specs = {spec.name: spec for spec in self.PARAMETERS}
+        for spec in self.PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        for spec in self.PARAMETERS:
+            problem = spec.problem(self.get_parameter(spec.name).value)
+            if problem:
+                raise ValueError(f'{self.get_name()}: parameter {problem}')
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def param(self, name: str) -> Any:
+        """Current value of a declared parameter."""
+        return self.get_parameter(name).value
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            spec = self._specs.get(parameter.name)
+            if spec is None:
+                continue
+            problem = spec.problem(parameter.value)
+            if problem is None:
+                problem = self.check_parameter(parameter.name, parameter.value)
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        self.on_parameters_changed({p.name: p.value for p in parameters})
+
+    def check_parameter(self, name: str, value: Any) -> str | None:
+        """Node-specific validation of a new value; returns an error text or None."""
+        return None
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        """Apply accepted parameter changes (called after validation succeeded)."""
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
+             executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
+    """The body of every node's main(): init, spin, clean shutdown on Ctrl-C or SIGTERM.
+
+    Returns:
+        0 on a requested shutdown, 1 if the node could not start (the reason is logged).
+    """
+    rclpy.init(args=args)
+    node: Node | None = None
+    try:
+        try:
+            node = factory()
+        except (ValueError, OSError) as error:
+            rclpy.logging.get_logger('psr_ros').fatal(str(error))
+            return 1
+        executor = executor_factory()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

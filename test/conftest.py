@@ -1,0 +1,38 @@
+"""Shared fixtures: ROS isolation for every test, a private ROS context per test."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+
+import pytest
+
+# Discovery stays on this machine; tests never use domain 0.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+
+
+@pytest.fixture
+def ros_domain() -> int:
+    """A domain id of this test's own; child processes get it through ROS_DOMAIN_ID."""
+    from ros_harness import next_domain_id
+
+    return next_domain_id()
+
+
+@pytest.fixture
+def ros(ros_domain: int) -> Iterator[object]:
+    """A RosHarness: private context in a unique domain, an executor, a probe node."""
+    from ros_harness import RosHarness
+
+    harness = RosHarness(ros_domain)
+    try:
+        yield harness
+    finally:
+        harness.close()
+
+
+@pytest.fixture
+def ros_env(ros_domain: int) -> dict[str, str]:
+    """Environment for child processes that must discover this test's nodes."""
+    return {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
