@@ -1,0 +1,152 @@
+"""The tailplane safety envelope the DAQ driver enforces on every command.
+
+Requests arrive from anywhere (a sweep, an impulse, a user); only the guard decides what the
+servo is told. It clamps to the servo's travel, limits the commanded rate, moves the servo only
+while armed, falls back to the safe deflection when requests stop (the watchdog), and disarms
+on an emergency stop or a gimbal-limit hit. Times are seconds on one monotonic clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntFlag
+
+
+class GuardFlag(IntFlag):
+    """Guard conditions; the values match RigSample's STATUS_* bits."""
+
+    ARMED = 1
+    LIMIT_THETA = 2
+    LIMIT_GAMMA = 4
+    ESTOP = 8
+    WATCHDOG = 16
+    CLAMPED = 64
+
+
+@dataclass(frozen=True)
+class ServoEnvelope:
+    """Where and how fast the tailplane may be driven.
+
+    Attributes:
+        minimum: Lowest deflection, rad.
+        maximum: Highest deflection, rad.
+        rate_limit: Largest commanded rate, rad/s.
+        safe: Deflection to return to when commands stop or the rig disarms, rad.
+        watchdog_timeout: Silence after which requests are considered stopped, s.
+        theta_limit: Pitch gimbal stop, rad (|θ| at or beyond it disarms).
+        gamma_limit: Heave gimbal stop, rad (|γ| at or beyond it disarms); inf on 1-DOF rigs.
+    """
+
+    minimum: float
+    maximum: float
+    rate_limit: float
+    safe: float
+    watchdog_timeout: float
+    theta_limit: float = math.inf
+    gamma_limit: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not self.minimum < self.maximum:
+            raise ValueError(f'servo envelope: min {self.minimum} must be below max {self.maximum}')
+        if not self.minimum <= self.safe <= self.maximum:
+            raise ValueError(f'servo envelope: safe deflection {self.safe} rad is outside '
+                             f'[{self.minimum}, {self.maximum}]')
+        if self.rate_limit <= 0 or self.watchdog_timeout <= 0:
+            raise ValueError('servo envelope: rate_limit and watchdog_timeout must be > 0')
+
+
+class TailplaneGuard:
+    """State machine between tailplane requests and the servo setpoint.
+
+    Args:
+        envelope: Travel, rate and limits.
+        initial: Deflection the servo is at now, rad.
+    """
+
+    def __init__(self, envelope: ServoEnvelope, initial: float | None = None) -> None:
+        self.envelope = envelope
+        self._setpoint = min(max(envelope.safe if initial is None else initial,
+                                 envelope.minimum), envelope.maximum)
+        self._request = envelope.safe
+        self._request_time = -math.inf
+        self._last_update: float | None = None
+        self.flags = GuardFlag(0)
+        self.last_reason = ''
+
+    @property
+    def armed(self) -> bool:
+        return GuardFlag.ARMED in self.flags
+
+    @property
+    def setpoint(self) -> float:
+        """Deflection most recently commanded to the servo, rad."""
+        return self._setpoint
+
+    def request(self, delta_e: float, now: float) -> float:
+        """Record a requested deflection; returns the value after clamping to the travel."""
+        if not math.isfinite(delta_e):
+            self.last_reason = f'non-finite request {delta_e} ignored'
+            return self._request
+        clamped = min(max(delta_e, self.envelope.minimum), self.envelope.maximum)
+        if clamped != delta_e:
+            self.flags |= GuardFlag.CLAMPED
+        else:
+            self.flags &= ~GuardFlag.CLAMPED
+        self._request = clamped
+        self._request_time = now
+        self.flags &= ~GuardFlag.WATCHDOG
+        return clamped
+
+    def arm(self, now: float) -> tuple[bool, str]:
+        """Arm the servo. Refused while the rig sits at a gimbal stop."""
+        if self.flags & (GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
+            return False, 'refused: a gimbal limit is active; bring the model back inside first'
+        self.flags &= ~GuardFlag.ESTOP
+        self.flags |= GuardFlag.ARMED
+        # Arming never jumps: hold where the servo is until a fresh request arrives.
+        self._request = self._setpoint
+        self._request_time = now
+        self.last_reason = 'armed'
+        return True, 'armed'
+
+    def disarm(self, reason: str) -> None:
+        self.flags &= ~GuardFlag.ARMED
+        self.last_reason = reason
+
+    def estop(self) -> None:
+        """Latch the emergency stop: disarmed until armed again."""
+        self.flags |= GuardFlag.ESTOP
+        self.disarm('emergency stop')
+
+    def check_limits(self, theta: float, gamma: float) -> GuardFlag:
+        """Update the gimbal-limit flags from a sample; a hit disarms. Returns the new hits."""
+        hits = GuardFlag(0)
+        if abs(theta) >= self.envelope.theta_limit:
+            hits |= GuardFlag.LIMIT_THETA
+        if abs(gamma) >= self.envelope.gamma_limit:
+            hits |= GuardFlag.LIMIT_GAMMA
+        new = hits & ~self.flags
+        self.flags = (self.flags & ~(GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA)) | hits
+        if new and self.armed:
+            self.disarm(f'gimbal limit hit ({new.name})')
+        return new
+
+    def target(self, now: float) -> float:
+        """Deflection the servo should head for now."""
+        if not self.armed:
+            return self.envelope.safe
+        if now - self._request_time > self.envelope.watchdog_timeout:
+            self.flags |= GuardFlag.WATCHDOG
+            return self.envelope.safe
+        return self._request
+
+    def update(self, now: float) -> float:
+        """Advance the rate-limited setpoint to time `now`; returns it (rad)."""
+        target = self.target(now)
+        if self._last_update is None:
+            self._last_update = now
+        step = self.envelope.rate_limit * max(0.0, now - self._last_update)
+        self._last_update = now
+        self._setpoint += min(max(target - self._setpoint, -step), step)
+        return self._setpoint

@@ -1,0 +1,1 @@
+"""Thin ROS 2 nodes: parameters, topics, timers and services around a call into the core."""

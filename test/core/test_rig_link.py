@@ -1,0 +1,67 @@
+"""RigLink: unwrapping of rig time and counters, lost samples, reboots, rejected frames."""
+
+from __future__ import annotations
+
+import pytest
+
+from psr_ros.core import protocol as p
+from psr_ros.core.rig_link import RigLink
+
+
+def sample_frame(time_us: int, seq: int, frame_seq: int = 0) -> bytes:
+    sample = p.Sample(time_us % (1 << 32), seq % (1 << 32), 0.1, 0.2, 0.0, 0.0, -0.1, -0.1,
+                      20.0, 0)
+    return p.encode_message(sample, frame_seq % p.SEQ_MODULO)
+
+
+def test_counts_lost_samples_and_keeps_time() -> None:
+    link = RigLink()
+    stream = b''.join(sample_frame(10_000 * i, i, i) for i in range(10) if i not in (3, 4, 7))
+    samples, others = link.receive(stream)
+    assert others == []
+    assert [s.seq for s in samples] == [0, 1, 2, 5, 6, 8, 9]
+    assert [s.lost_before for s in samples] == [0, 0, 0, 2, 0, 1, 0]
+    assert link.stats.lost_samples == 3
+    assert samples[-1].rig_time == pytest.approx(0.09)
+
+
+def test_unwraps_32_bit_clock_and_counter() -> None:
+    link = RigLink()
+    start_time, start_seq = (1 << 32) - 20_000, (1 << 32) - 2
+    frames = [sample_frame(start_time + 10_000 * i, start_seq + i, i) for i in range(4)]
+    samples, _ = link.receive(b''.join(frames))
+    assert [s.seq for s in samples] == [start_seq + i for i in range(4)]
+    assert all(s.lost_before == 0 for s in samples)
+    times = [s.rig_time for s in samples]
+    assert times == pytest.approx([(start_time + 10_000 * i) * 1e-6 for i in range(4)])
+
+
+def test_rig_reboot_keeps_time_monotonic() -> None:
+    link = RigLink()
+    link.receive(b''.join(sample_frame(10_000 * i, i, i) for i in range(100, 105)))
+    link.reset_stream()
+    samples, _ = link.receive(b''.join(sample_frame(10_000 * i, i, i) for i in range(3)))
+    assert link.stats.rig_restarts == 1 and link.stats.reconnects == 1
+    assert samples[0].seq == 105 and samples[0].lost_before == 0
+    assert samples[0].rig_time > 1.04
+
+
+def test_corruption_is_counted_never_yielded() -> None:
+    link = RigLink()
+    good = [sample_frame(10_000 * i, i, i) for i in range(5)]
+    broken = bytearray(good[2])
+    broken[12] ^= 0xFF
+    samples, _ = link.receive(b''.join([good[0], good[1], bytes(broken), good[3], good[4]]))
+    assert [s.seq for s in samples] == [0, 1, 3, 4]
+    assert link.stats.crc_errors == 1 and link.stats.lost_samples == 1
+
+
+def test_nack_text_and_identity() -> None:
+    link = RigLink()
+    ack = p.encode_message(p.HelloAck(1, 1, 100.0, 'hawk_1dof', 'fw'), 0)
+    nack = p.encode_message(p.Nack(p.FrameType.COMMAND, 7, p.NackCode.NOT_ARMED), 1)
+    _, others = link.receive(ack + nack)
+    assert link.identity is not None and link.identity.rig_name == 'hawk_1dof'
+    assert link.stats.nacks == 1
+    assert link.stats.last_nack == 'rig rejected COMMAND #7: NOT_ARMED'
+    assert len(others) == 2
