@@ -12,6 +12,8 @@ HERE = Path(__file__).parent
 # Every executable `ros2 run psr_ros <name>` can start. setup.cfg puts them in lib/psr_ros.
 EXECUTABLES = {
     'psr': 'psr_ros.cli.main:main',
+    'rig_emulator': 'psr_ros.emulator:main',
+    'daq_node': 'psr_ros.nodes.daq_node:main',
 }
 
 

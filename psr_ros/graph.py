@@ -8,6 +8,7 @@ graph:
   namespace: psr                 # ROS namespace of every node unless a node says otherwise
   shutdown_timeout: 5.0          # s between SIGINT and SIGTERM when the graph stops
   env: {RCUTILS_COLORIZED_OUTPUT: "0"}
+  variables: {time_scale: "1"}   # defaults of ${...} variables; --var overrides them
   nodes:
     - name: rig_emulator
       executable: rig_emulator   # found as `ros2 run` finds it: <prefix>/lib/<package>/<exe>
@@ -24,8 +25,8 @@ graph:
 ```
 
 `${name}` is replaced by launcher variables: `config` (the package's config folder), `run`
-(a folder for this run's sockets and generated files), `log` (the log folder) and any given
-with `psr launch --var name=value`.
+(a folder for this run's sockets and generated files), `log` (the log folder), defaults from
+the graph's own `variables:` mapping, and any given with `psr launch --var name=value`.
 """
 
 from __future__ import annotations
@@ -176,6 +177,10 @@ def parse_graph(document: Any, variables: dict[str, str], source: str = '<graph>
     """
     _expect(isinstance(document, dict) and isinstance(document.get('graph'), dict), source,
             'expected a top-level "graph:" mapping')
+    defaults = document['graph'].get('variables', {})
+    _expect(isinstance(defaults, dict), f'{source}: graph.variables',
+            'expected a mapping name: default value')
+    variables = {**{str(k): str(v) for k, v in defaults.items()}, **variables}
     graph = substitute(document['graph'], variables, source)
     nodes_raw = graph.get('nodes')
     _expect(isinstance(nodes_raw, list) and nodes_raw, f'{source}: graph.nodes',

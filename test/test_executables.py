@@ -30,7 +30,10 @@ def declared_executables() -> dict[str, str]:
 EXECUTABLES = declared_executables()
 # How each executable comes up on its own: its arguments, and what shows it is up (a node name
 # in the ROS graph, or a line of its output for plain processes).
-STARTUPS: dict[str, tuple[list[str], str]] = {}
+STARTUPS: dict[str, tuple[list[str], str]] = {
+    'rig_emulator': (['{repo}/config/rigs/hawk_1dof.yaml', '--port', '{tmp}/rig'], 'rig emulator:'),
+    'daq_node': ([], 'node'),  # no rig on its default port: it comes up and keeps retrying
+}
 
 
 def ament_env(ros_env: dict[str, str]) -> dict[str, str]:

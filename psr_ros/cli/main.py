@@ -18,9 +18,9 @@ Handler = Callable[[argparse.Namespace], int]
 
 def _command_modules() -> list[ModuleType]:
     # Imported here so `psr --help` stays fast and a broken optional group cannot hide the rest.
-    from psr_ros.cli import launch
+    from psr_ros.cli import launch, rig
 
-    return [launch]
+    return [launch, rig]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,7 +1,8 @@
 """Host side of the rig link: frames in, checked samples out, host frames encoded.
 
 Transport-free: the DAQ driver reads bytes from its serial port and feeds them to
-`RigLink.receive`, which returns the samples they complete together with rig replies. The
+`RigLink.receive`, which returns the samples and rig replies they complete, in stream order
+(so a reply is seen exactly between the samples sent before and after it). The
 link unwraps the rig's 32-bit microsecond clock and sample counter, counts lost samples,
 CRC errors and resynchronisations, and remembers the rig's identity from HELLO_ACK.
 """
@@ -95,10 +96,9 @@ class RigLink:
         self._tx_seq = (self._tx_seq + 1) % p.SEQ_MODULO
         return frame
 
-    def receive(self, data: bytes) -> tuple[list[LinkSample], list[p.Message]]:
-        """Feed raw bytes; returns completed samples and the other rig messages, in order."""
-        samples: list[LinkSample] = []
-        others: list[p.Message] = []
+    def receive(self, data: bytes) -> list[LinkSample | p.Message]:
+        """Feed raw bytes; returns the samples and other rig messages they complete, in order."""
+        events: list[LinkSample | p.Message] = []
         for frame in self.decoder.feed(data):
             try:
                 message = p.decode_message(frame)
@@ -106,16 +106,16 @@ class RigLink:
                 self.stats.crc_errors += 1  # CRC-valid but malformed: treat as corrupt
                 continue
             if isinstance(message, p.Sample):
-                samples.append(self._unwrap(message))
-            else:
-                if isinstance(message, p.HelloAck):
-                    self.identity = message
-                elif isinstance(message, p.Nack):
-                    self.stats.nacks += 1
-                    self.stats.last_nack = _nack_text(message)
-                others.append(message)
+                events.append(self._unwrap(message))
+                continue
+            if isinstance(message, p.HelloAck):
+                self.identity = message
+            elif isinstance(message, p.Nack):
+                self.stats.nacks += 1
+                self.stats.last_nack = _nack_text(message)
+            events.append(message)
         self._fold_decoder_counts()
-        return samples, others
+        return events
 
     def _unwrap(self, sample: p.Sample) -> LinkSample:
         raw_time, raw_seq = sample.rig_time_us, sample.sample_seq

@@ -98,10 +98,17 @@ class TailplaneGuard:
         self.flags &= ~GuardFlag.WATCHDOG
         return clamped
 
+    def arm_refusal(self) -> str:
+        """Why arming would be refused now ('' if it would not)."""
+        if self.flags & (GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
+            return 'refused: a gimbal limit is active; bring the model back inside first'
+        return ''
+
     def arm(self, now: float) -> tuple[bool, str]:
         """Arm the servo. Refused while the rig sits at a gimbal stop."""
-        if self.flags & (GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
-            return False, 'refused: a gimbal limit is active; bring the model back inside first'
+        refusal = self.arm_refusal()
+        if refusal:
+            return False, refusal
         self.flags &= ~GuardFlag.ESTOP
         self.flags |= GuardFlag.ARMED
         # Arming never jumps: hold where the servo is until a fresh request arrives.

@@ -5,7 +5,13 @@ from __future__ import annotations
 import pytest
 
 from psr_ros.core import protocol as p
-from psr_ros.core.rig_link import RigLink
+from psr_ros.core.rig_link import LinkSample, RigLink
+
+
+def receive(link: RigLink, data: bytes) -> tuple[list[LinkSample], list[p.Message]]:
+    events = link.receive(data)
+    return ([e for e in events if isinstance(e, LinkSample)],
+            [e for e in events if not isinstance(e, LinkSample)])
 
 
 def sample_frame(time_us: int, seq: int, frame_seq: int = 0) -> bytes:
@@ -17,7 +23,7 @@ def sample_frame(time_us: int, seq: int, frame_seq: int = 0) -> bytes:
 def test_counts_lost_samples_and_keeps_time() -> None:
     link = RigLink()
     stream = b''.join(sample_frame(10_000 * i, i, i) for i in range(10) if i not in (3, 4, 7))
-    samples, others = link.receive(stream)
+    samples, others = receive(link, stream)
     assert others == []
     assert [s.seq for s in samples] == [0, 1, 2, 5, 6, 8, 9]
     assert [s.lost_before for s in samples] == [0, 0, 0, 2, 0, 1, 0]
@@ -29,7 +35,7 @@ def test_unwraps_32_bit_clock_and_counter() -> None:
     link = RigLink()
     start_time, start_seq = (1 << 32) - 20_000, (1 << 32) - 2
     frames = [sample_frame(start_time + 10_000 * i, start_seq + i, i) for i in range(4)]
-    samples, _ = link.receive(b''.join(frames))
+    samples, _ = receive(link, b''.join(frames))
     assert [s.seq for s in samples] == [start_seq + i for i in range(4)]
     assert all(s.lost_before == 0 for s in samples)
     times = [s.rig_time for s in samples]
@@ -38,9 +44,9 @@ def test_unwraps_32_bit_clock_and_counter() -> None:
 
 def test_rig_reboot_keeps_time_monotonic() -> None:
     link = RigLink()
-    link.receive(b''.join(sample_frame(10_000 * i, i, i) for i in range(100, 105)))
+    receive(link, b''.join(sample_frame(10_000 * i, i, i) for i in range(100, 105)))
     link.reset_stream()
-    samples, _ = link.receive(b''.join(sample_frame(10_000 * i, i, i) for i in range(3)))
+    samples, _ = receive(link, b''.join(sample_frame(10_000 * i, i, i) for i in range(3)))
     assert link.stats.rig_restarts == 1 and link.stats.reconnects == 1
     assert samples[0].seq == 105 and samples[0].lost_before == 0
     assert samples[0].rig_time > 1.04
@@ -51,7 +57,7 @@ def test_corruption_is_counted_never_yielded() -> None:
     good = [sample_frame(10_000 * i, i, i) for i in range(5)]
     broken = bytearray(good[2])
     broken[12] ^= 0xFF
-    samples, _ = link.receive(b''.join([good[0], good[1], bytes(broken), good[3], good[4]]))
+    samples, _ = receive(link, b''.join([good[0], good[1], bytes(broken), good[3], good[4]]))
     assert [s.seq for s in samples] == [0, 1, 3, 4]
     assert link.stats.crc_errors == 1 and link.stats.lost_samples == 1
 
@@ -60,8 +66,15 @@ def test_nack_text_and_identity() -> None:
     link = RigLink()
     ack = p.encode_message(p.HelloAck(1, 1, 100.0, 'hawk_1dof', 'fw'), 0)
     nack = p.encode_message(p.Nack(p.FrameType.COMMAND, 7, p.NackCode.NOT_ARMED), 1)
-    _, others = link.receive(ack + nack)
+    _, others = receive(link, ack + nack)
     assert link.identity is not None and link.identity.rig_name == 'hawk_1dof'
     assert link.stats.nacks == 1
     assert link.stats.last_nack == 'rig rejected COMMAND #7: NOT_ARMED'
     assert len(others) == 2
+
+
+def test_events_keep_stream_order() -> None:
+    link = RigLink()
+    ack = p.encode_message(p.Ack(p.FrameType.ARM, 3), 9)
+    events = link.receive(sample_frame(0, 0, 0) + ack + sample_frame(10_000, 1, 1))
+    assert [type(e).__name__ for e in events] == ['LinkSample', 'Ack', 'LinkSample']

@@ -1,0 +1,258 @@
+"""daq_node against the rig emulator on a pseudo-terminal: samples, safety envelope, faults."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from psr_interfaces.msg import RigSample, TailplaneCommand
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from psr_ros.core.rig_config import load_rig_config
+from psr_ros.nodes.daq_node import DaqNode
+
+REPO = Path(__file__).resolve().parent.parent
+HAWK = REPO / 'config' / 'rigs' / 'hawk_1dof.yaml'
+TIME_SCALE = 4.0
+
+
+class Emulator:
+    """The emulator as a child process serving a pty linked at `port`."""
+
+    def __init__(self, port: Path, config: Path = HAWK, faults: str = 'none',
+                 time_scale: float = TIME_SCALE) -> None:
+        self.port, self.config, self.faults, self.time_scale = port, config, faults, time_scale
+        self.process: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, '-m', 'psr_ros.emulator', str(self.config), '--port', str(self.port),
+             '--time-scale', str(self.time_scale), '--faults', self.faults, '--seed', '3'],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        deadline = time.monotonic() + 20
+        while not self.port.is_symlink():
+            assert self.process.poll() is None, self.process.communicate()[0]
+            assert time.monotonic() < deadline, 'emulator did not create its port'
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.terminate()
+            self.process.wait(timeout=10)
+
+
+@pytest.fixture
+def emulator(tmp_path: Path) -> Iterator[Emulator]:
+    rig = Emulator(tmp_path / 'rig')
+    rig.start()
+    yield rig
+    rig.stop()
+
+
+def make_node(ros, port: Path, config: Path = HAWK, **parameters: object) -> DaqNode:
+    overrides = [Parameter('port', value=str(port)), Parameter('rig_config', value=str(config))]
+    overrides += [Parameter(name, value=value) for name, value in parameters.items()]
+    return ros.add(DaqNode(context=ros.context, parameter_overrides=overrides))
+
+
+def command_stream(ros, node: DaqNode, delta_e: float, duration: float) -> None:
+    """Publish a tailplane request at 50 Hz wall while spinning."""
+    publisher = ros.probe.create_publisher(TailplaneCommand, 'tailplane/command', 10)
+    end = time.monotonic() + duration
+    while time.monotonic() < end:
+        publisher.publish(TailplaneCommand(delta_e=delta_e, source='test'))
+        ros.spin_for(0.02)
+
+
+def arm(ros, on: bool = True) -> SetBool.Response:
+    return ros.call(SetBool, 'rig/arm', SetBool.Request(data=on))
+
+
+def test_samples_at_rig_rate_with_rig_time(ros, emulator: Emulator) -> None:
+    samples = ros.collect(RigSample, 'rig/sample')
+    joints = ros.collect(JointState, 'rig/joint_states', reliable=False)
+    make_node(ros, emulator.port)
+    assert ros.wait_for_messages(samples, 50, timeout=15)
+    start = time.monotonic()
+    first = len(samples)
+    ros.spin_for(2.0)
+    rate = (len(samples) - first) / (time.monotonic() - start)
+    assert rate == pytest.approx(100 * TIME_SCALE, rel=0.2)
+    seqs = [s.seq for s in samples]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'no gaps on a clean link'
+    stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in samples]
+    steps = [b - a for a, b in zip(stamps, stamps[1:])]
+    assert min(steps) == pytest.approx(0.01, abs=1e-6)
+    assert max(steps) == pytest.approx(0.01, abs=1e-6)
+    rig = load_rig_config(HAWK)
+    last = samples[-1]
+    # Disarmed: the tailplane sits at the safe deflection and the model near its trim.
+    assert last.delta_e == pytest.approx(rig.servo.safe, abs=1e-4)
+    assert math.degrees(last.theta) == pytest.approx(12.5, abs=2.0)
+    assert last.airspeed == pytest.approx(20.0, rel=0.1)
+    assert not last.status & RigSample.STATUS_ARMED
+    assert last.header.frame_id == 'psr_rig'
+    assert joints and list(joints[-1].name) == ['theta', 'gamma', 'delta_e']
+
+
+def test_arm_command_rate_limit_and_clamp(ros, emulator: Emulator) -> None:
+    samples = ros.collect(RigSample, 'rig/sample')
+    node = make_node(ros, emulator.port)
+    assert ros.wait_for_messages(samples, 10, timeout=15)
+    # Commands while disarmed move nothing.
+    command_stream(ros, node, math.radians(-15), 0.5)
+    assert samples[-1].delta_e == pytest.approx(math.radians(-5), abs=1e-3)
+    response = arm(ros)
+    assert response.success, response.message
+    samples.clear()
+    command_stream(ros, node, math.radians(-15), 2.0)
+    commanded = [s.delta_e_cmd for s in samples]
+    rig = load_rig_config(HAWK)
+    # The ramp to the request takes as long as the rate limit demands (commands reach the rig
+    # with link jitter, so individual sample steps may pair up).
+    moving = [i for i, (a, b) in enumerate(zip(commanded, commanded[1:])) if b != a]
+    ramp_time = (moving[-1] - moving[0] + 1) * 0.01
+    assert ramp_time >= math.radians(10) / rig.servo.rate_limit - 0.011
+    assert min(commanded) >= math.radians(-15) - 1e-6
+    assert samples[-1].delta_e_cmd == pytest.approx(math.radians(-15), abs=1e-4)
+    assert samples[-1].delta_e == pytest.approx(math.radians(-15), abs=math.radians(0.5))
+    assert all(s.status & RigSample.STATUS_ARMED for s in samples[-10:])
+    # A request outside the travel is clamped and flagged.
+    samples.clear()
+    command_stream(ros, node, math.radians(45), 1.0)
+    assert samples[-1].delta_e_cmd == pytest.approx(rig.servo.max, abs=1e-4)
+    assert samples[-1].status & RigSample.STATUS_CLAMPED
+
+
+def test_watchdog_returns_to_safe(ros, emulator: Emulator) -> None:
+    samples = ros.collect(RigSample, 'rig/sample')
+    node = make_node(ros, emulator.port, watchdog_timeout=0.3)
+    assert ros.wait_for_messages(samples, 10, timeout=15)
+    assert arm(ros).success
+    command_stream(ros, node, math.radians(-12), 1.5)
+    assert samples[-1].delta_e_cmd == pytest.approx(math.radians(-12), abs=1e-4)
+    samples.clear()
+    ros.spin_for(1.5)  # no commands: 6 rig seconds
+    rig = load_rig_config(HAWK)
+    assert samples[-1].status & RigSample.STATUS_WATCHDOG
+    assert samples[-1].delta_e_cmd == pytest.approx(rig.servo.safe, abs=1e-4)
+    assert samples[-1].status & RigSample.STATUS_ARMED, 'the watchdog does not disarm'
+
+
+def test_estop_disarms_and_latches(ros, emulator: Emulator) -> None:
+    samples = ros.collect(RigSample, 'rig/sample')
+    node = make_node(ros, emulator.port)
+    assert ros.wait_for_messages(samples, 10, timeout=15)
+    assert arm(ros).success
+    command_stream(ros, node, math.radians(-10), 1.0)
+    response = ros.call(Trigger, 'rig/estop', Trigger.Request())
+    assert response.success, response.message
+    samples.clear()
+    command_stream(ros, node, math.radians(-20), 1.5)
+    rig = load_rig_config(HAWK)
+    last = samples[-1]
+    assert last.status & RigSample.STATUS_ESTOP and not last.status & RigSample.STATUS_ARMED
+    assert last.delta_e == pytest.approx(rig.servo.safe, abs=math.radians(0.2))
+    assert arm(ros).success, 'arming again clears the latch'
+    ros.spin_for(0.5)
+    assert not samples[-1].status & RigSample.STATUS_ESTOP
+
+
+def test_gimbal_limit_disarms(ros, tmp_path: Path) -> None:
+    document = yaml.safe_load(HAWK.read_text())
+    document['rig']['limits']['theta'] = math.radians(17.0)  # trim at -10 deg is 18.5 deg
+    config = tmp_path / 'tight.yaml'
+    config.write_text(yaml.safe_dump(document))
+    rig = Emulator(tmp_path / 'rig', config=config)
+    rig.start()
+    try:
+        samples = ros.collect(RigSample, 'rig/sample')
+        node = make_node(ros, rig.port, config=config)
+        assert ros.wait_for_messages(samples, 10, timeout=15)
+        assert arm(ros).success
+        command_stream(ros, node, math.radians(-10), 3.0)
+        hit = [s for s in samples if s.status & RigSample.STATUS_LIMIT_THETA]
+        assert hit, 'the limit was reached'
+        after = samples[samples.index(hit[0]) + 5:]
+        assert after and not any(s.status & RigSample.STATUS_ARMED for s in after)
+        response = arm(ros)
+        assert not response.success or not samples[-1].status & RigSample.STATUS_LIMIT_THETA
+    finally:
+        rig.stop()
+
+
+@pytest.mark.parametrize('faults', ['bit_error=2e-4', 'drop=5e-4', 'insert=5e-4',
+                                    'truncate=0.01', 'stall=0.5:0.2'])
+def test_faults_never_yield_corrupt_samples(ros, tmp_path: Path, faults: str) -> None:
+    rig = Emulator(tmp_path / 'rig', faults=faults)
+    rig.start()
+    try:
+        samples = ros.collect(RigSample, 'rig/sample')
+        diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
+        make_node(ros, rig.port, diagnostics_period=0.5)
+        assert ros.wait_for_messages(samples, 20, timeout=15)
+        ros.spin_for(3.0)
+    finally:
+        rig.stop()
+    seqs = [s.seq for s in samples]
+    assert all(b > a for a, b in zip(seqs, seqs[1:])), 'counter strictly increases'
+    for sample in samples:
+        assert abs(sample.theta) < math.radians(45) and abs(sample.q) < 3.0
+        assert sample.delta_e == pytest.approx(math.radians(-5), abs=1e-3)
+        assert 17.0 < sample.airspeed < 23.0  # 2 % turbulence around 20 m/s
+        assert sample.status < 256
+    gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:]))
+    flagged = sum(1 for s in samples if s.status & RigSample.STATUS_SEQ_GAP)
+    assert gaps > 0 and flagged > 0, 'lost samples are seen and flagged'
+    values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
+    assert int(values['sequence_gaps_samples']) > 0
+    if faults.startswith(('bit_error', 'truncate')):
+        assert int(values['crc_errors']) > 0
+    if not faults.startswith('stall'):
+        assert int(values['resyncs']) > 0
+
+
+def test_reconnects_after_emulator_restart(ros, emulator: Emulator) -> None:
+    samples = ros.collect(RigSample, 'rig/sample')
+    diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
+    make_node(ros, emulator.port, reconnect_min=0.1, reconnect_max=0.5, stale_timeout=0.3,
+              diagnostics_period=0.5)
+    assert ros.wait_for_messages(samples, 20, timeout=15)
+    emulator.stop()
+    ros.spin_for(1.0)
+    stale = [d for d in diagnostics if d.status[0].level == d.status[0].ERROR]
+    assert stale, 'a dead link is reported'
+    count = len(samples)
+    emulator.start()
+    assert ros.spin_until(lambda: len(samples) > count + 50, timeout=20), 'publishing resumed'
+    ros.spin_for(0.6)
+    values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
+    assert int(values['reconnects']) >= 1
+    seqs = [s.seq for s in samples]
+    assert all(b > a for a, b in zip(seqs, seqs[1:])), 'a restarted rig does not rewind seq'
+
+
+def test_rejects_bad_rig_config(ros, tmp_path: Path) -> None:
+    config = tmp_path / 'broken.yaml'
+    document = yaml.safe_load(HAWK.read_text())
+    del document['rig']['servo']['rate_limit']
+    config.write_text(yaml.safe_dump(document))
+    with pytest.raises(ValueError, match='rate_limit'):
+        make_node(ros, tmp_path / 'nowhere', config=config)
+
+
+def test_rejects_bad_parameter_update(ros, tmp_path: Path) -> None:
+    node = make_node(ros, tmp_path / 'nowhere')
+    result = node.set_parameters([Parameter('watchdog_timeout', value=-1.0)])[0]
+    assert not result.successful and 'watchdog_timeout' in result.reason
+    assert node.set_parameters([Parameter('watchdog_timeout', value=0.8)])[0].successful
+    assert node.guard.envelope.watchdog_timeout == 0.8
