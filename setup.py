@@ -14,6 +14,7 @@ EXECUTABLES = {
     'psr': 'psr_ros.cli.main:main',
     'rig_emulator': 'psr_ros.emulator:main',
     'daq_node': 'psr_ros.nodes.daq_node:main',
+    'recorder_node': 'psr_ros.nodes.recorder_node:main',
 }
 
 

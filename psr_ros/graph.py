@@ -180,7 +180,9 @@ def parse_graph(document: Any, variables: dict[str, str], source: str = '<graph>
     defaults = document['graph'].get('variables', {})
     _expect(isinstance(defaults, dict), f'{source}: graph.variables',
             'expected a mapping name: default value')
-    variables = {**{str(k): str(v) for k, v in defaults.items()}, **variables}
+    # Defaults may refer to the launcher's variables (e.g. '${log}/bag').
+    variables = {**{str(k): substitute(str(v), variables, f'{source}: graph.variables.{k}')
+                    for k, v in defaults.items() if str(k) not in variables}, **variables}
     graph = substitute(document['graph'], variables, source)
     nodes_raw = graph.get('nodes')
     _expect(isinstance(nodes_raw, list) and nodes_raw, f'{source}: graph.nodes',

@@ -33,6 +33,7 @@ EXECUTABLES = declared_executables()
 STARTUPS: dict[str, tuple[list[str], str]] = {
     'rig_emulator': (['{repo}/config/rigs/hawk_1dof.yaml', '--port', '{tmp}/rig'], 'rig emulator:'),
     'daq_node': ([], 'node'),  # no rig on its default port: it comes up and keeps retrying
+    'recorder_node': (['--ros-args', '-p', 'output:={tmp}/bag'], 'node'),
 }
 
 

@@ -18,9 +18,9 @@ Handler = Callable[[argparse.Namespace], int]
 
 def _command_modules() -> list[ModuleType]:
     # Imported here so `psr --help` stays fast and a broken optional group cannot hide the rest.
-    from psr_ros.cli import launch, rig
+    from psr_ros.cli import bag, launch, record, rig
 
-    return [launch, rig]
+    return [launch, rig, record, bag]
 
 
 def build_parser() -> argparse.ArgumentParser:

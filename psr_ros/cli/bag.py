@@ -1,0 +1,136 @@
+"""`psr bag info|recover|export`: inspect, repair and export rosbag2 recordings (no ROS needed)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from psr_ros.core.bag_tools import (
+    bag_info,
+    export_bag,
+    find_bags,
+    format_info,
+    recover_bag,
+)
+
+
+def handle_info(args: argparse.Namespace) -> int:
+    # A folder of split bags is shown bag by bag, in recording order.
+    bags = [b for p in args.bag for b in find_bags(p)]
+    infos = [bag_info(b, seq_gaps=not args.no_seq) for b in bags]
+    if args.json:
+        data = [i.to_dict() for i in infos]
+        print(json.dumps(data[0] if len(data) == 1 else data, indent=2))
+    else:
+        print('\n\n'.join(format_info(i) for i in infos))
+    return 0
+
+
+def handle_recover(args: argparse.Namespace) -> int:
+    results = [
+        recover_bag(b, humble_compatible=args.humble_compatible)
+        for p in args.bag
+        for b in find_bags(p)
+    ]
+    if args.json:
+        data = [r.to_dict() for r in results]
+        print(json.dumps(data[0] if len(data) == 1 else data, indent=2))
+        return 0
+    for r in results:
+        print(r.message)
+        for topic, n in r.messages.items():
+            print(f'  {topic}: {n} messages')
+        if r.last_message_ns is not None:
+            print(f'  last message at {r.last_message_ns / 1e9:.6f} s')
+        for old in r.damaged:
+            print(f'  damaged original kept as {old}')
+        for w in r.warnings:
+            print(f'  warning: {w}')
+    return 0
+
+
+def handle_export(args: argparse.Namespace) -> int:
+    formats = tuple(dict.fromkeys(args.format or ('csv', 'npz')))
+    result = export_bag(
+        args.bag, args.out_dir, topics=args.topic or None, formats=formats, overwrite=args.overwrite
+    )
+    for t in result.topics:
+        files = ', '.join(str(f) for f in t.files)
+        print(f'{t.topic}: {t.rows} rows -> {files}')
+        if t.skipped:
+            print(f'  skipped (arrays of messages): {", ".join(t.skipped)}')
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        'bag',
+        help='inspect, recover and export rosbag2 recordings',
+        description='Work on rosbag2 bags (MCAP or sqlite3) without ROS. Exit codes: 0 ok, '
+        '1 the operation failed, 2 bad input (missing or unreadable bag, ...).',
+    )
+    sub = parser.add_subparsers(dest='bag_command', metavar='ACTION', required=True)
+
+    info = sub.add_parser(
+        'info',
+        help='topics, counts, rates, spans and seq gaps of a bag',
+        description='Describe a bag from its storage files, so crashed recordings (no '
+        'metadata.yaml, truncated MCAP) are shown too. A folder of split bags is '
+        'shown bag by bag.',
+    )
+    info.add_argument(
+        'bag',
+        nargs='+',
+        type=Path,
+        help='bag directory, .mcap / .db3 file, or folder of split bags',
+    )
+    info.add_argument('--json', action='store_true', help='print the result as JSON')
+    info.add_argument(
+        '--no-seq',
+        action='store_true',
+        help='do not read RigSample topics to count seq gaps (faster)',
+    )
+    info.set_defaults(handler=handle_info)
+
+    recover = sub.add_parser(
+        'recover',
+        help='make a crashed recording a valid bag again',
+        description='Rebuild a bag left by a crash: sqlite3 is rolled back to its last commit, a '
+        'truncated MCAP is rebuilt from its complete chunks (the original is kept as '
+        '<file>.mcap.damaged), and metadata.yaml is written. A healthy bag is left '
+        'alone.',
+    )
+    recover.add_argument('bag', nargs='+', type=Path, help='bag directory, or folder of split bags')
+    recover.add_argument(
+        '--humble-compatible',
+        action='store_true',
+        help='write metadata version 8 (ROS 2 Humble) instead of 9 (Jazzy)',
+    )
+    recover.add_argument('--json', action='store_true', help='print the result as JSON')
+    recover.set_defaults(handler=handle_recover)
+
+    export = sub.add_parser(
+        'export',
+        help='write topics to CSV and/or NPZ files',
+        description='One file per topic and format, named after the topic (/psr/rig/sample -> '
+        'psr.rig.sample.csv). RigSample columns are SI with units in the CSV header; '
+        'other topics are flattened (nested fields as dotted names, number arrays '
+        'joined with ";", arrays of messages skipped).',
+    )
+    export.add_argument('bag', type=Path, help='bag directory or .mcap / .db3 file')
+    export.add_argument('out_dir', type=Path, help='folder for the exported files')
+    export.add_argument(
+        '--topic',
+        action='append',
+        metavar='TOPIC',
+        help='topic to export (repeat; default: every topic with messages)',
+    )
+    export.add_argument(
+        '--format',
+        action='append',
+        choices=('csv', 'npz'),
+        help='output format (repeat; default: csv and npz)',
+    )
+    export.add_argument('--overwrite', action='store_true', help='replace existing files')
+    export.set_defaults(handler=handle_export)

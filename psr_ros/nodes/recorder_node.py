@@ -1,0 +1,125 @@
+"""Recorder node: chosen topics (or every /psr topic) into a crash-safe ROS 2 bag.
+
+Subscriptions are raw (serialized CDR straight into the bag, no Python message objects), so
+1 kHz rig samples cost little. The bag is checkpointed every ~1000 messages or 0.5 s, so a
+`kill -9` loses at most about a second and `psr bag recover` makes the rest readable.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from psr_ros.core.bag_types import psr_typestore
+from psr_ros.core.bag_writer import BagRecorder, TopicQos
+from psr_ros.nodes.common import SAMPLE_QOS, ParameterizedNode, ParameterSpec, run_node
+
+STORAGES = ('mcap', 'sqlite3')
+
+
+def _default_output() -> str:
+    return str(Path('bags') / f'psr_{time.strftime("%Y%m%d-%H%M%S")}')
+
+
+def _check_storage(value: str) -> str | None:
+    return None if value in STORAGES else f'storage {value!r} is not one of {", ".join(STORAGES)}'
+
+
+class RecorderNode(ParameterizedNode):
+    """Writes topics to a bag. See the README for parameters."""
+
+    PARAMETERS = (
+        ParameterSpec('output', '', 'bag directory to create (default: bags/psr_<time>)',
+                      read_only=True),
+        ParameterSpec('storage', 'mcap', 'bag storage: mcap or sqlite3', read_only=True,
+                      check=_check_storage),
+        ParameterSpec('topics', [''], 'topics to record; empty: every topic under the '
+                      "node's namespace plus /diagnostics", read_only=True),
+        ParameterSpec('discovery_period', 0.5, 'wall s between looks for new topics',
+                      minimum=0.05),
+        ParameterSpec('checkpoint_messages', 1000, 'messages between checkpoints',
+                      minimum=1, read_only=True),
+        ParameterSpec('checkpoint_seconds', 0.5, 'wall s between checkpoints', minimum=0.01,
+                      read_only=True),
+        ParameterSpec('split_seconds', 0.0, 'start a new bag after this many seconds (0: off)',
+                      minimum=0.0, read_only=True),
+        ParameterSpec('split_megabytes', 0.0, 'start a new bag after this many MB (0: off)',
+                      minimum=0.0, read_only=True),
+    )
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder_node', **kwargs)
+        output = self.param('output') or _default_output()
+        self._wanted = [t for t in self.param('topics') if t]
+        self._typestore = psr_typestore()
+        split_s = self.param('split_seconds') or None
+        split_mb = self.param('split_megabytes')
+        self.recorder = BagRecorder(
+            output, storage=self.param('storage'),
+            checkpoint_messages=self.param('checkpoint_messages'),
+            checkpoint_seconds=self.param('checkpoint_seconds'), split_seconds=split_s,
+            split_bytes=int(split_mb * 1e6) if split_mb else None, typestore=self._typestore)
+        self.recorder.open()
+        self._recorded: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self.create_timer(self.param('discovery_period'), self._discover)
+        self.create_timer(0.1, self.recorder.poll)
+        self.get_logger().info(f'recording to {self.recorder.path} ({self.param("storage")}); '
+                               f'topics: {", ".join(self._wanted) or "all under namespace"}')
+
+    def _wants(self, topic: str) -> bool:
+        if self._wanted:
+            return topic in self._wanted or topic.lstrip('/') in {t.lstrip('/')
+                                                                  for t in self._wanted}
+        namespace = self.get_namespace().rstrip('/') + '/'
+        return topic.startswith(namespace) or topic == '/diagnostics'
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._skipped or not self._wants(topic):
+                continue
+            msgtype = types[0]
+            if msgtype not in self._typestore.fielddefs:
+                self._skipped.add(topic)
+                self.get_logger().warning(f'not recording {topic}: type {msgtype} unknown to '
+                                          'the bag typestore')
+                continue
+            self._subscribe(topic, msgtype)
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        publishers = self.get_publishers_info_by_topic(topic)
+        reliable = all(info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                       for info in publishers) and bool(publishers)
+        depth = max([info.qos_profile.depth for info in publishers] + [10])
+        qos = QoSProfile(depth=max(depth, SAMPLE_QOS.depth), reliability=(
+            ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT))
+        offered = [TopicQos(depth=info.qos_profile.depth, reliability='reliable'
+                            if info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                            else 'best_effort') for info in publishers]
+        handle = self.recorder.add_topic(topic, msgtype, offered or None)
+        module, _, name = msgtype.replace('/msg/', '/').partition('/')
+        message_class = getattr(__import__(f'{module}.msg', fromlist=[name]), name)
+        clock = self.get_clock()
+
+        def write(data: bytes) -> None:
+            self.recorder.write(handle, clock.now().nanoseconds, data)
+
+        self._recorded[topic] = self.create_subscription(message_class, topic, write, qos,
+                                                              raw=True)
+        self.get_logger().info(f'recording {topic} [{msgtype}]')
+
+    def close(self) -> None:
+        stats = self.recorder.close()
+        total = sum(stats.messages.values())
+        self.get_logger().info(f'closed {self.recorder.path}: {total} messages')
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,112 @@
+"""recorder_node: raw topics into a bag; a killed recorder loses at most about a second."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from psr_interfaces.msg import RigSample, TailplaneCommand
+from rclpy.parameter import Parameter
+
+from psr_ros.core.bag_columns import read_columns
+from psr_ros.core.bag_tools import recover_bag
+from psr_ros.nodes.common import SAMPLE_QOS
+from psr_ros.nodes.recorder_node import RecorderNode
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+def test_records_every_message_in_process(ros, tmp_path: Path) -> None:
+    out = tmp_path / 'bag'
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('discovery_period', value=0.1)]))
+    samples = ros.probe.create_publisher(RigSample, '/psr/rig/sample', SAMPLE_QOS)
+    commands = ros.probe.create_publisher(TailplaneCommand, '/psr/tailplane/command', 10)
+    unrelated = ros.probe.create_publisher(TailplaneCommand, '/elsewhere/command', 10)
+    assert ros.spin_until(lambda: '/psr/rig/sample' in recorder._recorded
+                          and '/psr/tailplane/command' in recorder._recorded, 10.0)
+    ros.spin_for(0.3)
+    for i in range(500):
+        message = RigSample(seq=i, theta=0.001 * i, delta_e=-0.1)
+        message.header.stamp.sec, message.header.stamp.nanosec = i // 100, (i % 100) * 10_000_000
+        samples.publish(message)
+        if i % 50 == 0:
+            commands.publish(TailplaneCommand(delta_e=-0.2, source='test'))
+            unrelated.publish(TailplaneCommand(delta_e=0.0, source='other'))
+        ros.executor.spin_once(timeout_sec=0)
+    ros.spin_for(1.0)
+    recorder.close()
+    columns = read_columns(out)
+    np.testing.assert_array_equal(columns.seq, np.arange(500))
+    np.testing.assert_allclose(columns.theta, 0.001 * np.arange(500))
+    np.testing.assert_allclose(columns.stamp, np.arange(500) * 0.01)
+    assert '/elsewhere/command' not in recorder._recorded
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        topics = {c.topic: c.msgcount for c in reader.connections}
+    assert topics['/psr/tailplane/command'] == 10
+
+
+def test_killed_recorder_loses_at_most_a_second(ros_env: dict[str, str], tmp_path: Path) -> None:
+    env = {**ros_env, 'PYTHONUNBUFFERED': '1'}
+    port, out = tmp_path / 'rig', tmp_path / 'bag'
+    config = REPO / 'config' / 'rigs' / 'm2370_2dof.yaml'   # the 1 kHz rig
+    processes = [subprocess.Popen(
+        [str(BIN / 'rig_emulator'), str(config), '--port', str(port)], env=env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 20
+        while not port.is_symlink() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        processes.append(subprocess.Popen(
+            [str(BIN / 'daq_node'), '--ros-args', '-r', '__ns:=/psr', '-p', f'port:={port}',
+             '-p', f'rig_config:={config}'], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+        recorder = subprocess.Popen(
+            [str(BIN / 'recorder_node'), '--ros-args', '-r', '__ns:=/psr', '-p',
+             f'output:={out}', '-p', 'topics:=[/psr/rig/sample]'], env=env,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        processes.append(recorder)
+        # Wait until samples are being written, then let it record a few seconds.
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            files = list(out.glob('*.mcap'))
+            if files and files[0].stat().st_size > 200_000:
+                break
+            time.sleep(0.1)
+        assert files, 'the recorder never wrote'
+        time.sleep(3.0)
+        recorder.send_signal(signal.SIGKILL)
+        killed_at = time.monotonic()
+        recorder.wait(timeout=10)
+        # How far the rig got when the recorder died, from the still-running DAQ side.
+        assert not (out / 'metadata.yaml').exists()
+    finally:
+        for process in reversed(processes):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in processes:
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+    result = recover_bag(out)
+    assert (out / 'metadata.yaml').exists()
+    columns = read_columns(out)
+    seq = columns.seq.astype(np.int64)
+    assert np.all(np.diff(seq) == 1), 'recovered samples are contiguous'
+    recorded_span = columns.stamp[-1] - columns.stamp[0]
+    assert recorded_span > 3.0
+    # The last recovered sample is at most ~1 s (plus delivery latency) before the kill.
+    last_log = columns.log_time[-1] * 1e-9
+    assert time.time() - (time.monotonic() - killed_at) - last_log < 1.5
+    assert math.isfinite(float(columns.theta[-1]))
+    assert result is not None
+    os.sync()
