@@ -1,0 +1,1391 @@
+"""Pseudo-arclength continuation of equilibria and periodic orbits in one parameter.
+
+Generic over any autonomous ODE ``x' = f(x, p)`` of dimension n >= 2 whose right-hand side
+accepts a stack of states (shape (n, m)) at one parameter value. The results are dataclasses
+with success flags and messages, in the manner of ``scipy.optimize``; nothing is printed.
+
+Method (AUTO-like, written here because no maintained Python package offers Floquet
+multipliers, Lyapunov coefficients, folds of cycles and period doublings together):
+
+* Curves are followed by pseudo-arclength continuation in a *scaled* norm: every state is
+  divided by its typical magnitude (``ContinuationProblem.state_scale``) and the parameter by
+  ``param_scale``. On a cycle branch the state part is the RMS of the whole orbit profile, so
+  the arclength is dominated by the amplitude wherever the branch is steep in the parameter:
+  the step is then effectively taken in amplitude and never has to collapse (the paper by
+  Davidson, Lowenberg & di Bernardo, "Experimental analysis and modelling of limit cycles in a
+  dynamic wind-tunnel rig", needed a 1e-9 deg minimum step in AUTO on its unstable cycle).
+* Steps adapt to the Newton iteration count and to the turn of the tangent; a step that fails
+  is halved down to ``ds_min``, below which the branch is reported unfinished with the reason.
+* Periodic orbits are solved by trigonometric (Fourier pseudo-spectral) collocation on M
+  equispaced points of the normalised period, with an integral phase condition. All M points
+  go to the right-hand side in one vectorised call, and the Jacobian of f at all of them in one
+  more (central differences), so a Newton step costs three calls. The spectral tail of each
+  accepted orbit is checked and M doubled when it is not resolved. For the near-harmonic
+  orbits of the rig models (exact circles in ``(theta, theta_dot/omega)``) this is exact.
+* Stability: eigenvalues of the Jacobian at equilibria; Floquet multipliers of cycles from the
+  monodromy matrix, integrated by RK4 along the spectrally interpolated orbit.
+* Special points are located by bracketing the sign change of a test function along the
+  arclength (each trial point corrected back onto the branch): folds (parameter component of
+  the tangent), Hopf points (sum of the critical pair's real parts, i.e. the trace for n = 2
+  and the bialternate-product determinant for n > 2; neutral saddles are rejected), cyclic
+  folds (tangent on a cycle branch) and period doublings (a real multiplier through -1).
+* Hopf points get the first Lyapunov coefficient l1 (Kuznetsov's formula with multilinear
+  forms by finite differences, in the scaled coordinates with |q| = 1): l1 < 0 supercritical,
+  l1 > 0 subcritical. Where the eigenvalues *jump* across the imaginary axis instead of
+  crossing it (a vector field that is only C1 at the equilibrium, like the tanh-envelope
+  model), l1 does not exist; the Hopf is then classified from the cycle branch born there
+  (cycles on the side where the equilibrium is stable: subcritical).
+* Branch switching at a Hopf point starts the cycle branch along the critical eigenvector.
+
+All quantities are SI units and radians.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+__all__ = [
+    'Branch',
+    'ContinuationOptions',
+    'ContinuationProblem',
+    'ContinuationResult',
+    'SpecialPoint',
+    'bifurcation_diagram',
+    'continue_cycles',
+    'continue_equilibria',
+    'first_lyapunov_coefficient',
+    'switch_at_hopf',
+]
+
+Rhs = Callable[['NDArray[np.float64]', float], 'NDArray[np.float64]']
+
+# Branch end states (``Branch.status``).
+BOUND, HOPF_END, MAX_STEPS, STEP_FAILED, START_FAILED = (
+    'parameter_bound', 'hopf', 'max_steps', 'step_too_small', 'start_failed')
+
+
+# ---- problem, options, results --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ContinuationProblem:
+    """An autonomous ODE ``x' = f(x, p)`` with one continuation parameter.
+
+    Attributes:
+        rhs: ``f(x, p)``: x of shape (n,) or (n, m) (m states at once), p a float (SI/rad);
+            returns dx/dt with the shape of x. May raise ``ValueError`` outside its domain.
+        dim: n.
+        state_scale: Typical magnitude of each state (its unit), length n: sets the norm of the
+            arclength and the finite-difference steps.
+        param_scale: Typical parameter change (its unit), for the norm.
+        param_bounds: Interval (lo, hi) where f may be evaluated.
+        output_index: Index of the state reported as theta (the pitch angle).
+        name: Label for messages.
+    """
+
+    rhs: Rhs
+    dim: int
+    state_scale: tuple[float, ...]
+    param_scale: float
+    param_bounds: tuple[float, float]
+    output_index: int = 0
+    name: str = ''
+
+    def __post_init__(self) -> None:
+        """Validate the sizes.
+
+        Raises:
+            ValueError: Inconsistent dimension, scales or bounds.
+        """
+        if self.dim < 2 or len(self.state_scale) != self.dim:
+            raise ValueError('ContinuationProblem: need dim >= 2 and one state_scale per state')
+        if not all(s > 0.0 for s in self.state_scale) or not self.param_scale > 0.0:
+            raise ValueError('ContinuationProblem: scales must be > 0')
+        lo, hi = self.param_bounds
+        if not lo < hi:
+            raise ValueError('ContinuationProblem: param_bounds must be (lo, hi) with lo < hi')
+        if not 0 <= self.output_index < self.dim:
+            raise ValueError('ContinuationProblem: output_index out of range')
+
+
+@dataclass(frozen=True)
+class ContinuationOptions:
+    """Step control and discretisation; arclengths are in the scaled norm (dimensionless).
+
+    Attributes:
+        ds: Initial arclength step.
+        ds_min: Smallest step before a branch is given up.
+        ds_max: Largest step.
+        max_param_step: Largest parameter change per step (parameter unit).
+        max_steps: Steps per branch (each direction).
+        newton_tol: Newton convergence, scaled norm of the update.
+        max_newton: Newton iterations per correction.
+        mesh_points: Initial collocation points per period (even).
+        max_mesh_points: Upper limit when the mesh is refined.
+        tail_tol: Largest relative Fourier amplitude allowed in the upper half of the spectrum.
+        fd_step: Finite-difference step relative to the scales.
+        locate_tol: Location tolerance of special points (fraction of the step).
+        min_cos_turn: Smallest cosine between successive tangents for a regular step.
+        collapse_amplitude: Cycle amplitude, relative to the scale of the output state,
+            below which a cycle branch is taken to end at a Hopf point.
+        user_parameters: Parameter values at which points are inserted exactly on every branch.
+    """
+
+    ds: float = 0.02
+    ds_min: float = 1e-6
+    ds_max: float = 0.1
+    max_param_step: float = math.inf
+    max_steps: int = 500
+    newton_tol: float = 1e-9
+    max_newton: int = 10
+    mesh_points: int = 32
+    max_mesh_points: int = 256
+    tail_tol: float = 1e-7
+    fd_step: float = 1e-6
+    locate_tol: float = 1e-9
+    min_cos_turn: float = 0.9
+    collapse_amplitude: float = 1e-5
+    user_parameters: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A continued branch; arrays along the branch (N points).
+
+    Attributes:
+        kind: ``'equilibrium'`` or ``'cycle'``.
+        parameter: Parameter (SI/rad), (N,).
+        states: Equilibria (N, n); for cycles the state at phase 0, (N, n).
+        theta: Output state: equilibrium value, or the cycle's centre (max + min)/2, (N,).
+        theta_max: Cycle maximum of the output state (the value itself for equilibria), (N,).
+        theta_min: Cycle minimum, (N,).
+        amplitude: (max - min)/2 of the output state; 0 for equilibria, (N,).
+        period: Cycle period (s); nan for equilibria, (N,).
+        stable: Asymptotic stability, (N,).
+        spectrum: Eigenvalues (equilibria, 1/s) or Floquet multipliers (cycles), (N, n)
+            complex, the trivial multiplier included.
+        profiles: Cycle orbits on the collocation mesh, one (M, n) array per point (M may grow
+            along the branch); empty for equilibria.
+        status: ``'parameter_bound'``, ``'hopf'`` (cycle shrank onto an equilibrium),
+            ``'max_steps'``, ``'step_too_small'`` or ``'start_failed'`` (for the last end
+            reached; see ``message`` for both ends).
+        success: The branch was followed to a natural end (bound or Hopf) in every direction.
+        message: What happened at the ends, for the user.
+    """
+
+    kind: str
+    parameter: NDArray[np.float64]
+    states: NDArray[np.float64]
+    theta: NDArray[np.float64]
+    theta_max: NDArray[np.float64]
+    theta_min: NDArray[np.float64]
+    amplitude: NDArray[np.float64]
+    period: NDArray[np.float64]
+    stable: NDArray[np.bool_]
+    spectrum: NDArray[np.complex128]
+    profiles: tuple[NDArray[np.float64], ...]
+    status: str
+    success: bool
+    message: str
+
+
+@dataclass(frozen=True)
+class SpecialPoint:
+    """A located bifurcation.
+
+    Attributes:
+        type: ``'hopf_supercritical'``, ``'hopf_subcritical'``, ``'hopf'`` (criticality not
+            yet known), ``'fold'``, ``'cyclic_fold'`` or ``'period_doubling'``.
+        parameter: Location (SI/rad).
+        theta: Output state there (cycle centre for cycle bifurcations).
+        amplitude: Cycle amplitude of the output state (0 at equilibria).
+        state: Full state (equilibrium, or the cycle at phase 0).
+        branch: Index of the branch in ``ContinuationResult.branches`` it was found on.
+        frequency: Hopf angular frequency (rad/s); nan otherwise.
+        period: Cycle period (s); nan for equilibria.
+        lyapunov_coefficient: First Lyapunov coefficient l1 (scaled coordinates, |q| = 1); nan
+            where it does not exist (non-smooth) or does not apply.
+        smooth: False where the test function jumped (a non-smooth bifurcation).
+        criticality_from: ``'lyapunov'``, ``'cycle_branch'`` or ``''``.
+        stable_side: For equilibrium points: +1 if the equilibrium is stable above
+            ``parameter``, -1 below, 0 if on neither or both.
+        message: Notes (e.g. a disagreement between l1 and the cycle branch).
+    """
+
+    type: str
+    parameter: float
+    theta: float
+    amplitude: float
+    state: NDArray[np.float64]
+    branch: int
+    frequency: float = math.nan
+    period: float = math.nan
+    lyapunov_coefficient: float = math.nan
+    smooth: bool = True
+    criticality_from: str = ''
+    stable_side: int = 0
+    message: str = ''
+
+
+@dataclass(frozen=True)
+class ContinuationResult:
+    """Branches and special points of a continuation run.
+
+    Attributes:
+        branches: The branches.
+        special_points: Located bifurcations, in the order found.
+        success: Every branch reached a natural end (see ``Branch.success``).
+        message: Summary; names every branch that could not be finished and why.
+        nfev: Right-hand-side calls (each with many states).
+        elapsed: Wall time (s).
+    """
+
+    branches: tuple[Branch, ...]
+    special_points: tuple[SpecialPoint, ...]
+    success: bool
+    message: str
+    nfev: int = 0
+    elapsed: float = 0.0
+
+
+# ---- the nonlinear systems on the curve -------------------------------------------------------
+
+
+class _Counter:
+    """Counts right-hand-side calls and turns domain errors into NaN results."""
+
+    def __init__(self, problem: ContinuationProblem) -> None:
+        self.problem = problem
+        self.calls = 0
+
+    def __call__(self, x: NDArray[np.float64], p: float) -> NDArray[np.float64]:
+        self.calls += 1
+        lo, hi = self.problem.param_bounds
+        if not (lo - 1e-12 <= p <= hi + 1e-12):
+            return np.full(x.shape, np.nan)
+        try:
+            return np.asarray(self.problem.rhs(x, float(min(max(p, lo), hi))), dtype=float)
+        except (ValueError, ArithmeticError):
+            # Outside the model's domain: the corrector treats NaN as a failed step.
+            return np.full(x.shape, np.nan)
+
+
+def _jacobians(f: _Counter, x: NDArray[np.float64], p: float, h: NDArray[np.float64]
+               ) -> NDArray[np.float64]:
+    """Jacobians of f at m states x (n, m) by central differences in one call: (m, n, n)."""
+    n, m = x.shape
+    # Stack [x + h_k e_k, x - h_k e_k] for every k: one call with 2 n m states.
+    pert = np.repeat(x[None, :, :], 2 * n, axis=0)
+    for k in range(n):
+        pert[2 * k, k] += h[k]
+        pert[2 * k + 1, k] -= h[k]
+    vals = f(pert.transpose(1, 0, 2).reshape(n, 2 * n * m), p).reshape(n, 2 * n, m)
+    jac = np.empty((m, n, n))
+    for k in range(n):
+        jac[:, :, k] = ((vals[:, 2 * k] - vals[:, 2 * k + 1]) / (2.0 * h[k])).T
+    return jac
+
+
+def _dfdp(f: _Counter, x: NDArray[np.float64], p: float, hp: float,
+          bounds: tuple[float, float], f0: NDArray[np.float64], side: float
+          ) -> NDArray[np.float64]:
+    """df/dp at states x (f0 = f(x, p)).
+
+    Central differences where f is smooth in p. Where the two one-sided differences disagree,
+    f jumps or kinks in p within the step (a table row, or a set that appears or vanishes, as
+    at the tanh-envelope model's cyclic fold): then the difference towards ``side`` (the sign
+    of the direction to the last accepted point, where the branch is known to exist) is used.
+    """
+    lo, hi = bounds
+    up, dn = min(p + hp, hi), max(p - hp, lo)
+    fu, fd = f(x, up), f(x, dn)
+    if up == p or dn == p:
+        return (fu - fd) / (up - dn)
+    d_up = (fu - f0) / (up - p)
+    d_dn = (f0 - fd) / (p - dn)
+    scale = np.abs(d_up) + np.abs(d_dn)
+    jump = np.abs(d_up - d_dn) > 0.1 * scale + 1e-8 * (1.0 + np.abs(f0)) / hp
+    if not np.any(jump):
+        return 0.5 * (d_up + d_dn)
+    if side == 0.0:
+        return 0.5 * (d_up + d_dn)
+    return d_up if side > 0.0 else d_dn
+
+
+def _remember(sys: _EquilibriumSystem | _CycleSystem, p: float) -> None:
+    if p != sys.p_ref:
+        sys.p_prev, sys.p_ref = sys.p_ref, p
+
+
+def _side(sys: _EquilibriumSystem | _CycleSystem) -> float:
+    # Near a fold of a non-smooth model the missing side lies ahead; the branch is known to
+    # exist in the direction it came from.
+    d = sys.p_prev - sys.p_ref
+    return math.copysign(1.0, d) if d != 0.0 and math.isfinite(d) else 0.0
+
+
+class _EquilibriumSystem:
+    """f(x, p) = 0; unknowns y = [x, p]."""
+
+    kind = 'equilibrium'
+
+    def __init__(self, f: _Counter, opts: ContinuationOptions) -> None:
+        pr = f.problem
+        self.f = f
+        self.n = pr.dim
+        self.xs = np.asarray(pr.state_scale, dtype=float)
+        self.h = opts.fd_step * self.xs
+        self.hp = opts.fd_step * pr.param_scale
+        self.weights = np.concatenate([1.0 / self.xs**2, [1.0 / pr.param_scale**2]])
+        self.p_ref = math.nan
+        self.p_prev = math.nan
+
+    def set_reference(self, y: NDArray[np.float64]) -> None:
+        """Remember the last accepted parameters (the side of one-sided differences)."""
+        _remember(self, float(y[-1]))
+
+    def side(self, p: float) -> float:
+        """Direction the branch came from in the parameter (0 if unknown)."""
+        return _side(self)
+
+    def residual_jacobian(self, y: NDArray[np.float64]
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """F (n,) and dF/dy (n, n + 1)."""
+        x, p = y[:-1, None], float(y[-1])
+        fx = self.f(x, p)[:, 0]
+        jx = _jacobians(self.f, x, p, self.h)[0]
+        fp = _dfdp(self.f, x, p, self.hp, self.f.problem.param_bounds, fx[:, None],
+                   self.side(p))[:, 0]
+        return fx, np.column_stack([jx, fp])
+
+    def spectrum(self, y: NDArray[np.float64], jac: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.complex128], bool]:
+        """Eigenvalues (sorted by real part, largest first) and stability."""
+        ev = np.linalg.eigvals(jac[:, :-1])
+        ev = ev[np.argsort(-ev.real)]
+        return ev.astype(complex), bool(np.all(ev.real < 0.0))
+
+
+def _diff_matrix(m: int) -> NDArray[np.float64]:
+    """Fourier differentiation matrix on m equispaced points of [0, 1) (m even)."""
+    j = np.arange(m)
+    k = j[:, None] - j[None, :]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        d = math.pi * np.where(k % 2 == 0, 1.0, -1.0) / np.tan(math.pi * k / m)
+    d[k == 0] = 0.0
+    return d
+
+
+def _resample(u: NDArray[np.float64], m_new: int) -> NDArray[np.float64]:
+    """Trigonometric interpolation of a periodic profile (M, n) onto m_new points."""
+    m = u.shape[0]
+    c = np.fft.rfft(u, axis=0)
+    out = np.zeros((m_new // 2 + 1, u.shape[1]), dtype=complex)
+    keep = min(c.shape[0], out.shape[0])
+    out[:keep] = c[:keep]
+    if m % 2 == 0 and keep == c.shape[0] and m_new > m:
+        # The Nyquist mode of the coarse mesh splits between +-m/2 on the finer one.
+        out[keep - 1] *= 0.5
+    return np.fft.irfft(out, n=m_new, axis=0) * (m_new / m)
+
+
+class _CycleSystem:
+    """Periodic orbits by Fourier collocation; unknowns y = [U (M n), T, p]."""
+
+    kind = 'cycle'
+
+    def __init__(self, f: _Counter, opts: ContinuationOptions, m: int) -> None:
+        pr = f.problem
+        self.f = f
+        self.n = pr.dim
+        self.m = m
+        self.xs = np.asarray(pr.state_scale, dtype=float)
+        self.h = opts.fd_step * self.xs
+        self.hp = opts.fd_step * pr.param_scale
+        self.d = _diff_matrix(m)
+        self.dk = np.kron(self.d, np.eye(self.n))
+        # Profile part: mean over the mesh, so ||U||^2 is the orbit's mean square (scaled).
+        w_u = np.tile(1.0 / self.xs**2, m) / m
+        self.weights = np.concatenate([w_u, [1e-4], [1.0 / pr.param_scale**2]])
+        self.phase_row = np.zeros(m * self.n)
+        self.ref = np.zeros(m * self.n)
+        self.p_ref = math.nan
+        self.p_prev = math.nan
+
+    def side(self, p: float) -> float:
+        """Direction the branch came from in the parameter (0 if unknown)."""
+        return _side(self)
+
+    def profile(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The orbit (M, n)."""
+        return y[: self.m * self.n].reshape(self.m, self.n)
+
+    def set_reference(self, y: NDArray[np.float64]) -> None:
+        """Phase condition: integral of <U - U_ref, U_ref'> over the period is zero."""
+        u = self.profile(y)
+        du = self.d @ u
+        _remember(self, float(y[-1]))
+        self.ref = u.ravel().copy()
+        self.phase_row = (du / self.xs**2).ravel() / self.m
+
+    def residual_jacobian(self, y: NDArray[np.float64]
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """F (M n + 1) and dF/dy (M n + 1, M n + 2)."""
+        m, n = self.m, self.n
+        u = self.profile(y)
+        period, p = float(y[-2]), float(y[-1])
+        x = u.T
+        fu = self.f(x, p).T
+        jac = _jacobians(self.f, x, p, self.h)
+        fp = _dfdp(self.f, x, p, self.hp, self.f.problem.param_bounds, fu.T,
+                   self.side(p)).T
+        res = np.empty(m * n + 1)
+        res[:-1] = (self.d @ u - period * fu).ravel()
+        res[-1] = self.phase_row @ (u.ravel() - self.ref)
+        big = np.zeros((m * n + 1, m * n + 2))
+        big[:-1, :-2] = self.dk
+        for j in range(m):
+            big[j * n:(j + 1) * n, j * n:(j + 1) * n] -= period * jac[j]
+        big[:-1, -2] = -fu.ravel()
+        big[:-1, -1] = -period * fp.ravel()
+        big[-1, :-2] = self.phase_row
+        return res, big
+
+    def monodromy(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Monodromy matrix: RK4 on Phi' = T J(s) Phi over the orbit refined to 4M points."""
+        u = self.profile(y)
+        period, p = float(y[-2]), float(y[-1])
+        k = 4 * self.m
+        fine = _resample(u, k)
+        jac = _jacobians(self.f, fine.T, p, self.h) * period
+        # RK4 with step 2/k uses the Jacobians at the mesh points exactly (stages s, s + h/2,
+        # s + h), so nothing has to be interpolated.
+        h = 2.0 / k
+        phi = np.eye(self.n)
+        for i in range(0, k, 2):
+            a0, a1, a2 = jac[i], jac[i + 1], jac[(i + 2) % k]
+            k1 = a0 @ phi
+            k2 = a1 @ (phi + 0.5 * h * k1)
+            k3 = a1 @ (phi + 0.5 * h * k2)
+            k4 = a2 @ (phi + h * k3)
+            phi = phi + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return phi
+
+    def spectrum(self, y: NDArray[np.float64], jac: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.complex128], bool]:
+        """Floquet multipliers (trivial one first) and stability."""
+        mu = np.linalg.eigvals(self.monodromy(y)).astype(complex)
+        i1 = int(np.argmin(np.abs(mu - 1.0)))
+        rest = np.delete(mu, i1)
+        rest = rest[np.argsort(-np.abs(rest))]
+        return np.concatenate([[mu[i1]], rest]), bool(np.all(np.abs(rest) < 1.0))
+
+    def tail(self, y: NDArray[np.float64]) -> float:
+        """Largest Fourier amplitude in the upper half of the spectrum, relative (scaled)."""
+        c = np.abs(np.fft.rfft(self.profile(y) / self.xs, axis=0))[1:]
+        top = float(np.max(c)) if c.size else 0.0
+        if top == 0.0:
+            return 0.0
+        return float(np.max(c[c.shape[0] // 2:])) / top
+
+
+_System = _EquilibriumSystem | _CycleSystem
+
+
+# ---- curve following ----------------------------------------------------------------------
+
+
+@dataclass
+class _Point:
+    y: NDArray[np.float64]
+    tangent: NDArray[np.float64]
+    jac: NDArray[np.float64]
+    spectrum: NDArray[np.complex128]
+    stable: bool
+    mesh: int = 0
+
+
+def _dot(sys: _System, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    return float(np.sum(sys.weights * a * b))
+
+
+def _tangent(sys: _System, jac: NDArray[np.float64], prev: NDArray[np.float64] | None
+             ) -> NDArray[np.float64]:
+    """Unit (scaled) null vector of the Jacobian, oriented along ``prev``."""
+    size = jac.shape[1]
+    if prev is None:
+        # Null vector by SVD, in scaled variables so that the choice is unit independent.
+        s = 1.0 / np.sqrt(sys.weights)
+        _, _, vt = np.linalg.svd(jac * s[None, :])
+        t = vt[-1] * s
+    else:
+        a = np.vstack([jac, sys.weights * prev])
+        rhs = np.zeros(size)
+        rhs[-1] = 1.0
+        try:
+            t = np.linalg.solve(a, rhs)
+        except np.linalg.LinAlgError:
+            return _tangent(sys, jac, None)
+    t = t / math.sqrt(_dot(sys, t, t))
+    if prev is not None and _dot(sys, t, prev) < 0.0:
+        t = -t
+    return t
+
+
+def _correct(sys: _System, guess: NDArray[np.float64], opts: ContinuationOptions, *,
+             tangent: NDArray[np.float64] | None = None,
+             anchor: NDArray[np.float64] | None = None,
+             fix_param: float | None = None
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64], int, bool]:
+    """Newton with one extra equation: the hyperplane <y - anchor, tangent> = 0 or p fixed.
+
+    Returns:
+        (y, jacobian at y, iterations, converged).
+    """
+    y = guess.copy()
+    if fix_param is not None:
+        y[-1] = fix_param
+    size = y.size
+    row = np.zeros(size)
+    if fix_param is None:
+        row = sys.weights * tangent
+    else:
+        row[-1] = 1.0
+    for it in range(1, opts.max_newton + 1):
+        res, jac = sys.residual_jacobian(y)
+        if not np.all(np.isfinite(res)) or not np.all(np.isfinite(jac)):
+            return y, jac, it, False
+        extra = row @ (y - anchor) if fix_param is None else y[-1] - fix_param
+        a = np.vstack([jac, row])
+        try:
+            dy = np.linalg.solve(a, -np.concatenate([res, [extra]]))
+        except np.linalg.LinAlgError:
+            return y, jac, it, False
+        y = y + dy
+        step = math.sqrt(_dot(sys, dy, dy))
+        if not math.isfinite(step) or step > 1e3:
+            return y, jac, it, False
+        if step < opts.newton_tol:
+            res, jac = sys.residual_jacobian(y)
+            ok = bool(np.all(np.isfinite(res)) and np.all(np.isfinite(jac)))
+            return y, jac, it, ok
+    return y, jac, opts.max_newton, False
+
+
+def _locate(sys: _System, a: _Point, b: _Point, ds: float, test: Callable[[_Point], float],
+            opts: ContinuationOptions) -> tuple[_Point, bool]:
+    """Point between a and b where ``test`` changes sign (bisection-secant on arclength).
+
+    Returns:
+        (point, smooth): smooth is False where the test function jumps rather than crossing.
+    """
+    ga, gb = test(a), test(b)
+    lo, hi, glo, ghi = 0.0, 1.0, ga, gb
+    best = b
+    for _ in range(80):
+        if hi - lo < opts.locate_tol:
+            break
+        # Illinois-like: secant inside the bracket, bisection when it stalls near an end.
+        sigma = lo - glo * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
+        if not (lo + 0.1 * (hi - lo) < sigma < hi - 0.1 * (hi - lo)):
+            sigma = 0.5 * (lo + hi)
+        pt = _point_at(sys, a, ds * sigma, opts)
+        if pt is None:
+            break
+        g = test(pt)
+        best = pt
+        if g == 0.0:
+            lo = hi = sigma
+            break
+        if (g > 0.0) == (glo > 0.0):
+            lo, glo = sigma, g
+        else:
+            hi, ghi = sigma, g
+    scale = max(abs(ga), abs(gb))
+    smooth = abs(test(best)) < 1e-3 * scale if scale > 0.0 else True
+    return best, smooth
+
+
+def _point_at(sys: _System, a: _Point, ds: float, opts: ContinuationOptions) -> _Point | None:
+    """The branch point at arclength ds from a (along a's tangent), with its tangent."""
+    pred = a.y + ds * a.tangent
+    sys.set_reference(a.y)
+    y, jac, _, ok = _correct(sys, pred, opts, tangent=a.tangent, anchor=pred)
+    if not ok:
+        return None
+    t = _tangent(sys, jac, a.tangent)
+    spec, stable = sys.spectrum(y, jac)
+    return _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
+
+
+def _hopf_test(pt: _Point) -> float:
+    """Sum of real parts over all eigenvalue pairs, up to a positive factor; n = 2: trace."""
+    ev = pt.spectrum
+    if ev.size == 2:
+        return float(np.sum(ev.real))
+    # det of the bialternate product 2J (.) I is the product of (l_i + l_j), i < j.
+    i, j = np.triu_indices(ev.size, 1)
+    return float(np.real(np.prod(ev[i] + ev[j])))
+
+
+def _pd_test(pt: _Point) -> float:
+    """Product of (mu + 1) over the non-trivial multipliers: changes sign at mu = -1."""
+    return float(np.real(np.prod(pt.spectrum[1:] + 1.0)))
+
+
+def _fold_test(pt: _Point) -> float:
+    return float(pt.tangent[-1])
+
+
+@dataclass
+class _Trace:
+    points: list[_Point] = field(default_factory=list)
+    events: list[tuple[str, _Point, bool]] = field(default_factory=list)
+    status: str = MAX_STEPS
+    message: str = ''
+
+
+def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, float],
+            opts: ContinuationOptions, tests: dict[str, Callable[[_Point], float]],
+            ) -> _Trace:
+    """Follow a branch from ``start`` along ``direction * start.tangent``."""
+    tr = _Trace()
+    cur = replace(start, tangent=start.tangent * direction)
+    tr.points.append(cur)
+    ds = opts.ds
+    lo, hi = bounds
+    user = sorted(opts.user_parameters)
+    for _ in range(opts.max_steps):
+        # Limit the step so the parameter moves at most max_param_step.
+        tp = abs(cur.tangent[-1])
+        if tp > 0.0 and math.isfinite(opts.max_param_step):
+            ds = min(ds, opts.max_param_step / tp)
+        new = None
+        at_bound = False
+        fold_jump: _Point | None = None
+        tried_jump = False
+        while new is None:
+            pred = cur.y + ds * cur.tangent
+            sys.set_reference(cur.y)
+            fix = None
+            if pred[-1] > hi or pred[-1] < lo:
+                # Land exactly on the bound (natural parameter) from the interpolated guess.
+                target = hi if pred[-1] > hi else lo
+                frac = (target - cur.y[-1]) / (pred[-1] - cur.y[-1])
+                pred = cur.y + frac * ds * cur.tangent
+                fix = target
+            if fix is None:
+                y, jac, its, ok = _correct(sys, pred, opts, tangent=cur.tangent, anchor=pred)
+            else:
+                y, jac, its, ok = _correct(sys, pred, opts, fix_param=fix)
+            if ok:
+                dist = math.sqrt(_dot(sys, y - cur.y, y - cur.y))
+                t = _tangent(sys, jac, cur.tangent)
+                turn = _dot(sys, t, cur.tangent)
+                # A large turn at a large step means the corrector may have jumped branches;
+                # at small steps it is a genuine corner (the piecewise-linear tables).
+                if dist > 3.0 * ds + 1e-12 or (turn < opts.min_cos_turn and ds > 1e3 * opts.ds_min):
+                    ok = False
+            if ok:
+                spec, stable = sys.spectrum(y, jac)
+                new = _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
+                at_bound = fix is not None
+                break
+            if not tried_jump and abs(cur.tangent[-1]) * math.sqrt(sys.weights[-1]) < 0.3:
+                # Near a turning point the corrector may fail because f is not smooth in p
+                # there (the branch's far side exists, the field beyond the fold differs):
+                # cross the fold at fixed p instead of creeping up to it.
+                tried_jump = True
+                jumped = _jump_fold(sys, tr.points, opts)
+                if jumped is not None:
+                    new, fold_jump = jumped
+                    its = opts.max_newton
+                    break
+            ds *= 0.5
+            if ds < opts.ds_min:
+                tr.status = STEP_FAILED
+                tr.message = (f'step fell below ds_min = {opts.ds_min:g} at parameter '
+                              f'{cur.y[-1]:.6g} (corrector did not converge)')
+                return tr
+        collapsed = isinstance(sys, _CycleSystem) and _cycle_collapsed(sys, cur, new, opts)
+        # Special points between cur and new (none where a cycle crossed zero amplitude: the
+        # turn there is the Hopf point at the branch's end, not a fold).
+        for name, test in tests.items() if not collapsed else ():
+            g0, g1 = test(cur), test(new)
+            finite = math.isfinite(g0) and math.isfinite(g1)
+            if not finite or g0 == 0.0 or (g0 > 0.0) == (g1 > 0.0):
+                continue
+            if fold_jump is not None:
+                # Nothing can be corrected between the two sides; the fold is the vertex.
+                pt, smooth = (fold_jump if test is _fold_test else new), False
+            elif at_bound:
+                pt, smooth = new, False
+            else:
+                pt, smooth = _locate(sys, cur, new, ds, test, opts)
+            tr.events.append((name, pt, smooth))
+        # User points (exact parameter values) strictly inside the step.
+        p0, p1 = cur.y[-1], new.y[-1]
+        for v in user:
+            if min(p0, p1) < v < max(p0, p1):
+                guess = cur.y + (v - p0) / (p1 - p0) * (new.y - cur.y)
+                sys.set_reference(cur.y)
+                y, jac, _, ok = _correct(sys, guess, opts, fix_param=v)
+                if ok:
+                    spec, stable = sys.spectrum(y, jac)
+                    tr.points.append(_Point(y, _tangent(sys, jac, cur.tangent), jac, spec,
+                                            stable, getattr(sys, 'm', 0)))
+        if collapsed and not _mirrored(sys, cur, new):
+            # Negligible amplitude: keep the point. A mirrored orbit (the cycle passed through
+            # zero amplitude and came back half a period shifted) would only retrace the branch.
+            tr.points.append(new)
+        elif not collapsed:
+            tr.points.append(new)
+        if collapsed:
+            tr.status = HOPF_END
+            tr.message = f'cycle shrank onto an equilibrium (Hopf) at parameter {new.y[-1]:.6g}'
+            return tr
+        if at_bound:
+            tr.status = BOUND
+            tr.message = f'reached the parameter bound {new.y[-1]:.6g}'
+            return tr
+        # Grow easy steps, shrink hard ones.
+        if its <= 3:
+            ds = min(1.6 * ds, opts.ds_max)
+        elif its >= 6:
+            ds = max(0.5 * ds, opts.ds_min)
+        cur = new
+    tr.status = MAX_STEPS
+    tr.message = f'stopped after max_steps = {opts.max_steps} at parameter {cur.y[-1]:.6g}'
+    return tr
+
+
+def _jump_fold(sys: _System, points: list[_Point], opts: ContinuationOptions
+               ) -> tuple[_Point, _Point] | None:
+    """Cross a turning point ahead at fixed parameter (for fields non-smooth in p there).
+
+    A quadratic through the last three points in arclength gives the vertex s* of p(s); the
+    point mirrored about it, s' = 2 s* - s, has the same parameter and lies on the far side.
+    It is corrected with p fixed, which needs no derivative in p.
+
+    Returns:
+        (far-side point, estimate of the fold point), or None if no turn is ahead.
+    """
+    if len(points) < 3:
+        return None
+    a, b, c = points[-3:]
+    s_b = -math.sqrt(_dot(sys, c.y - b.y, c.y - b.y))
+    s_a = s_b - math.sqrt(_dot(sys, b.y - a.y, b.y - a.y))
+    s_pts = np.array([s_a, s_b, 0.0])
+    ys = np.array([a.y, b.y, c.y])
+    if len({a.mesh, b.mesh, c.mesh}) != 1 or s_b == 0.0 or s_a == s_b:
+        return None
+    coef = np.polyfit(s_pts, ys, 2)  # (3, size): y(s) = c0 s^2 + c1 s + c2
+    c2p, c1p = coef[0, -1], coef[1, -1]
+    if c2p == 0.0:
+        return None
+    s_star = -c1p / (2.0 * c2p)
+    if not 0.0 < s_star < 3.0 * abs(s_b):
+        return None
+    s_far = 2.0 * s_star
+    guess = coef[0] * s_far**2 + coef[1] * s_far + coef[2]
+    vertex = coef[0] * s_star**2 + coef[1] * s_star + coef[2]
+    sys.set_reference(c.y)
+    y, jac, _, ok = _correct(sys, guess, opts, fix_param=float(c.y[-1]))
+    if not ok:
+        return None
+    d = y - c.y
+    dist = math.sqrt(_dot(sys, d, d))
+    if dist < 0.5 * s_far or _dot(sys, d, c.tangent) <= 0.0:
+        return None
+    # Beyond the vertex the tangent keeps its state part and reverses its parameter part.
+    ref = c.tangent.copy()
+    ref[-1] = -ref[-1]
+    t = _tangent(sys, jac, ref)
+    spec, stable = sys.spectrum(y, jac)
+    far = _Point(y, t, jac, spec, stable, c.mesh)
+    # The vertex again, now interpolated between both sides (exact for a parabola p(s)).
+    s3 = np.array([s_b, 0.0, dist])
+    coef = np.polyfit(s3, np.array([b.y, c.y, y]), 2)
+    if coef[0, -1] != 0.0:
+        s_star = -coef[1, -1] / (2.0 * coef[0, -1])
+        if 0.0 < s_star < dist:
+            vertex = coef[0] * s_star**2 + coef[1] * s_star + coef[2]
+    tv = c.tangent.copy()
+    tv[-1] = 0.0
+    fold = _Point(vertex, tv / math.sqrt(_dot(sys, tv, tv)), c.jac, c.spectrum, c.stable,
+                  c.mesh)
+    return far, fold
+
+
+def _signed_amplitude(sys: _CycleSystem, y: NDArray[np.float64],
+                      mode: NDArray[np.float64]) -> float:
+    u = sys.profile(y)
+    dev = (u - u.mean(axis=0)) / sys.xs
+    return float(np.sum(dev * mode))
+
+
+def _mirrored(sys: _System, a: _Point, b: _Point) -> bool:
+    """b is a's branch come back through zero amplitude (signed projection changed sign)."""
+    if not isinstance(sys, _CycleSystem):
+        return False
+    ua = sys.profile(a.y)
+    mode = (ua - ua.mean(axis=0)) / sys.xs
+    return _signed_amplitude(sys, a.y, mode) > 0.0 >= _signed_amplitude(sys, b.y, mode)
+
+
+def _cycle_collapsed(sys: _CycleSystem, a: _Point, b: _Point, opts: ContinuationOptions
+                     ) -> bool:
+    """True when the cycle passed through zero amplitude (or became negligible)."""
+    ua = sys.profile(a.y)
+    mode = (ua - ua.mean(axis=0)) / sys.xs
+    norm = math.sqrt(float(np.sum(mode * mode)))
+    if norm == 0.0:
+        return False
+    mode = mode / norm
+    sa = _signed_amplitude(sys, a.y, mode)
+    sb = _signed_amplitude(sys, b.y, mode)
+    k = sys.f.problem.output_index
+    amp_b = 0.5 * float(np.ptp(sys.profile(b.y)[:, k])) / sys.xs[k]
+    return (sa > 0.0 and sb <= 0.0) or amp_b < opts.collapse_amplitude
+
+
+# ---- packing results --------------------------------------------------------------------------
+
+
+def _cycle_extrema(u: NDArray[np.float64], k: int) -> tuple[float, float]:
+    fine = _resample(u[:, k:k + 1], max(8 * u.shape[0], 256))[:, 0]
+    return float(fine.max()), float(fine.min())
+
+
+def _branch(kind: str, points: list[_Point], k: int, n: int, status: str, success: bool,
+            message: str) -> Branch:
+    par = np.array([pt.y[-1] for pt in points])
+    if kind == 'equilibrium':
+        states = np.array([pt.y[:-1] for pt in points])
+        th = states[:, k]
+        return Branch(kind, par, states, th, th.copy(), th.copy(), np.zeros_like(th),
+                      np.full(th.size, np.nan), np.array([pt.stable for pt in points]),
+                      np.array([pt.spectrum for pt in points]), (), status, success, message)
+    profiles = tuple(pt.y[:-2].reshape(-1, n) for pt in points)
+    ext = np.array([_cycle_extrema(u, k) for u in profiles])
+    tmax, tmin = ext[:, 0], ext[:, 1]
+    return Branch(kind, par, np.array([u[0] for u in profiles]), 0.5 * (tmax + tmin), tmax,
+                  tmin, 0.5 * (tmax - tmin), np.array([pt.y[-2] for pt in points]),
+                  np.array([pt.stable for pt in points]),
+                  np.array([pt.spectrum for pt in points]), profiles, status, success, message)
+
+
+def _merge(kind: str, back: _Trace, fwd: _Trace, k: int, n: int) -> Branch:
+    """One branch from the two directions (back reversed, then forward)."""
+    pts = list(reversed(back.points[1:])) + fwd.points if back.points else fwd.points
+    ends = [t for t in (back, fwd) if t.points]
+    ok = all(t.status in (BOUND, HOPF_END) for t in ends)
+    msg = '; '.join(t.message for t in ends if t.message)
+    status = next((t.status for t in ends if t.status not in (BOUND, HOPF_END)),
+                  ends[-1].status)
+    return _branch(kind, pts, k, n, status, ok, msg)
+
+
+def _special(kind_name: str, pt: _Point, sys: _System, branch_index: int, smooth: bool,
+             k: int) -> SpecialPoint:
+    if isinstance(sys, _CycleSystem):
+        u = sys.profile(pt.y)
+        tmax, tmin = _cycle_extrema(u, k)
+        return SpecialPoint(kind_name, float(pt.y[-1]), 0.5 * (tmax + tmin), 0.5 * (tmax - tmin),
+                            u[0].copy(), branch_index, period=float(pt.y[-2]), smooth=smooth)
+    x = pt.y[:-1].copy()
+    return SpecialPoint(kind_name, float(pt.y[-1]), float(x[k]), 0.0, x, branch_index,
+                        smooth=smooth)
+
+
+# ---- equilibria -----------------------------------------------------------------------------
+
+
+def _start_equilibrium(sys: _EquilibriumSystem, x0: NDArray[np.float64], p0: float,
+                       opts: ContinuationOptions) -> _Point | None:
+    y0 = np.concatenate([np.asarray(x0, dtype=float), [p0]])
+    y, jac, _, ok = _correct(sys, y0, opts, fix_param=p0)
+    if not ok:
+        return None
+    t = _tangent(sys, jac, None)
+    # Orient towards increasing parameter (the caller picks the directions).
+    if t[-1] < 0.0:
+        t = -t
+    spec, stable = sys.spectrum(y, jac)
+    return _Point(y, t, jac, spec, stable)
+
+
+def _hopf_valid(pt: _Point, smooth: bool, a: _Point, b: _Point) -> tuple[bool, float]:
+    """A genuine Hopf (not a neutral saddle): a complex pair at the point (or both sides)."""
+    def pair_freq(p: _Point) -> float:
+        ev = p.spectrum
+        cplx = ev[np.abs(ev.imag) > 1e-9 * (1.0 + np.abs(ev).max())]
+        if cplx.size == 0:
+            return math.nan
+        return float(np.abs(cplx[np.argmin(np.abs(cplx.real))].imag))
+
+    w = pair_freq(pt)
+    if smooth:
+        return math.isfinite(w), w
+    wa, wb = pair_freq(a), pair_freq(b)
+    return math.isfinite(wa) and math.isfinite(wb), w if math.isfinite(w) else 0.5 * (wa + wb)
+
+
+def continue_equilibria(problem: ContinuationProblem, x0: Sequence[float] | NDArray[np.float64],
+                        p0: float, p_span: tuple[float, float] | None = None,
+                        options: ContinuationOptions | None = None) -> ContinuationResult:
+    """Follow the equilibrium branch through (x0, p0) in both directions within p_span.
+
+    Args:
+        problem: The ODE.
+        x0: Guess of the equilibrium at p0 (state units).
+        p0: Starting parameter (SI/rad); corrected at fixed p0.
+        p_span: (lo, hi) to stay in; default the problem's bounds (clipped to them).
+        options: Step control.
+
+    Returns:
+        One branch with eigenvalues and stability, and its folds and Hopf points (Hopf
+        criticality from l1 where it exists, else ``'hopf'``).
+    """
+    t0 = time.perf_counter()
+    opts = options or ContinuationOptions()
+    f = _Counter(problem)
+    sys = _EquilibriumSystem(f, opts)
+    bounds = _span(problem, p_span)
+    start = _start_equilibrium(sys, np.asarray(x0, dtype=float), float(p0), opts)
+    if start is None:
+        msg = f'no equilibrium found near the initial guess at parameter {p0:.6g}'
+        return ContinuationResult((), (), False, msg, f.calls, time.perf_counter() - t0)
+    tests = {'fold': _fold_test, 'hopf': _hopf_test}
+    back = _follow(sys, start, -1.0, bounds, opts, tests) if p0 > bounds[0] else _Trace()
+    fwd = _follow(sys, start, 1.0, bounds, opts, tests) if p0 < bounds[1] else _Trace()
+    k = problem.output_index
+    branch = _merge('equilibrium', back, fwd, k, problem.dim)
+    specials: list[SpecialPoint] = []
+    for trace in (back, fwd):
+        for name, pt, smooth in trace.events:
+            sp = _special(name, pt, sys, 0, smooth, k)
+            if name == 'hopf':
+                a, b = _neighbours(trace, pt)
+                valid, w = _hopf_valid(pt, smooth, a, b)
+                if not valid:
+                    continue
+                side = _stable_side(a, b)
+                l1 = first_lyapunov_coefficient(problem, pt.y[:-1], float(pt.y[-1]),
+                                                opts.fd_step) if smooth else math.nan
+                typ, src = 'hopf', ''
+                if math.isfinite(l1) and abs(l1) > 1e-8:
+                    typ = 'hopf_subcritical' if l1 > 0.0 else 'hopf_supercritical'
+                    src = 'lyapunov'
+                note = '' if smooth else ('non-smooth Hopf: the eigenvalues jump across the '
+                                          'imaginary axis; l1 undefined')
+                sp = replace(sp, type=typ, frequency=w, lyapunov_coefficient=l1,
+                             criticality_from=src, stable_side=side, message=note)
+            else:
+                a, b = _neighbours(trace, pt)
+                sp = replace(sp, stable_side=_stable_side(a, b))
+            specials.append(sp)
+    specials.sort(key=lambda s: s.parameter)
+    return ContinuationResult((branch,), tuple(specials), branch.success,
+                              _summary((branch,)), f.calls, time.perf_counter() - t0)
+
+
+def _neighbours(trace: _Trace, pt: _Point) -> tuple[_Point, _Point]:
+    """The accepted points on either side of a located point (in parameter)."""
+    ps = np.array([q.y[-1] for q in trace.points])
+    p = pt.y[-1]
+    below = [q for q, v in zip(trace.points, ps) if v < p]
+    above = [q for q, v in zip(trace.points, ps) if v > p]
+    a = max(below, key=lambda q: q.y[-1]) if below else pt
+    b = min(above, key=lambda q: q.y[-1]) if above else pt
+    return a, b
+
+
+def _stable_side(below: _Point, above: _Point) -> int:
+    if below.stable == above.stable:
+        return 0
+    return 1 if above.stable else -1
+
+
+def _span(problem: ContinuationProblem, p_span: tuple[float, float] | None
+          ) -> tuple[float, float]:
+    lo, hi = problem.param_bounds
+    if p_span is None:
+        return lo, hi
+    a, b = sorted(float(v) for v in p_span)
+    return max(a, lo), min(b, hi)
+
+
+def _summary(branches: Sequence[Branch]) -> str:
+    bad = [f'{b.kind} branch {i} unfinished ({b.status}): {b.message}'
+           for i, b in enumerate(branches) if not b.success]
+    if not branches:
+        return 'no branch computed'
+    return '; '.join(bad) if bad else f'{len(branches)} branch(es) completed'
+
+
+# ---- Lyapunov coefficient ---------------------------------------------------------------------
+
+
+def first_lyapunov_coefficient(problem: ContinuationProblem, x: Sequence[float] | NDArray,
+                               p: float, fd_step: float = 1e-6) -> float:
+    """First Lyapunov coefficient l1 at a Hopf equilibrium (Kuznetsov's formula).
+
+    Computed in the scaled coordinates z = x / state_scale with |q| = 1 and <p, q> = 1; the
+    multilinear forms B and C come from central differences of f (step ~1e-3 of the scale
+    for the third derivatives). Only the sign is coordinate independent.
+
+    Args:
+        problem: The ODE.
+        x: The equilibrium (state units).
+        p: The Hopf parameter value.
+        fd_step: Step for the Jacobian, relative to the scales.
+
+    Returns:
+        l1 (negative: supercritical); nan if the critical pair cannot be identified.
+    """
+    xs = np.asarray(problem.state_scale, dtype=float)
+    x = np.asarray(x, dtype=float)
+    f = _Counter(problem)
+
+    def g(z: NDArray[np.float64]) -> NDArray[np.float64]:
+        # Scaled field on stacks of scaled states (n, m).
+        return f(x[:, None] + z * xs[:, None], p) / xs[:, None]
+
+    n = problem.dim
+    a = _jacobians(f, x[:, None], p, fd_step * xs)[0] * xs[None, :] / xs[:, None]
+    ev, vr = np.linalg.eig(a)
+    cands = np.flatnonzero(ev.imag > 1e-9 * (1.0 + np.abs(ev).max()))
+    if cands.size == 0:
+        return math.nan
+    i = cands[np.argmin(np.abs(ev[cands].real))]
+    omega = float(ev[i].imag)
+    q = vr[:, i] / np.linalg.norm(vr[:, i])
+    evl, vl = np.linalg.eig(a.T)
+    j = int(np.argmin(np.abs(evl - (-1j * omega))))
+    pv = vl[:, j]
+    pv = pv / np.conj(np.vdot(pv, q))  # <p, q> = conj(p) . q = 1
+    h2, h3 = 1e-4, 2e-3
+
+    def bform(u: NDArray, v: NDArray) -> NDArray:
+        """Symmetric bilinear form B(u, v) for real u, v."""
+        z = np.stack([h2 * (u + v), h2 * (u - v), h2 * (-u + v), -h2 * (u + v)], axis=1)
+        r = g(z)
+        return (r[:, 0] - r[:, 1] - r[:, 2] + r[:, 3]) / (4.0 * h2 * h2)
+
+    def bc(u: NDArray, v: NDArray) -> NDArray:
+        """B for complex arguments by bilinearity."""
+        ur, ui, vr_, vi = u.real, u.imag, v.real, v.imag
+        return (bform(ur, vr_) - bform(ui, vi)) + 1j * (bform(ur, vi) + bform(ui, vr_))
+
+    def cube(u: NDArray) -> NDArray:
+        """C(u, u, u) for real u."""
+        z = np.stack([2 * h3 * u, h3 * u, -h3 * u, -2 * h3 * u], axis=1)
+        r = g(z)
+        return (r[:, 0] - 2.0 * r[:, 1] + 2.0 * r[:, 2] - r[:, 3]) / (2.0 * h3**3)
+
+    qa, qb = q.real, q.imag
+    c_aab = (cube(qa + qb) - cube(qa - qb) - 2.0 * cube(qb)) / 6.0
+    c_abb = (cube(qb + qa) - cube(qb - qa) - 2.0 * cube(qa)) / 6.0
+    c_qqqb = cube(qa) + c_abb + 1j * (c_aab + cube(qb))
+    b_qqb = bform(qa, qa) + bform(qb, qb)
+    b_qq = bc(q, q)
+    try:
+        s1 = np.linalg.solve(a, b_qqb)
+        s2 = np.linalg.solve(2j * omega * np.eye(n) - a, b_qq)
+    except np.linalg.LinAlgError:
+        return math.nan
+    val = (np.vdot(pv, c_qqqb) - 2.0 * np.vdot(pv, bc(q, s1.astype(complex)))
+           + np.vdot(pv, bc(np.conj(q), s2)))
+    return float(val.real / (2.0 * omega))
+
+
+# ---- cycles -----------------------------------------------------------------------------------
+
+
+def _cycle_point(sys: _CycleSystem, y: NDArray[np.float64], jac: NDArray[np.float64],
+                 prev_tangent: NDArray[np.float64]) -> _Point:
+    t = _tangent(sys, jac, prev_tangent)
+    spec, stable = sys.spectrum(y, jac)
+    return _Point(y, t, jac, spec, stable, sys.m)
+
+
+def _follow_cycles(sys: _CycleSystem, start: _Point, bounds: tuple[float, float],
+                   opts: ContinuationOptions) -> tuple[_Trace, _CycleSystem]:
+    """Follow a cycle branch in the direction of start.tangent, refining the mesh if needed."""
+    tests = {'cyclic_fold': _fold_test, 'period_doubling': _pd_test}
+    total = _Trace()
+    cur = start
+    steps_left = opts.max_steps
+    while True:
+        tr = _follow(sys, cur, 1.0, bounds, replace(opts, max_steps=steps_left), tests)
+        # Mesh check on the points of this pass; refine and resume from the first bad one.
+        bad = next((i for i, pt in enumerate(tr.points) if sys.tail(pt.y) > opts.tail_tol),
+                   None)
+        if bad is None or sys.m * 2 > opts.max_mesh_points:
+            total.points += tr.points if not total.points else tr.points[1:]
+            total.events += tr.events
+            total.status, total.message = tr.status, tr.message
+            if bad is not None:
+                total.message += (f'; orbit not resolved by {sys.m} mesh points near parameter '
+                                  f'{tr.points[bad].y[-1]:.6g}')
+            return total, sys
+        keep = tr.points[:max(bad, 1)]
+        total.points += keep if not total.points else keep[1:]
+        total.events += [e for e in tr.events
+                         if _between(e[1].y[-1], keep[0].y[-1], keep[-1].y[-1])]
+        steps_left = max(steps_left - len(keep), 1)
+        last = keep[-1]
+        new_sys = _CycleSystem(sys.f, opts, 2 * sys.m)
+        y = _refined(sys, new_sys, last.y)
+        new_sys.set_reference(y)
+        y, jac, _, ok = _correct(new_sys, y, opts, fix_param=float(y[-1]))
+        if not ok:
+            total.status = STEP_FAILED
+            total.message = f'mesh refinement to {new_sys.m} points failed at {y[-1]:.6g}'
+            return total, sys
+        t = _refined(sys, new_sys, last.tangent)
+        cur = _cycle_point(new_sys, y, jac, t / math.sqrt(_dot(new_sys, t, t)))
+        sys = new_sys
+        # Earlier points keep their own (coarser) profiles.
+
+
+def _between(v: float, a: float, b: float) -> bool:
+    return min(a, b) <= v <= max(a, b)
+
+
+def _refined(old: _CycleSystem, new: _CycleSystem, y: NDArray[np.float64]
+             ) -> NDArray[np.float64]:
+    u = _resample(old.profile(y), new.m)
+    return np.concatenate([u.ravel(), y[-2:]])
+
+
+def continue_cycles(problem: ContinuationProblem, profile: NDArray[np.float64], period: float,
+                    p0: float, p_span: tuple[float, float] | None = None,
+                    options: ContinuationOptions | None = None, *,
+                    both_directions: bool = True) -> ContinuationResult:
+    """Follow the periodic-orbit branch through a guessed orbit.
+
+    Args:
+        problem: The ODE.
+        profile: Guess of the orbit on equispaced phases of one period, (M, n) (state units).
+        period: Guess of the period (s).
+        p0: Parameter of the guess (held fixed for the first correction).
+        p_span: (lo, hi) to stay in; default the problem's bounds.
+        options: Step control and mesh.
+        both_directions: Follow both ways from the start (else increasing parameter first).
+
+    Returns:
+        One cycle branch with Floquet multipliers and its cyclic folds and period doublings.
+    """
+    t0 = time.perf_counter()
+    opts = options or ContinuationOptions()
+    f = _Counter(problem)
+    bounds = _span(problem, p_span)
+    u = np.asarray(profile, dtype=float)
+    m = max(opts.mesh_points, 8)
+    m += m % 2
+    u = _resample(u, m) if u.shape[0] != m else u
+    sys = _CycleSystem(f, opts, m)
+    y0 = np.concatenate([u.ravel(), [period, p0]])
+    sys.set_reference(y0)
+    y, jac, _, ok = _correct(sys, y0, opts, fix_param=float(p0))
+    if not ok:
+        return ContinuationResult((), (), False, f'no periodic orbit found near the guess at '
+                                  f'parameter {p0:.6g}', f.calls, time.perf_counter() - t0)
+    t = _tangent(sys, jac, None)
+    if t[-1] < 0.0:
+        t = -t
+    start = _cycle_point(sys, y, jac, t)
+    fwd, _ = _follow_cycles(sys, start, bounds, opts)
+    back = _Trace()
+    if both_directions:
+        sys_b = _CycleSystem(f, opts, m)
+        back, _ = _follow_cycles(sys_b, replace(start, tangent=-start.tangent), bounds, opts)
+    return _cycle_result(problem, back, fwd, f, t0, 0)
+
+
+def _cycle_result(problem: ContinuationProblem, back: _Trace, fwd: _Trace, f: _Counter,
+                  t0: float, index: int) -> ContinuationResult:
+    k, n = problem.output_index, problem.dim
+    pts_b = back.points
+    pts = list(reversed(pts_b[1:])) + fwd.points if pts_b else fwd.points
+    ends = [t for t in (back, fwd) if t.points]
+    ok = all(t.status in (BOUND, HOPF_END) for t in ends)
+    msg = '; '.join(t.message for t in ends if t.message)
+    status = next((t.status for t in ends if t.status not in (BOUND, HOPF_END)),
+                  ends[-1].status)
+    branch = _branch('cycle', pts, k, n, status, ok, msg)
+    specials = []
+    for trace in ends:
+        for name, pt, smooth in trace.events:
+            u = pt.y[:-2].reshape(-1, n)
+            tmax, tmin = _cycle_extrema(u, k)
+            specials.append(SpecialPoint(name, float(pt.y[-1]), 0.5 * (tmax + tmin),
+                                         0.5 * (tmax - tmin), u[0].copy(), index,
+                                         period=float(pt.y[-2]), smooth=smooth))
+    specials.sort(key=lambda s: s.parameter)
+    return ContinuationResult((branch,), tuple(specials), ok, _summary((branch,)), f.calls,
+                              time.perf_counter() - t0)
+
+
+def switch_at_hopf(problem: ContinuationProblem, hopf: SpecialPoint,
+                   p_span: tuple[float, float] | None = None,
+                   options: ContinuationOptions | None = None) -> ContinuationResult:
+    """Start the cycle branch born at a Hopf point and follow it to its end.
+
+    The first orbit is the equilibrium plus a small multiple of the critical eigenvector's
+    oscillation, corrected on the hyperplane that fixes that mode's amplitude (so it cannot
+    fall back onto the equilibrium); the branch is then followed away from the Hopf point.
+
+    Args:
+        problem: The ODE.
+        hopf: A Hopf point from ``continue_equilibria`` (its state, parameter and frequency).
+        p_span: (lo, hi) to stay in; default the problem's bounds.
+        options: Step control and mesh.
+
+    Returns:
+        The cycle branch (its ``message`` says where it ended) and its special points. The
+        branch's first point is the first orbit off the Hopf point.
+    """
+    t0 = time.perf_counter()
+    opts = options or ContinuationOptions()
+    f = _Counter(problem)
+    bounds = _span(problem, p_span)
+    x_h = np.asarray(hopf.state, dtype=float)
+    p_h = float(hopf.parameter)
+    xs = np.asarray(problem.state_scale, dtype=float)
+    jac = _jacobians(f, x_h[:, None], p_h, opts.fd_step * xs)[0]
+    ev, vr = np.linalg.eig(jac)
+    cands = np.flatnonzero(ev.imag > 0.0)
+    if cands.size == 0:
+        return ContinuationResult((), (), False, f'no complex eigenvalue pair at the Hopf point '
+                                  f'{p_h:.6g}', f.calls, time.perf_counter() - t0)
+    w = hopf.frequency if math.isfinite(hopf.frequency) else math.nan
+    i = cands[np.argmin(np.abs(ev[cands].imag - w))] if math.isfinite(w) else \
+        cands[np.argmin(np.abs(ev[cands].real))]
+    omega = float(ev[i].imag)
+    q = vr[:, i]
+    m = max(opts.mesh_points, 8)
+    m += m % 2
+    sys = _CycleSystem(f, opts, m)
+    s = np.arange(m) / m
+    mode = np.real(q[None, :] * np.exp(2j * math.pi * s)[:, None])
+    y_h = np.concatenate([np.tile(x_h, m), [2.0 * math.pi / omega, p_h]])
+    tau = np.concatenate([mode.ravel(), [0.0, 0.0]])
+    tau = tau / math.sqrt(_dot(sys, tau, tau))
+    ds = opts.ds
+    first = None
+    while ds >= opts.ds_min:
+        pred = y_h + ds * tau
+        sys.set_reference(pred)
+        y, jc, _, ok = _correct(sys, pred, opts, tangent=tau, anchor=pred)
+        if ok:
+            first = _cycle_point(sys, y, jc, tau)
+            break
+        ds *= 0.5
+    if first is None:
+        return ContinuationResult((), (), False, f'could not start the cycle branch at the Hopf '
+                                  f'point {p_h:.6g}', f.calls, time.perf_counter() - t0)
+    fwd, _ = _follow_cycles(sys, first, bounds, opts)
+    return _cycle_result(problem, _Trace(), fwd, f, t0, 0)
+
+
+# ---- the whole diagram ----------------------------------------------------------------------
+
+
+def bifurcation_diagram(problem: ContinuationProblem, x0: Sequence[float] | NDArray,
+                        p0: float, p_span: tuple[float, float] | None = None,
+                        options: ContinuationOptions | None = None,
+                        max_cycle_branches: int = 8) -> ContinuationResult:
+    """Equilibrium branch through (x0, p0), then the cycle branch of every Hopf point on it.
+
+    A cycle branch that ends on another Hopf point of the equilibrium branch covers that one
+    too (it is not switched at again). Non-smooth Hopf points are classified from their
+    cycle branch.
+
+    Args:
+        problem: The ODE.
+        x0: Guess of the equilibrium at p0.
+        p0: Starting parameter.
+        p_span: (lo, hi) to stay in.
+        options: Step control and mesh.
+        max_cycle_branches: Upper limit on switches.
+
+    Returns:
+        Branch 0 the equilibria, then the cycle branches; all special points.
+    """
+    t0 = time.perf_counter()
+    opts = options or ContinuationOptions()
+    eq = continue_equilibria(problem, x0, p0, p_span, opts)
+    if not eq.branches:
+        return replace(eq, elapsed=time.perf_counter() - t0)
+    branches = list(eq.branches)
+    specials = list(eq.special_points)
+    nfev = eq.nfev
+    hopfs = [i for i, s in enumerate(specials) if s.type.startswith('hopf')]
+    covered: set[int] = set()
+    notes: list[str] = []
+    tol = 0.02 * problem.param_scale
+    for i in hopfs:
+        if i in covered or len(branches) > max_cycle_branches:
+            continue
+        covered.add(i)
+        hp = specials[i]
+        res = switch_at_hopf(problem, hp, p_span, opts)
+        nfev += res.nfev
+        if not res.branches:
+            notes.append(res.message)
+            continue
+        cyc = res.branches[0]
+        index = len(branches)
+        branches.append(cyc)
+        specials.extend(replace(s, branch=index) for s in res.special_points)
+        specials[i] = _classify(hp, cyc, +1)
+        if cyc.status == HOPF_END:
+            # Which Hopf point did it end on?
+            p_end = float(cyc.parameter[-1])
+            cand = [j for j in hopfs if j != i and abs(specials[j].parameter - p_end) < tol]
+            if cand:
+                j = min(cand, key=lambda c: abs(specials[c].parameter - p_end))
+                covered.add(j)
+                specials[j] = _classify(specials[j], cyc, -1)
+    branches_t = tuple(branches)
+    message = _summary(branches_t)
+    if notes:
+        message += '; ' + '; '.join(notes)
+    ok = all(b.success for b in branches_t) and not notes
+    specials.sort(key=lambda s: (s.branch, s.parameter))
+    return ContinuationResult(branches_t, tuple(specials), ok, message, nfev,
+                              time.perf_counter() - t0)
+
+
+def _classify(hopf: SpecialPoint, cycle: Branch, end: int) -> SpecialPoint:
+    """Criticality from the side the cycles lie on; kept from l1 where that exists."""
+    par = cycle.parameter if end > 0 else cycle.parameter[::-1]
+    amps = cycle.amplitude if end > 0 else cycle.amplitude[::-1]
+    # The first point off the Hopf whose parameter differs clearly tells the side.
+    side = 0
+    for p, a in zip(par, amps):
+        if abs(p - hopf.parameter) > 1e-9 and a > 0.0:
+            side = 1 if p > hopf.parameter else -1
+            break
+    if side == 0 or hopf.stable_side == 0:
+        return hopf
+    sub = side == hopf.stable_side
+    typ = 'hopf_subcritical' if sub else 'hopf_supercritical'
+    if hopf.criticality_from == 'lyapunov':
+        if typ != hopf.type:
+            return replace(hopf, message=(hopf.message + '; ' if hopf.message else '')
+                           + f'cycle branch suggests {typ} (l1 near a degenerate Hopf?)')
+        return hopf
+    return replace(hopf, type=typ, criticality_from='cycle_branch')

@@ -1,0 +1,1 @@
+"""Figures rendered from analysis result dataclasses (matplotlib Agg, no pyplot state)."""

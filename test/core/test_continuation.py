@@ -1,0 +1,195 @@
+"""Continuation: a textbook case with a known answer, the estimator's table, the emulator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from psr_ros.core.continuation import (
+    ContinuationOptions,
+    ContinuationProblem,
+    bifurcation_diagram,
+    continue_cycles,
+    continue_equilibria,
+    first_lyapunov_coefficient,
+    switch_at_hopf,
+)
+from psr_ros.core.continuation_models import emulator_problem, estimator_problem
+from psr_ros.paths import config_directory
+
+DEG = math.pi / 180.0
+
+# Bautin normal form in Cartesian form: r' = r (p + B2 r^2 - r^4), phase' = W.
+B2, W = 1.0, 2.0
+
+
+def _bautin(x: np.ndarray, p: float) -> np.ndarray:
+    r2 = x[0] * x[0] + x[1] * x[1]
+    g = p + B2 * r2 - r2 * r2
+    # An equilibrium branch that is not just x = 0 would be nicer, but the point of the case
+    # is that every number below is known in closed form.
+    return np.stack([g * x[0] - W * x[1], W * x[0] + g * x[1]])
+
+
+BAUTIN = ContinuationProblem(_bautin, 2, (1.0, 1.0), 0.1, (-1.0, 1.0), 0, 'Bautin')
+
+
+@pytest.fixture(scope='module')
+def bautin():
+    opts = ContinuationOptions(user_parameters=(-0.1, 0.0))
+    return bifurcation_diagram(BAUTIN, [0.0, 0.0], -0.5, (-0.5, 0.3), opts)
+
+
+def test_bautin_hopf_and_cyclic_fold(bautin):
+    assert bautin.success, bautin.message
+    types = {s.type: s for s in bautin.special_points}
+    hopf = types['hopf_subcritical']
+    assert abs(hopf.parameter) < 1e-8
+    assert hopf.frequency == pytest.approx(W, rel=1e-8)
+    # Kuznetsov's l1 with |q| = 1 in these coordinates is 2 B2 / W.
+    assert hopf.lyapunov_coefficient == pytest.approx(2.0 * B2 / W, rel=1e-3)
+    fold = types['cyclic_fold']
+    assert fold.parameter == pytest.approx(-B2**2 / 4.0, abs=1e-8)
+    assert fold.amplitude == pytest.approx(math.sqrt(B2 / 2.0), abs=1e-6)
+
+
+def test_bautin_cycles_and_multipliers(bautin):
+    eq, cyc = bautin.branches
+    assert eq.kind == 'equilibrium' and cyc.kind == 'cycle'
+    assert np.all(eq.stable == (eq.parameter < 0.0))
+    for p in (-0.1, 0.0):
+        for rho in ((B2 + s * math.sqrt(B2**2 + 4.0 * p)) / 2.0 for s in (1.0, -1.0)):
+            if rho <= 0.0:
+                continue
+            i = np.flatnonzero((cyc.parameter == p) & np.isclose(cyc.amplitude, math.sqrt(rho),
+                                                                 rtol=1e-6))
+            assert i.size == 1, (p, rho)
+            # Non-trivial multiplier exp(T d(r')/dr) = exp(T 2 rho (B2 - 2 rho)).
+            mu = math.exp(2.0 * math.pi / W * 2.0 * rho * (B2 - 2.0 * rho))
+            assert abs(cyc.spectrum[i[0], 1]) == pytest.approx(mu, rel=1e-4)
+            assert abs(cyc.spectrum[i[0], 0] - 1.0) < 1e-6
+            assert cyc.stable[i[0]] == (mu < 1.0)
+            assert cyc.period[i[0]] == pytest.approx(2.0 * math.pi / W, rel=1e-9)
+
+
+def test_lyapunov_sign_supercritical():
+    def rhs(x: np.ndarray, p: float) -> np.ndarray:
+        r2 = x[0] ** 2 + x[1] ** 2
+        return np.stack([(p - r2) * x[0] - x[1], x[0] + (p - r2) * x[1]])
+
+    pr = ContinuationProblem(rhs, 2, (1.0, 1.0), 0.1, (-1.0, 1.0))
+    assert first_lyapunov_coefficient(pr, [0.0, 0.0], 0.0) == pytest.approx(-2.0, rel=1e-3)
+
+
+def test_failures_are_reported_not_raised():
+    res = continue_equilibria(BAUTIN, [5.0, 5.0], 0.2, options=ContinuationOptions(max_newton=2))
+    assert not res.success and not res.branches and 'no equilibrium' in res.message
+    res = continue_equilibria(BAUTIN, [0.0, 0.0], -0.5, options=ContinuationOptions(max_steps=3))
+    assert not res.success and 'max_steps' in res.message
+    with pytest.raises(ValueError):
+        ContinuationProblem(_bautin, 2, (1.0,), 0.1, (-1.0, 1.0))
+
+
+def test_switch_at_hopf_alone(bautin):
+    hopf = next(s for s in bautin.special_points if s.type.startswith('hopf'))
+    res = switch_at_hopf(BAUTIN, hopf, (-0.5, 0.3), ContinuationOptions())
+    assert res.success and res.branches[0].kind == 'cycle'
+    assert res.branches[0].status == 'parameter_bound'
+
+
+# ---- the estimator's tanh-envelope model --------------------------------------------------
+
+
+@pytest.fixture(scope='module')
+def table():
+    from psr_ros.core.limit_cycle_table import load_table
+
+    return load_table(config_directory() / 'models' / 'hawk_table1.yaml')
+
+
+@pytest.fixture(scope='module')
+def estimator_diagram(table):
+    setup = estimator_problem(table)
+    lo, hi = table.delta_e_range
+    opts = ContinuationOptions(user_parameters=tuple(r.delta_e for r in table.rows))
+    return bifurcation_diagram(setup.problem, setup.equilibrium_guess(lo), lo, (lo, hi), opts)
+
+
+def test_estimator_reproduces_table_bifurcations(table, estimator_diagram):
+    res = estimator_diagram
+    assert res.success, res.message
+    found = res.special_points
+    for bif in table.bifurcations:
+        kind = 'cyclic_fold' if bif.kind == 'fold' else 'hopf'
+        near = [s for s in found if s.type.startswith(kind)
+                and abs(s.parameter - bif.delta_e) < 0.05 * DEG]
+        assert len(near) == 1, (bif, [(s.type, s.parameter / DEG) for s in found])
+        if kind == 'hopf':
+            # Cycles on the side where the fixed point is stable make a subcritical Hopf.
+            want = 'hopf_subcritical' if bif.delta_e == -19.5 * DEG else 'hopf_supercritical'
+            assert near[0].type == want
+            assert not near[0].smooth  # eigenvalues jump from -2K to +2K
+    assert len(found) == len(table.bifurcations)
+
+
+def test_estimator_reproduces_table_rows(table, estimator_diagram):
+    eq = estimator_diagram.branches[0]
+    cycles = [b for b in estimator_diagram.branches if b.kind == 'cycle']
+    for row in table.rows:
+        i = np.flatnonzero(eq.parameter == row.delta_e)
+        assert i.size == 1
+        assert eq.theta[i[0]] == pytest.approx(row.theta_trim, abs=1e-9)
+        assert eq.stable[i[0]] == row.stable[0]
+        for amp, stable in zip(row.amplitudes[1:], row.stable[1:]):
+            hits = [(b.amplitude[j], b.stable[j]) for b in cycles
+                    for j in np.flatnonzero(b.parameter == row.delta_e)
+                    if abs(b.amplitude[j] - amp) < 0.01 * amp]
+            assert len(hits) == 1, (row.delta_e / DEG, amp / DEG)
+            assert hits[0][1] == stable
+
+
+# ---- the emulator's plant ---------------------------------------------------------------
+
+
+def test_emulator_matches_ground_truth():
+    from psr_ros.core.plant_1dof import Plant1Dof
+    from psr_ros.core.rig_config import load_rig_config
+
+    plant = Plant1Dof.from_config(load_rig_config(config_directory() / 'rigs' / 'hawk_1dof.yaml'))
+    setup = emulator_problem(plant)
+    lo, hi = -25.0 * DEG, 0.0
+    res = bifurcation_diagram(setup.problem, setup.equilibrium_guess(lo), lo, (lo, hi))
+    assert res.success, res.message
+    names = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
+             'cyclic_fold': 'cyclic_fold'}
+    truth = plant.ground_truth()
+    assert len(res.special_points) == len(truth.points)
+    for gt in truth.points:
+        sp = min(res.special_points, key=lambda s: abs(s.parameter - gt.delta_e))
+        assert sp.type == names[gt.kind]
+        assert sp.parameter == pytest.approx(gt.delta_e, abs=1e-4 * DEG)
+        assert sp.theta == pytest.approx(gt.theta, abs=1e-6)
+        assert sp.amplitude == pytest.approx(gt.amplitude, abs=1e-4 * DEG)
+        if sp.type.startswith('hopf'):
+            assert sp.smooth and sp.criticality_from == 'lyapunov'
+    # Every cycle point lies on one of the plant's exact branches, with its stability.
+    for b in res.branches[1:]:
+        for p, a, st in zip(b.parameter, b.amplitude, b.stable):
+            sets = [s for s in truth.sets(float(p)) if s.kind == 'cycle']
+            best = min(sets, key=lambda s: abs(s.amplitude - a))
+            assert best.amplitude == pytest.approx(a, rel=1e-4)
+            assert best.stable == st
+
+
+def test_continue_cycles_from_a_guess():
+    s = np.arange(16) / 16.0
+    guess = 1.05 * np.stack([np.cos(2 * math.pi * s), np.sin(2 * math.pi * s)], axis=1)
+    res = continue_cycles(BAUTIN, guess, 3.0, 0.0, (-0.5, 0.3))
+    assert res.success, res.message
+    assert [sp.type for sp in res.special_points] == ['cyclic_fold']
+    assert res.special_points[0].parameter == pytest.approx(-0.25, abs=1e-8)
+    # One end at the bound, the other where the unstable cycle shrinks onto the origin.
+    msg = res.branches[0].message
+    assert 'parameter bound' in msg and 'Hopf' in msg
