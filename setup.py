@@ -15,6 +15,7 @@ EXECUTABLES = {
     'rig_emulator': 'psr_ros.emulator:main',
     'daq_node': 'psr_ros.nodes.daq_node:main',
     'recorder_node': 'psr_ros.nodes.recorder_node:main',
+    'fit_node': 'psr_ros.nodes.fit_node:main',
 }
 
 

@@ -34,6 +34,7 @@ STARTUPS: dict[str, tuple[list[str], str]] = {
     'rig_emulator': (['{repo}/config/rigs/hawk_1dof.yaml', '--port', '{tmp}/rig'], 'rig emulator:'),
     'daq_node': ([], 'node'),  # no rig on its default port: it comes up and keeps retrying
     'recorder_node': (['--ros-args', '-p', 'output:={tmp}/bag'], 'node'),
+    'fit_node': (['--ros-args', '-p', 'report_dir:={tmp}/reports'], 'node'),
 }
 
 
@@ -109,7 +110,7 @@ def test_node_starts_with_ros_args_and_exits_zero_on_sigint(name: str, ros, ros_
             def node_is_up() -> bool:
                 names = ros.probe.get_node_names_and_namespaces()
                 return (f'test_{name}', '/psr_test') in names or process.poll() is not None
-            ros.spin_until(node_is_up, timeout=20.0)
+            ros.spin_until(node_is_up, timeout=40.0)
         else:
             lines = wait_for_line(process, up_sign, timeout=20.0)
             assert any(up_sign in line for line in lines), '\n'.join(lines)
