@@ -16,6 +16,7 @@ EXECUTABLES = {
     'daq_node': 'psr_ros.nodes.daq_node:main',
     'recorder_node': 'psr_ros.nodes.recorder_node:main',
     'fit_node': 'psr_ros.nodes.fit_node:main',
+    'estimator_node': 'psr_ros.nodes.estimator_node:main',
 }
 
 

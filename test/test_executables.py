@@ -35,6 +35,7 @@ STARTUPS: dict[str, tuple[list[str], str]] = {
     'daq_node': ([], 'node'),  # no rig on its default port: it comes up and keeps retrying
     'recorder_node': (['--ros-args', '-p', 'output:={tmp}/bag'], 'node'),
     'fit_node': (['--ros-args', '-p', 'report_dir:={tmp}/reports'], 'node'),
+    'estimator_node': ([], 'node'),
 }
 
 

@@ -18,9 +18,9 @@ Handler = Callable[[argparse.Namespace], int]
 
 def _command_modules() -> list[ModuleType]:
     # Imported here so `psr --help` stays fast and a broken optional group cannot hide the rest.
-    from psr_ros.cli import bag, continuation, identify, launch, record, rig
+    from psr_ros.cli import bag, continuation, demo, identify, launch, model, record, rig
 
-    return [launch, rig, record, bag, identify, continuation]
+    return [launch, rig, record, bag, model, identify, continuation, demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

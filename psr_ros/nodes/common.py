@@ -9,6 +9,8 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -149,7 +151,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     try:
         try:
             node = factory()
-        except (ValueError, OSError) as error:
+        except (ValueError, OSError, ParameterException) as error:
             rclpy.logging.get_logger('psr_ros').fatal(str(error))
             return 1
         executor = executor_factory()
@@ -157,6 +159,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # A signal that lands between two spins invalidates the context first; that is the
+        # same requested shutdown, anything else is a real error.
+        if node is None or node.context.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, 'close', None)

@@ -1,0 +1,29 @@
+"""`psr demo`: the whole chain on an emulated rig (see psr_ros/demo.py)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from psr_ros import demo
+from psr_ros.demo import DemoOptions, run_demo
+
+
+def handle(args: argparse.Namespace) -> int:
+    return run_demo(DemoOptions(args.out, args.time_scale, args.rate_deg,
+                                settle_time=args.settle_time))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser('demo', help='emulated sweep, recording and analysis',
+                                   description=demo.__doc__.split('\n\n')[0])
+    parser.add_argument('--out', type=Path, default=Path('demo_output'),
+                        help='folder for the run folder (default demo_output)')
+    parser.add_argument('--time-scale', type=float, default=25.0,
+                        help='rig seconds per wall second (default 25)')
+    parser.add_argument('--rate-deg', type=float, default=0.0133,
+                        help='sweep rate, deg per rig second (default 0.0133: 0 -> -25 deg in '
+                             'about 31 rig minutes)')
+    parser.add_argument('--settle-time', type=float, default=60.0,
+                        help='rig seconds at the start deflection before the ramp')
+    parser.set_defaults(handler=handle)

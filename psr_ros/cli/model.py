@@ -1,0 +1,513 @@
+"""`psr model ...`: the tanh-envelope limit-cycle model offline (simulate, attractors, C_m surface).
+
+Subcommands here: ``simulate``, ``attractors``, ``cm-surface``. Other modules add their own
+subcommands to the same group (e.g. ``model build``, ``model validate``) from their
+``register(subparsers)``, in any order relative to this one::
+
+    from psr_ros.cli.model import model_subparsers
+
+    def register(subparsers):
+        parser = model_subparsers(subparsers).add_parser('build', help='...')
+        parser.set_defaults(handler=handle_build)
+
+The computations return the dataclasses below; CSV, JSON, text and figures are rendered from
+them. Degrees on the command line and in every output; SI radians inside.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from psr_ros.core.limit_cycle_model import (
+    Attractor,
+    RigConstants,
+    SimulationResult,
+    attractors,
+    pitching_moment_coefficient,
+    simulate,
+    vector_field,
+)
+from psr_ros.core.limit_cycle_table import LimitCycleTable, TableError, load_table
+from psr_ros.core.rig_config import RigConfigError, load_rig_config
+from psr_ros.errors import InputError
+from psr_ros.paths import config_directory
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+__all__ = [
+    'CSV_HEADER',
+    'CmSurface',
+    'InvariantSet',
+    'SimulationHistory',
+    'attractors_document',
+    'compute_cm_surface',
+    'load_schedule',
+    'model_subparsers',
+    'register',
+    'run_simulation',
+    'write_simulation_csv',
+]
+
+CSV_HEADER = ('t', 'delta_e', 'theta', 'q', 'theta_ddot', 'cm')
+MAX_STEPS = 10_000_000
+_GROUP_ATTRIBUTE = '_psr_model_subparsers'
+
+
+# -- results -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InvariantSet:
+    """One invariant set of the model at a delta_e.
+
+    Attributes:
+        amplitude: Amplitude (rad); 0 for the trim fixed point.
+        stable: Attracting.
+        centre: Trim angle it is centred on (rad).
+        omega: Frequency (rad/s), the q half-axis of the cycle is amplitude * omega.
+    """
+
+    amplitude: float
+    stable: bool
+    centre: float
+    omega: float
+
+
+@dataclass(frozen=True)
+class SimulationHistory:
+    """A simulated time history with its pitching moment.
+
+    Attributes:
+        simulation: The core's time history (SI, rad).
+        cm: Pitching-moment coefficient at each sample (dimensionless).
+        sets: Invariant sets (cycles, fixed point, a_max excluded) at the final delta_e.
+        table: Source of the table.
+    """
+
+    simulation: SimulationResult
+    cm: NDArray[np.float64]
+    sets: tuple[InvariantSet, ...]
+    table: str
+
+
+@dataclass(frozen=True)
+class CmSurface:
+    """C_m(theta, q) of the model at one delta_e on a regular grid.
+
+    Attributes:
+        delta_e: Tailplane angle (rad).
+        theta: Absolute pitch angles of the grid (rad), (n_theta,).
+        q: Pitch rates of the grid (rad/s), (n_q,).
+        cm: C_m at each (q, theta), shape (n_q, n_theta).
+        theta_gradient: Average dC_m/dtheta over the grid: the theta slope of the
+            least-squares plane C_m ~ c0 + c1 (theta - trim) + c2 q (1/rad).
+        cm_residual: cm - theta_gradient * (theta - theta_trim), shape (n_q, n_theta).
+        theta_trim: Trim (rad).
+        sets: The invariant sets at delta_e.
+        table: Source of the table.
+    """
+
+    delta_e: float
+    theta: NDArray[np.float64]
+    q: NDArray[np.float64]
+    cm: NDArray[np.float64]
+    theta_gradient: float
+    cm_residual: NDArray[np.float64]
+    theta_trim: float
+    sets: tuple[InvariantSet, ...]
+    table: str
+
+
+# -- computations --------------------------------------------------------------------------
+
+
+def invariant_sets(table: LimitCycleTable, delta_e: float) -> tuple[InvariantSet, ...]:
+    """The fixed point and the cycles at delta_e (the bounding cycle a_max excluded).
+
+    Args:
+        table: The model table.
+        delta_e: Tailplane angle (rad).
+
+    Returns:
+        The sets by increasing amplitude.
+    """
+    p = table.parameters_at(delta_e)
+    n = int(p.sets.count[0])
+    centre, omega = float(p.theta_trim[0]), float(p.omega[0])
+    return tuple(InvariantSet(float(a), bool(s), centre, omega)
+                 for a, s in zip(p.sets.amplitudes[0, :n - 1], p.sets.stable[0, :n - 1]))
+
+
+def run_simulation(table: LimitCycleTable, rig: RigConstants, delta_e: float, theta0: float,
+                   q0: float, t_end: float, dt: float,
+                   schedule: tuple[tuple[float, float], ...] = ()) -> SimulationHistory:
+    """Simulate from (theta0, q0) with delta_e stepped at the schedule's times.
+
+    Args:
+        table: The model table.
+        rig: Constants for C_m.
+        delta_e: Tailplane angle before the first schedule step (rad).
+        theta0: Initial absolute pitch angle (rad).
+        q0: Initial pitch rate (rad/s).
+        t_end: Duration (s), > 0.
+        dt: Step (s), > 0.
+        schedule: (t (s), delta_e (rad)) steps, t non-decreasing; each value holds from the
+            first sample at or after its time.
+
+    Returns:
+        The history.
+
+    Raises:
+        TableError: A delta_e the table does not cover.
+    """
+    n_steps = max(int(math.ceil(t_end / dt - 1e-9)), 1)
+    de = np.full(n_steps + 1, float(delta_e))
+    for t_step, value in schedule:
+        first = max(int(math.ceil(t_step / dt - 1e-9)), 0)
+        de[first:] = value
+    sim = simulate(table, theta0, q0, de, dt, n_steps)
+    cm = pitching_moment_coefficient(sim.theta_ddot, rig.pitch_inertia, rig.density, rig.speed,
+                                     rig.wing_area, rig.chord)
+    return SimulationHistory(sim, cm, invariant_sets(table, float(de[-1])), table.source)
+
+
+def compute_cm_surface(table: LimitCycleTable, rig: RigConstants, delta_e: float,
+                       theta_half_range: float | None = None, q_half_range: float | None = None,
+                       points: int = 81) -> CmSurface:
+    """C_m of the model over theta and q around the trim (Davidson et al. 2003, Fig. 9).
+
+    Args:
+        table: The model table.
+        rig: Constants for C_m.
+        delta_e: Tailplane angle (rad).
+        theta_half_range: Half width in theta about the trim (rad); default 1.5 times the
+            largest cycle (at least 5 deg), kept inside a_max.
+        q_half_range: Half width in q (rad/s); default omega * theta_half_range.
+        points: Grid points per axis.
+
+    Returns:
+        The surface and its residual after removing the average theta-gradient.
+
+    Raises:
+        TableError: delta_e outside the table.
+    """
+    sets = invariant_sets(table, delta_e)
+    trim, omega = sets[0].centre, sets[0].omega
+    if theta_half_range is None:
+        largest = max(s.amplitude for s in sets)
+        theta_half_range = min(max(1.5 * largest, math.radians(5.0)), 0.99 * table.a_max)
+    if q_half_range is None:
+        q_half_range = omega * theta_half_range
+    theta = trim + np.linspace(-theta_half_range, theta_half_range, points)
+    q = np.linspace(-q_half_range, q_half_range, points)
+    th_grid, q_grid = np.meshgrid(theta, q)
+    acc = vector_field(table, th_grid.ravel(), q_grid.ravel(), delta_e).reshape(th_grid.shape)
+    cm = pitching_moment_coefficient(acc, rig.pitch_inertia, rig.density, rig.speed,
+                                     rig.wing_area, rig.chord)
+    rel = th_grid - trim
+    design = np.column_stack([np.ones(rel.size), rel.ravel(), q_grid.ravel()])
+    coefficients = np.linalg.lstsq(design, cm.ravel(), rcond=None)[0]
+    gradient = float(coefficients[1])
+    return CmSurface(float(delta_e), theta, q, cm, gradient, cm - gradient * rel, trim, sets,
+                     table.source)
+
+
+def attractors_document(table: LimitCycleTable, delta_e: float) -> dict[str, object]:
+    """The attractors at delta_e as a JSON-ready mapping, in degrees.
+
+    Args:
+        table: The model table.
+        delta_e: Tailplane angle (rad).
+
+    Returns:
+        ``{'table', 'delta_e_deg', 'attractors': [{'kind', 'centre_deg', 'amplitude_deg'}]}``.
+    """
+    found: list[Attractor] = attractors(table, delta_e)
+
+    def deg(value: float) -> float:
+        # Rounded to 1e-9 deg so that -15 stays -15 after the trip through radians.
+        return round(math.degrees(value), 9)
+
+    return {
+        'table': table.source,
+        'delta_e_deg': deg(delta_e),
+        'attractors': [{'kind': a.kind, 'centre_deg': deg(a.centre),
+                        'amplitude_deg': deg(a.amplitude)} for a in found],
+    }
+
+
+# -- files ---------------------------------------------------------------------------------
+
+
+def load_schedule(path: Path) -> tuple[tuple[float, float], ...]:
+    """Read a delta_e schedule CSV with columns ``t`` (s) and ``delta_e`` (deg).
+
+    Args:
+        path: The CSV file.
+
+    Returns:
+        (t (s), delta_e (rad)) rows, t non-decreasing.
+
+    Raises:
+        InputError: Unreadable file, missing columns, non-numeric or decreasing times.
+    """
+    where = f'--delta-e-schedule {path}'
+    try:
+        with path.open(newline='', encoding='utf-8') as handle:
+            reader = csv.DictReader(handle)
+            columns = [c.strip() for c in (reader.fieldnames or [])]
+            if 't' not in columns or 'delta_e' not in columns:
+                raise InputError(f'{where}: needs a header with columns t,delta_e (s, deg), '
+                                 f'got {",".join(columns) or "none"}')
+            rows = []
+            for line, raw in enumerate(reader, start=2):
+                clean = {(k or '').strip(): (v or '').strip() for k, v in raw.items()}
+                try:
+                    t, value = float(clean['t']), float(clean['delta_e'])
+                except ValueError:
+                    raise InputError(f'{where}: line {line}: t and delta_e must be numbers, '
+                                     f'got {clean["t"]!r}, {clean["delta_e"]!r}') from None
+                if not (math.isfinite(t) and math.isfinite(value)):
+                    raise InputError(f'{where}: line {line}: values must be finite')
+                if rows and t < rows[-1][0]:
+                    raise InputError(f'{where}: line {line}: t = {t:g} s is before the '
+                                     f'previous row; sort the rows by time')
+                rows.append((t, math.radians(value)))
+    except OSError as error:
+        raise InputError(f'{where}: cannot read ({error.strerror})') from error
+    if not rows:
+        raise InputError(f'{where}: no rows; give at least one t,delta_e row')
+    return tuple(rows)
+
+
+def write_simulation_csv(history: SimulationHistory, path: Path) -> None:
+    """Write ``t,delta_e,theta,q,theta_ddot,cm`` (s, deg, deg, deg/s, deg/s^2, -).
+
+    Args:
+        history: The simulation.
+        path: Output file (overwritten).
+
+    Raises:
+        OSError: The file cannot be written.
+    """
+    sim = history.simulation
+    columns = np.column_stack([sim.t, np.degrees(sim.delta_e), np.degrees(sim.theta),
+                               np.degrees(sim.q), np.degrees(sim.theta_ddot), history.cm])
+    with path.open('w', newline='', encoding='utf-8') as handle:
+        writer = csv.writer(handle)
+        writer.writerow(CSV_HEADER)
+        writer.writerows([f'{v:.10g}' for v in row] for row in columns)
+
+
+# -- argument handling ---------------------------------------------------------------------
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'{text!r} is not finite')
+    return value
+
+
+def _table(args: argparse.Namespace) -> LimitCycleTable:
+    try:
+        return load_table(args.table)
+    except TableError as error:
+        raise InputError(f'--table: {error}') from error
+
+
+def _rig(args: argparse.Namespace) -> RigConstants:
+    try:
+        rig = load_rig_config(args.rig)
+    except RigConfigError as error:
+        raise InputError(f'--rig: {error}') from error
+    return RigConstants(pitch_inertia=rig.model.pitch_inertia, density=rig.air.density,
+                        speed=rig.air.speed, wing_area=rig.model.wing_area,
+                        chord=rig.model.chord)
+
+
+def _positive(value: float, option: str, unit: str) -> None:
+    if not value > 0.0:
+        raise InputError(f'{option} must be > 0 {unit}, got {value:g}')
+
+
+def _delta_e_error(error: TableError, option: str) -> InputError:
+    return InputError(f'{option}: {error}')
+
+
+def _writable(path: Path, option: str) -> None:
+    if not path.parent.is_dir():
+        raise InputError(f'{option} {path}: folder {path.parent} does not exist')
+
+
+def handle_simulate(args: argparse.Namespace) -> int:
+    table = _table(args)
+    rig = _rig(args)
+    _positive(args.dt, '--dt', 's')
+    _positive(args.t_end, '--t-end', 's')
+    if args.t_end / args.dt > MAX_STEPS:
+        raise InputError(f'--t-end / --dt gives more than {MAX_STEPS} steps; raise --dt')
+    _writable(args.out, '--out')
+    if args.plot is not None:
+        _writable(args.plot, '--plot')
+    schedule = load_schedule(args.delta_e_schedule) if args.delta_e_schedule else ()
+    try:
+        history = run_simulation(table, rig, math.radians(args.delta_e),
+                                 math.radians(args.theta0), math.radians(args.q0), args.t_end,
+                                 args.dt, schedule)
+    except TableError as error:
+        option = '--delta-e-schedule' if schedule else '--delta-e'
+        raise _delta_e_error(error, option) from error
+    write_simulation_csv(history, args.out)
+    print(f'psr model simulate: {history.simulation.t.size} samples -> {args.out}')
+    if args.plot is not None:
+        from psr_ros.figures.limit_cycle import save_simulation_figure
+
+        save_simulation_figure(history, args.plot)
+        print(f'psr model simulate: figure -> {args.plot}')
+    return 0
+
+
+def handle_attractors(args: argparse.Namespace) -> int:
+    table = _table(args)
+    try:
+        document = attractors_document(table, math.radians(args.delta_e))
+    except TableError as error:
+        raise _delta_e_error(error, '--delta-e') from error
+    if args.json:
+        json.dump(document, sys.stdout, indent=2)
+        sys.stdout.write('\n')
+        return 0
+    print(f'attractors at delta_e = {args.delta_e:g} deg ({table.source}):')
+    print(f'  {"kind":<12} {"centre_deg":>10} {"amplitude_deg":>13}')
+    for item in document['attractors']:  # type: ignore[union-attr]
+        print(f'  {item["kind"]:<12} {item["centre_deg"]:>10.3f} {item["amplitude_deg"]:>13.3f}')
+    return 0
+
+
+def handle_cm_surface(args: argparse.Namespace) -> int:
+    table = _table(args)
+    rig = _rig(args)
+    if args.points < 5:
+        raise InputError(f'--points must be at least 5, got {args.points}')
+    for option, value in (('--theta-range', args.theta_range), ('--q-range', args.q_range)):
+        if value is not None:
+            _positive(value, option, 'deg' if option == '--theta-range' else 'deg/s')
+    _writable(args.out, '--out')
+    try:
+        surface = compute_cm_surface(
+            table, rig, math.radians(args.delta_e),
+            None if args.theta_range is None else math.radians(args.theta_range),
+            None if args.q_range is None else math.radians(args.q_range), args.points)
+    except TableError as error:
+        raise _delta_e_error(error, '--delta-e') from error
+    from psr_ros.figures.limit_cycle import save_cm_surface_figure
+
+    save_cm_surface_figure(surface, args.out)
+    print(f'psr model cm-surface: average dCm/dtheta = {surface.theta_gradient:.4g} 1/rad; '
+          f'figure -> {args.out}')
+    return 0
+
+
+def model_subparsers(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The subcommand group of ``psr model``, created on first use.
+
+    Any command module may call this from its ``register(subparsers)`` and add a subcommand
+    with ``.add_parser(name, ...)`` and ``set_defaults(handler=...)``.
+
+    Args:
+        subparsers: The top-level subparsers of ``psr``.
+
+    Returns:
+        The ``model`` group's subparsers.
+    """
+    parser = subparsers.choices.get('model')
+    if parser is None:
+        parser = subparsers.add_parser(
+            'model', help='the tanh-envelope limit-cycle model (simulate, attractors, ...)',
+            description='Offline tools for the tanh-envelope limit-cycle model of Davidson, '
+                        'Lowenberg & di Bernardo 2003. Angles in degrees.')
+        group = parser.add_subparsers(dest='model_command', metavar='SUBCOMMAND',
+                                      required=True)
+        setattr(parser, _GROUP_ATTRIBUTE, group)
+    return getattr(parser, _GROUP_ATTRIBUTE)
+
+
+def _add_table(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--table', type=Path,
+                        default=config_directory() / 'models' / 'hawk_table1.yaml',
+                        metavar='FILE', help='model table YAML (default: the shipped Hawk table)')
+
+
+def _add_rig(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--rig', type=Path, default=config_directory() / 'rigs' / 'hawk_1dof.yaml',
+                        metavar='FILE', help='rig YAML for C_m: I, S, c, rho, V '
+                        '(default: the shipped Hawk rig)')
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    group = model_subparsers(subparsers)
+
+    sim = group.add_parser(
+        'simulate', help='time history from an initial state (CSV, optional figure)',
+        description='Simulate the model by the per-step method and write a CSV with columns '
+                    't,delta_e,theta,q,theta_ddot,cm (s, deg, deg, deg/s, deg/s^2, -).')
+    _add_table(sim)
+    _add_rig(sim)
+    sim.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+                     help='tailplane angle (before the first schedule step), deg')
+    sim.add_argument('--delta-e-schedule', type=Path, metavar='CSV',
+                     help='CSV with columns t,delta_e (s, deg): delta_e steps to each row\'s '
+                          'value at its time')
+    sim.add_argument('--theta0', type=_finite, required=True, metavar='DEG',
+                     help='initial pitch angle (absolute, not relative to trim), deg')
+    sim.add_argument('--q0', type=_finite, default=0.0, metavar='DEG_PER_S',
+                     help='initial pitch rate, deg/s (default 0)')
+    sim.add_argument('--t-end', type=_finite, required=True, metavar='S', help='duration, s')
+    sim.add_argument('--dt', type=_finite, default=0.01, metavar='S',
+                     help='step, s (default 0.01, the rig\'s 100 Hz)')
+    sim.add_argument('--out', type=Path, required=True, metavar='FILE.csv', help='output CSV')
+    sim.add_argument('--plot', type=Path, metavar='FILE.png',
+                     help='also draw the time history and the phase plane')
+    sim.set_defaults(handler=handle_simulate)
+
+    att = group.add_parser(
+        'attractors', help='stable fixed points and stable cycles at a delta_e',
+        description='List the stable fixed points and stable limit cycles (centre and '
+                    'amplitude, deg) of the model at one tailplane angle.')
+    _add_table(att)
+    att.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+                     help='tailplane angle, deg')
+    att.add_argument('--json', action='store_true', help='print JSON instead of a table')
+    att.set_defaults(handler=handle_attractors)
+
+    surf = group.add_parser(
+        'cm-surface', help='C_m(theta, q) reaction surface figure',
+        description='Draw the model\'s pitching-moment coefficient over theta and q at one '
+                    'tailplane angle, and the same with the average theta-gradient removed '
+                    '(Davidson et al. 2003, Fig. 9a and 9b).')
+    _add_table(surf)
+    _add_rig(surf)
+    surf.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+                      help='tailplane angle, deg')
+    surf.add_argument('--out', type=Path, required=True, metavar='FILE.png', help='figure')
+    surf.add_argument('--theta-range', type=_finite, metavar='DEG',
+                      help='half width in theta about the trim, deg (default 1.5 x the '
+                           'largest cycle, at least 5)')
+    surf.add_argument('--q-range', type=_finite, metavar='DEG_PER_S',
+                      help='half width in q, deg/s (default omega x the theta half width)')
+    surf.add_argument('--points', type=int, default=81, help='grid points per axis (default 81)')
+    surf.set_defaults(handler=handle_cm_surface)

@@ -1,0 +1,218 @@
+"""The demo: an emulated Hawk rig swept quasi-statically, recorded, analysed and modelled.
+
+    psr demo [--out demo_output] [--time-scale 25] [--rate-deg 0.0133]
+
+1. Starts the `demo_hawk` graph: rig emulator (faster than real time), daq_node, sweep_node,
+   estimator_node and recorder_node.
+2. Asks sweep_node for a round trip 0 -> -25 -> 0 deg, as the paper's two 60-minute runs.
+3. Stops the graph, then runs `psr analyze sweep`, `psr model build`, `psr model validate`
+   and `psr continue` on the recording, and compares the recovered bifurcation points with the
+   emulator's documented ground truth.
+Everything lands in one run folder, printed at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from psr_ros.errors import AnalysisError
+from psr_ros.launcher import GraphLauncher, LaunchResult
+
+# Accuracy the sweep analysis must reach against the emulator's ground truth, deg.
+JUMP_TOLERANCE_DEG = 0.3
+ONSET_TOLERANCE_DEG = 0.5
+# Ground-truth kinds of the plant and the bifurcation types of bifurcation.json.
+JSON_TYPE = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
+             'cyclic_fold': 'cyclic_fold', 'fold': 'fold'}
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """What the demo runs.
+
+    Attributes:
+        out: Folder for the run folders.
+        time_scale: Rig seconds per wall second.
+        rate_deg: Sweep rate, deg/s of rig time.
+        start_deg: Start (and end) of the round trip, deg.
+        end_deg: Turning point, deg.
+        settle_time: Rig seconds at the start before the ramp.
+    """
+
+    out: Path
+    time_scale: float
+    rate_deg: float
+    start_deg: float = 0.0
+    end_deg: float = -25.0
+    settle_time: float = 60.0
+
+
+def _say(text: str) -> None:
+    print(f'[psr demo] {text}', flush=True)
+
+
+def _run_sweep(options: DemoOptions, run_dir: Path) -> Path:
+    """Run the graph and the sweep; returns the bag path."""
+    import rclpy
+    from psr_interfaces.msg import SweepStatus
+    from psr_interfaces.srv import StartSweep
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from psr_ros.cli.launch import prepare_graph
+
+    bag = run_dir / 'sweep_bag'
+    graph, log_dir = prepare_graph('demo_hawk', run_dir / 'logs', {
+        'time_scale': f'{options.time_scale:g}', 'bag': str(bag)})
+    launcher = GraphLauncher(graph, log_dir, echo=None)
+    box: dict[str, LaunchResult] = {}
+    thread = threading.Thread(target=lambda: box.setdefault('result', launcher.run()),
+                              daemon=True)
+    thread.start()
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('psr_demo', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    status: list[SweepStatus] = []
+    node.create_subscription(SweepStatus, '/psr/sweep/status', status.append, 10)
+    try:
+        client = node.create_client(StartSweep, '/psr/sweep/start')
+        deadline = time.monotonic() + 60
+        while not client.service_is_ready():
+            if not thread.is_alive() or time.monotonic() > deadline:
+                raise AnalysisError('the demo graph did not come up: '
+                                    + (box['result'].message if 'result' in box
+                                       else f'no sweep service after 60 s (logs: {log_dir})'))
+            executor.spin_once(timeout_sec=0.1)
+        _say('graph up; starting the sweep')
+        request = StartSweep.Request(
+            delta_e_start=math.radians(options.start_deg),
+            delta_e_end=math.radians(options.end_deg), rate=math.radians(options.rate_deg),
+            settle_time=options.settle_time, round_trip=True)
+        future = client.call_async(request)
+        while not future.done():
+            executor.spin_once(timeout_sec=0.1)
+        response = future.result()
+        if not response.accepted:
+            raise AnalysisError(f'sweep refused: {response.message}')
+        _say(response.message)
+        rig_duration = 2 * abs(options.end_deg - options.start_deg) / options.rate_deg \
+            + options.settle_time
+        deadline = time.monotonic() + 3 * rig_duration / options.time_scale + 60
+        last_report = 0.0
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.2)
+            if not thread.is_alive():
+                raise AnalysisError(f'the graph stopped during the sweep: '
+                                    f'{box["result"].message}')
+            if status and status[-1].run_id == response.run_id:
+                latest = status[-1]
+                if time.monotonic() - last_report > 10:
+                    last_report = time.monotonic()
+                    _say(f'{latest.state}: δe = {math.degrees(latest.delta_e):7.2f} deg, '
+                         f'{100 * latest.progress:5.1f} %')
+                if latest.state in ('done', 'aborted'):
+                    break
+        else:
+            raise AnalysisError('the sweep did not finish in time')
+        if status[-1].state != 'done':
+            raise AnalysisError(f'the sweep ended as {status[-1].state}')
+        _say('sweep done; stopping the graph')
+    finally:
+        node.destroy_node()
+        executor.shutdown()
+        context.try_shutdown()
+        launcher.request_stop()
+        thread.join(timeout=60)
+    result = box.get('result')
+    if result is None or not result.success:
+        raise AnalysisError(f'the graph did not stop cleanly: '
+                            f'{result.message if result else "timeout"}')
+    return bag
+
+
+def _psr(*argv: str) -> None:
+    from psr_ros.cli.main import main
+
+    _say('psr ' + ' '.join(argv))
+    code = main(list(argv))
+    if code != 0:
+        raise AnalysisError(f'`psr {argv[0]} {argv[1]}` failed with exit code {code}')
+
+
+def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
+    """Match recovered bifurcation points to the emulator's; returns (all within, report)."""
+    from psr_ros.core.plant_1dof import Plant1Dof
+    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.paths import config_directory
+
+    plant = Plant1Dof.from_config(load_rig_config(config_directory() / 'rigs' /
+                                                  'hawk_1dof.yaml'))
+    truth = plant.ground_truth()
+    analysis = json.loads(bifurcation_json.read_text())
+    found = analysis['bifurcations']
+    lines, ok = [], True
+    for point in truth.points:
+        kind = JSON_TYPE[point.kind]
+        candidates = [f for f in found if f['type'] == kind]
+        expected = math.degrees(point.delta_e)
+        tolerance = ONSET_TOLERANCE_DEG if kind == 'hopf_supercritical' else JUMP_TOLERANCE_DEG
+        if not candidates:
+            lines.append(f'{kind:<20} truth {expected:7.2f} deg   not found')
+            ok = False
+            continue
+        best = min(candidates, key=lambda f: abs(f['delta_e_deg'] - expected))
+        error = best['delta_e_deg'] - expected
+        within = abs(error) <= tolerance
+        ok &= within
+        lines.append(f'{kind:<20} truth {expected:7.2f} deg   found {best["delta_e_deg"]:7.2f} '
+                     f'deg   error {error:+.2f} (tolerance {tolerance}) '
+                     f'{"ok" if within else "OUT"}')
+    low, high = (math.degrees(edge) for edge in truth.hysteresis)
+    bands = analysis.get('hysteresis', [])
+    if not bands:
+        lines.append(f'{"hysteresis":<20} truth [{low:.2f}, {high:.2f}] deg   not found')
+        return False, lines
+    band = min(bands, key=lambda b: abs(b['delta_e_low_deg'] - low)
+               + abs(b['delta_e_high_deg'] - high))
+    errors = (band['delta_e_low_deg'] - low, band['delta_e_high_deg'] - high)
+    within = all(abs(e) <= JUMP_TOLERANCE_DEG for e in errors)
+    ok &= within
+    lines.append(f'{"hysteresis":<20} truth [{low:.2f}, {high:.2f}] deg   found '
+                 f'[{band["delta_e_low_deg"]:.2f}, {band["delta_e_high_deg"]:.2f}] deg   '
+                 f'errors {errors[0]:+.2f}, {errors[1]:+.2f} {"ok" if within else "OUT"}')
+    return ok, lines
+
+
+def run_demo(options: DemoOptions) -> int:
+    """Run the whole demo; returns the exit code."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
+    run_dir = (options.out / time.strftime('run-%Y%m%d-%H%M%S')).resolve()
+    run_dir.mkdir(parents=True)
+    started = time.monotonic()
+    _say(f'output folder: {run_dir}')
+    bag = _run_sweep(options, run_dir)
+    analysis, model, validation = run_dir / 'analysis', run_dir / 'model', run_dir / 'validation'
+    _psr('bag', 'info', str(bag))
+    _psr('analyze', 'sweep', str(bag), '--out', str(analysis))
+    _psr('model', 'build', str(bag), '--out', str(model / 'table.yaml'), '--plot',
+         str(model / 'table.png'))
+    _psr('model', 'validate', '--table', str(model / 'table.yaml'), '--bag', str(bag), '--out',
+         str(validation))
+    _psr('continue', '--model', 'estimator', '--table', str(model / 'table.yaml'), '--from',
+         str(options.start_deg), '--to', str(options.end_deg), '--out',
+         str(run_dir / 'continuation'), '--overlay', str(analysis))
+    ok, lines = compare_with_ground_truth(analysis / 'bifurcation.json')
+    _say('recovered bifurcation points against the emulator ground truth:')
+    for line in lines:
+        print('    ' + line)
+    _say(f'finished in {time.monotonic() - started:.0f} s; everything is in {run_dir}')
+    return 0 if ok else 1
