@@ -8,9 +8,14 @@ on an emergency stop or a gimbal-limit hit. Times are seconds on one monotonic c
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from enum import IntFlag
+
+# A request may be scheduled at most this far ahead of rig time; a stamp further out (e.g. a
+# wall-clock stamp mistaken for rig time) is applied at once instead of never.
+MAX_LOOKAHEAD = 2.0
 
 
 class GuardFlag(IntFlag):
@@ -70,6 +75,7 @@ class TailplaneGuard:
                                  envelope.minimum), envelope.maximum)
         self._request = envelope.safe
         self._request_time = -math.inf
+        self._scheduled: list[tuple[float, float]] = []   # (effective_at, delta_e), sorted
         self._last_update: float | None = None
         self.flags = GuardFlag(0)
         self.last_reason = ''
@@ -83,8 +89,16 @@ class TailplaneGuard:
         """Deflection most recently commanded to the servo, rad."""
         return self._setpoint
 
-    def request(self, delta_e: float, now: float) -> float:
-        """Record a requested deflection; returns the value after clamping to the travel."""
+    def request(self, delta_e: float, now: float, effective_at: float = 0.0) -> float:
+        """Record a requested deflection; returns the value after clamping to the travel.
+
+        Args:
+            delta_e: Requested deflection, rad.
+            now: Rig time of arrival, s (feeds the watchdog).
+            effective_at: Rig time from which the request applies, s; 0 or a time not within
+                MAX_LOOKAHEAD ahead: at once. Scheduling ahead lets a sender with a jittery
+                link place a sharp input (an impulse edge) on the exact rig sample.
+        """
         if not math.isfinite(delta_e):
             self.last_reason = f'non-finite request {delta_e} ignored'
             return self._request
@@ -93,10 +107,19 @@ class TailplaneGuard:
             self.flags |= GuardFlag.CLAMPED
         else:
             self.flags &= ~GuardFlag.CLAMPED
-        self._request = clamped
         self._request_time = now
         self.flags &= ~GuardFlag.WATCHDOG
+        if now < effective_at <= now + MAX_LOOKAHEAD:
+            bisect.insort(self._scheduled, (effective_at, clamped))
+        else:
+            self._request = clamped
         return clamped
+
+    def _apply_due(self, now: float) -> None:
+        due = bisect.bisect_right(self._scheduled, (now, math.inf))
+        if due:
+            self._request = self._scheduled[due - 1][1]
+            del self._scheduled[:due]
 
     def arm_refusal(self) -> str:
         """Why arming would be refused now ('' if it would not)."""
@@ -113,12 +136,14 @@ class TailplaneGuard:
         self.flags |= GuardFlag.ARMED
         # Arming never jumps: hold where the servo is until a fresh request arrives.
         self._request = self._setpoint
+        self._scheduled.clear()
         self._request_time = now
         self.last_reason = 'armed'
         return True, 'armed'
 
     def disarm(self, reason: str) -> None:
         self.flags &= ~GuardFlag.ARMED
+        self._scheduled.clear()
         self.last_reason = reason
 
     def estop(self) -> None:
@@ -141,6 +166,7 @@ class TailplaneGuard:
 
     def target(self, now: float) -> float:
         """Deflection the servo should head for now."""
+        self._apply_due(now)
         if not self.armed:
             return self.envelope.safe
         if now - self._request_time > self.envelope.watchdog_timeout:

@@ -29,7 +29,6 @@ from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.rig_link import LinkSample, RigLink
 from psr_ros.core.tailplane_guard import GuardFlag, ServoEnvelope, TailplaneGuard
 from psr_ros.nodes.common import (
-    COMMAND_QOS,
     DIAGNOSTICS,
     MIRROR_QOS,
     RIG_ARM,
@@ -119,8 +118,9 @@ class DaqNode(ParameterizedNode):
         self.joint_pub = self.create_publisher(JointState, RIG_JOINT_STATES, MIRROR_QOS)
         self.clock_pub = self.create_publisher(Clock, '/clock', MIRROR_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        # Deep queue: a sender scheduling ahead may deliver a burst of requests at once.
         self.create_subscription(TailplaneCommand, TAILPLANE_COMMAND, self._on_command,
-                                 COMMAND_QOS)
+                                 SAMPLE_QOS)
         self.create_service(SetBool, RIG_ARM, self._on_arm)
         self.create_service(Trigger, RIG_ESTOP, self._on_estop)
         self.create_timer(self.param('heartbeat_period'), self._send_heartbeat)
@@ -301,8 +301,9 @@ class DaqNode(ParameterizedNode):
     # ---- ROS side (executor) -----------------------------------------------------------------
 
     def _on_command(self, command: TailplaneCommand) -> None:
+        stamp = command.header.stamp.sec + command.header.stamp.nanosec * 1e-9
         with self._lock:
-            clamped = self.guard.request(command.delta_e, self._rig_time)
+            clamped = self.guard.request(command.delta_e, self._rig_time, effective_at=stamp)
         if clamped != command.delta_e:
             self.get_logger().warning(
                 f'tailplane request {math.degrees(command.delta_e):.2f} deg from '

@@ -94,3 +94,19 @@ def test_envelope_validation(kwargs: dict) -> None:
     values = dict(minimum=-0.5, maximum=0.2, rate_limit=1.0, safe=0.0, watchdog_timeout=0.5)
     with pytest.raises(ValueError):
         ServoEnvelope(**{**values, **kwargs})
+
+
+def test_scheduled_requests_apply_on_their_rig_time() -> None:
+    guard = armed_guard()
+    guard.request(-0.1, 0.0)
+    # A burst of requests arriving together, each for its own instant ahead.
+    for k in range(10):
+        guard.request(-0.2 if 3 <= k < 6 else -0.1, 0.0, effective_at=0.1 + 0.01 * k)
+    targets = [guard.target(0.1 + 0.01 * k) for k in range(10)]
+    assert targets == pytest.approx([-0.1] * 3 + [-0.2] * 3 + [-0.1] * 4)
+
+
+def test_far_future_stamp_applies_at_once() -> None:
+    guard = armed_guard()
+    guard.request(-0.3, 5.0, effective_at=1.7e9)   # a wall-clock stamp, not rig time
+    assert guard.target(5.0) == pytest.approx(-0.3)

@@ -1,0 +1,125 @@
+"""Square tailplane impulse from trim, timed on rig time (Gatto's derivative-estimation input).
+
+Used by `psr rig impulse`: arms the rig, holds the trim deflection, steps it by the amplitude
+for the duration, returns to trim and holds until the record is long enough. On every rig
+sample the client sends the command for LOOKAHEAD seconds later, stamped with that rig time:
+the driver applies each on its own sample, so the impulse keeps its exact length in rig time
+however bursty the delivery of samples and commands is.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from psr_interfaces.msg import RigSample, TailplaneCommand
+from rclpy.node import Node
+from std_srvs.srv import SetBool
+
+from psr_ros.core.excitation import impulse_signal
+from psr_ros.errors import AnalysisError
+from psr_ros.nodes.common import COMMAND_QOS, RIG_ARM, RIG_SAMPLE, SAMPLE_QOS, TAILPLANE_COMMAND
+
+LOOKAHEAD = 0.25   # s of rig time between computing a command and the sample it applies to
+
+
+@dataclass(frozen=True)
+class ImpulseRequest:
+    """An impulse test.
+
+    Attributes:
+        amplitude: Step added to the trim deflection, rad.
+        duration: Length of the step, s (rig time).
+        trim: Trim deflection, rad; None: the deflection measured when the test starts.
+        lead_time: Rig seconds at trim before the step (more than LOOKAHEAD).
+        record_time: Rig seconds of the whole test (lead + step + free response).
+    """
+
+    amplitude: float
+    duration: float
+    trim: float | None = None
+    lead_time: float = 1.0
+    record_time: float = 20.0
+
+
+class ImpulseClient(Node):
+    """Runs one impulse test against a running daq_node."""
+
+    def __init__(self, request: ImpulseRequest, **kwargs: object) -> None:
+        super().__init__('impulse_client', **kwargs)
+        self.request = request
+        self.arm_client = self.create_client(SetBool, RIG_ARM)
+        self.command_pub = self.create_publisher(TailplaneCommand, TAILPLANE_COMMAND, COMMAND_QOS)
+        self.create_subscription(RigSample, RIG_SAMPLE, self._on_sample, SAMPLE_QOS)
+        self.trim = request.trim
+        self.start_stamp: float | None = None
+        self.elapsed = 0.0
+        self.started = False
+
+    def begin(self) -> None:
+        """Start commanding from the next sample (after arming)."""
+        self.started = True
+
+    @property
+    def finished(self) -> bool:
+        return self.elapsed >= self.request.record_time
+
+    def _on_sample(self, sample: RigSample) -> None:
+        if not self.started or self.finished:
+            return
+        stamp = sample.header.stamp.sec + sample.header.stamp.nanosec * 1e-9
+        if self.start_stamp is None:
+            self.start_stamp = stamp
+            if self.trim is None:
+                self.trim = sample.delta_e
+        self.elapsed = stamp - self.start_stamp
+        delta_e = float(impulse_signal(self.elapsed + LOOKAHEAD, self.trim,
+                                       self.request.amplitude, self.request.lead_time,
+                                       self.request.duration))
+        command = TailplaneCommand(delta_e=delta_e, source='impulse')
+        effective_at = stamp + LOOKAHEAD
+        command.header.stamp.sec = int(effective_at)
+        command.header.stamp.nanosec = int(round((effective_at % 1.0) * 1e9)) % 1_000_000_000
+        self.command_pub.publish(command)
+
+
+def run_impulse(request: ImpulseRequest, namespace: str = 'psr', timeout: float = 120.0) -> float:
+    """Run the test on a live graph; returns the trim deflection used (rad).
+
+    Raises:
+        AnalysisError: If the rig cannot be armed or samples stop.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    rclpy.init()
+    client = ImpulseClient(request, namespace=namespace)
+    executor = SingleThreadedExecutor()
+    executor.add_node(client)
+    try:
+        deadline = time.monotonic() + 30
+        while not client.arm_client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise AnalysisError(f'no /{namespace}/{RIG_ARM} service: is daq_node running?')
+            executor.spin_once(timeout_sec=0.1)
+        future = client.arm_client.call_async(SetBool.Request(data=True))
+        while not future.done():
+            executor.spin_once(timeout_sec=0.1)
+        if not future.result().success:
+            raise AnalysisError(f'cannot arm the rig: {future.result().message}')
+        client.begin()
+        deadline = time.monotonic() + timeout
+        last_progress = time.monotonic()
+        last_elapsed = -1.0
+        while not client.finished:
+            executor.spin_once(timeout_sec=0.1)
+            if client.elapsed != last_elapsed:
+                last_elapsed, last_progress = client.elapsed, time.monotonic()
+            if time.monotonic() - last_progress > 5.0 or time.monotonic() > deadline:
+                raise AnalysisError('rig samples stopped during the impulse test')
+        assert client.trim is not None
+        return client.trim
+    finally:
+        executor.shutdown()
+        client.destroy_node()
+        rclpy.try_shutdown()
