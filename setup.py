@@ -17,6 +17,7 @@ EXECUTABLES = {
     'recorder_node': 'psr_ros.nodes.recorder_node:main',
     'fit_node': 'psr_ros.nodes.fit_node:main',
     'estimator_node': 'psr_ros.nodes.estimator_node:main',
+    'sweep_node': 'psr_ros.nodes.sweep_node:main',
 }
 
 

@@ -303,7 +303,8 @@ def run_emulator(args: argparse.Namespace) -> int:
     options = EmulatorOptions(args.config, args.port, args.tcp, args.time_scale, faults,
                               args.seed, args.duration)
     rig = load_rig_config(args.config)
-    emulator = Emulator(options, build_firmware(rig, seed=args.seed))
+    emulator = Emulator(options, build_firmware(rig, seed=args.seed,
+                                                time_scale=args.time_scale))
 
     def stop(*_: object) -> None:
         emulator.stop_requested = True

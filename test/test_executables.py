@@ -36,6 +36,7 @@ STARTUPS: dict[str, tuple[list[str], str]] = {
     'recorder_node': (['--ros-args', '-p', 'output:={tmp}/bag'], 'node'),
     'fit_node': (['--ros-args', '-p', 'report_dir:={tmp}/reports'], 'node'),
     'estimator_node': ([], 'node'),
+    'sweep_node': ([], 'node'),
 }
 
 

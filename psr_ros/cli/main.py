@@ -18,9 +18,20 @@ Handler = Callable[[argparse.Namespace], int]
 
 def _command_modules() -> list[ModuleType]:
     # Imported here so `psr --help` stays fast and a broken optional group cannot hide the rest.
-    from psr_ros.cli import bag, continuation, demo, identify, launch, model, record, rig
+    from psr_ros.cli import (
+        analyze,
+        bag,
+        continuation,
+        demo,
+        identify,
+        launch,
+        model,
+        model_build,
+        record,
+        rig,
+    )
 
-    return [launch, rig, record, bag, model, identify, continuation, demo]
+    return [launch, rig, record, bag, analyze, model, model_build, identify, continuation, demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,7 +18,6 @@ from psr_ros.core import protocol as p
 from psr_ros.core.servo import Servo, ServoDynamics
 
 FIRMWARE_VERSION = 'psr-emulator 1.0'
-HOST_SILENCE_TIMEOUT = 1.0  # s without any valid host frame before the rig disarms itself
 
 
 class RigPlant(Protocol):
@@ -47,6 +46,9 @@ class FirmwareSettings:
         safe_delta_e: Deflection on disarm, rad.
         theta_limit: Pitch gimbal stop, rad.
         gamma_limit: Heave gimbal stop, rad.
+        host_timeout: Rig seconds without any valid host frame before the rig disarms itself
+            (1 s on a real rig; the emulator scales it with its time scale, because the host's
+            heartbeats keep wall time).
     """
 
     rig_name: str
@@ -55,6 +57,7 @@ class FirmwareSettings:
     safe_delta_e: float
     theta_limit: float
     gamma_limit: float
+    host_timeout: float = 1.0
 
 
 class RigFirmware:
@@ -146,7 +149,7 @@ class RigFirmware:
     def sample(self) -> bytes:
         """Advance one sample period and return the encoded SAMPLE frame."""
         if (self.status & p.Status.ARMED
-                and self.rig_time - self.last_host_frame_time > HOST_SILENCE_TIMEOUT):
+                and self.rig_time - self.last_host_frame_time > self.settings.host_timeout):
             self._disarm()
             self.status |= p.Status.WATCHDOG
         delta_e = self.servo.step(self.command)

@@ -46,6 +46,8 @@ from psr_ros.paths import config_directory
 READ_TIMEOUT = 0.02      # s; bounds how long the reader blocks before checking for shutdown
 REPLY_TIMEOUT = 1.0      # s to wait for the rig's ACK/NACK of arm/disarm/e-stop
 LATENCY_WINDOW = 20000   # publish latencies kept for the diagnostics percentiles
+COMMAND_QUANTUM = 1e-5   # rad; a setpoint change below this waits for the keep-alive
+COMMAND_KEEPALIVE = 0.02  # rig s between COMMAND frames when the setpoint holds still
 
 
 def _stamp(seconds: float) -> Time:
@@ -104,6 +106,9 @@ class DaqNode(ParameterizedNode):
         self._write_lock = threading.Lock()
         self._replies: dict[int, tuple[threading.Event, list[p.Message]]] = {}
         self._rig_time = 0.0
+        self._sent_setpoint = math.nan
+        self._sent_time = -math.inf
+        self._write_timeouts = 0
         self._last_sample_wall = 0.0
         self._link_state = 'connecting'
         self._last_error = ''
@@ -216,6 +221,12 @@ class DaqNode(ParameterizedNode):
             with self._write_lock:
                 port.write(frame)
             return True
+        except serial.SerialTimeoutException:
+            # The rig is not draining its input for a moment: the frame is lost, the link is not.
+            self._write_timeouts += 1
+            self.get_logger().warning('write timeout: a host frame was dropped',
+                                      throttle_duration_sec=1.0)
+            return False
         except (serial.SerialException, OSError) as error:
             self._close_port(f'write failed: {error}')
             return False
@@ -260,12 +271,15 @@ class DaqNode(ParameterizedNode):
                                   f'(status {rig_status!r}); arm again when safe')
                 self.get_logger().warning(self.guard.last_reason)
             hits = self.guard.check_limits(sample.theta, sample.gamma)
-            if self.guard.armed:
-                setpoint = self.guard.update(linked.rig_time)
+            setpoint = self.guard.update(linked.rig_time)
+            command = None
+            # Send on a real change or as a keep-alive, not on every sample: at 1 kHz and
+            # faster-than-real-time rigs a frame per sample would only fill the link.
+            if self.guard.armed and (
+                    not abs(setpoint - self._sent_setpoint) < COMMAND_QUANTUM
+                    or linked.rig_time - self._sent_time >= COMMAND_KEEPALIVE):
                 command = self.link.encode(p.Command(setpoint))
-            else:
-                self.guard.update(linked.rig_time)
-                command = None
+                self._sent_setpoint, self._sent_time = setpoint, linked.rig_time
             host_flags = int(self.guard.flags & (GuardFlag.WATCHDOG | GuardFlag.CLAMPED))
         if hits:
             self._write(self._encode(p.Disarm()))
@@ -389,6 +403,7 @@ class DaqNode(ParameterizedNode):
             'sequence_gaps_samples': stats.lost_samples, 'crc_errors': stats.crc_errors,
             'resyncs': stats.resyncs, 'discarded_bytes': stats.discarded_bytes,
             'nacks': stats.nacks, 'reconnects': stats.reconnects,
+            'write_timeouts': self._write_timeouts,
             'rig_restarts': stats.rig_restarts, 'armed': armed, 'guard_flags': int(flags),
             'guard_reason': reason, 'last_error': self._last_error or stats.last_nack,
             'publish_latency_p50_ms': f'{np.percentile(latencies, 50):.3f}'

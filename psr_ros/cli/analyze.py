@@ -1,0 +1,129 @@
+"""`psr analyze ...`: experimental bifurcation analysis of recorded sweeps and dwells.
+
+``psr analyze sweep BAG [BAG ...] --out DIR`` writes ``DIR/bifurcation.json`` (orbit-diagram
+points, located bifurcations, hysteresis bands; degrees) and ``DIR/bifurcation.png`` (both
+sweep directions overlaid). ``psr analyze phase BAG --delta-e DEG --out FILE.png`` draws the
+phase-plane density and time history at one deflection. Bags are read with
+``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep_analysis`` and
+rendered from its result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from psr_ros.errors import InputError
+
+__all__ = ['handle_phase', 'handle_sweep', 'read_bag', 'register']
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'{text!r} is not finite')
+    return value
+
+
+def read_bag(path: Path, topic: str | None = None) -> object:
+    """RigSample columns of a bag; unreadable bags become InputError (exit 2)."""
+    from psr_ros.core.bag_columns import BagColumnsError, read_columns
+
+    try:
+        return read_columns(path, topic)
+    except BagColumnsError as error:
+        raise InputError(f'{path}: {error}') from error
+
+
+def _options(args: argparse.Namespace) -> object:
+    from psr_ros.core.sweep_analysis import SweepAnalysisOptions
+
+    kw = {}
+    if args.q_tol is not None:
+        kw['q_tol'] = math.radians(args.q_tol)
+    if args.bin is not None:
+        kw['bin_width'] = math.radians(args.bin)
+    return SweepAnalysisOptions(**kw)
+
+
+def handle_sweep(args: argparse.Namespace) -> int:
+    from psr_ros.core.sweep_analysis import analyze_sweep
+    from psr_ros.figures.sweep import bifurcation_figure, save
+
+    opts = _options(args)
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise InputError(f'--out {out} exists and is not a folder')
+    records = [read_bag(b, args.topic) for b in args.bags]
+    analysis = analyze_sweep(records, opts, progress=args.progress,  # type: ignore[arg-type]
+                             sources=[str(b) for b in args.bags])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'bifurcation.json').write_text(json.dumps(analysis.to_dict(), indent=1) + '\n',
+                                          encoding='utf-8')
+    save(bifurcation_figure(analysis), out / 'bifurcation.png')
+    for e in analysis.bifurcations:
+        print(f'  {e.type:<19} direction {e.direction:+d}  delta_e {math.degrees(e.delta_e):7.2f}'
+              f' deg  theta {math.degrees(e.theta):6.2f} deg')
+    for h in analysis.hysteresis:
+        print(f'  hysteresis {math.degrees(h.delta_e_low):.2f} .. '
+              f'{math.degrees(h.delta_e_high):.2f} deg')
+    print(f'psr analyze sweep: {len(analysis.points)} points -> {out / "bifurcation.json"}, '
+          f'{out / "bifurcation.png"}')
+    return 0
+
+
+def handle_phase(args: argparse.Namespace) -> int:
+    from psr_ros.core.sweep_analysis import phase_portrait
+    from psr_ros.figures.sweep import phase_figure, save
+
+    if not args.out.parent.is_dir():
+        raise InputError(f'--out {args.out}: folder {args.out.parent} does not exist')
+    if not args.width > 0:
+        raise InputError(f'--width must be > 0 deg, got {args.width:g}')
+    cols = read_bag(args.bag, args.topic)
+    portrait = phase_portrait(cols, math.radians(args.delta_e),  # type: ignore[arg-type]
+                              math.radians(args.width))
+    save(phase_figure(portrait), args.out)
+    print(f'psr analyze phase: {portrait.duration:.0f} s at delta_e = {args.delta_e:g} deg -> '
+          f'{args.out}')
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``analyze`` group to the ``psr`` parser."""
+    parser = subparsers.add_parser(
+        'analyze', help='experimental bifurcation analysis of recorded sweeps',
+        description='Orbit diagrams, bifurcation points and phase planes from RigSample bags '
+                    '(Davidson, Lowenberg & di Bernardo 2003, Sec. IV). Angles in degrees.')
+    group = parser.add_subparsers(dest='analyze_command', metavar='SUBCOMMAND', required=True)
+    sweep = group.add_parser(
+        'sweep', help='orbit diagram and bifurcations of quasi-static sweeps',
+        description='Analyse one or more sweep bags (e.g. the decreasing and the increasing '
+                    'run, or one round trip): writes DIR/bifurcation.json and '
+                    'DIR/bifurcation.png.')
+    sweep.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='sweep bag(s)')
+    sweep.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
+    sweep.add_argument('--q-tol', type=_finite, metavar='DEG_PER_S',
+                       help='stationary pitch-rate band, deg/s (default 2)')
+    sweep.add_argument('--bin', type=_finite, metavar='DEG',
+                       help='tailplane bin width, deg (default 0.25)')
+    sweep.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
+    sweep.add_argument('--progress', action='store_true', help='show progress bars')
+    sweep.set_defaults(handler=handle_sweep)
+    phase = group.add_parser(
+        'phase', help='phase-plane density and time history at one deflection',
+        description='Density of the (theta, q) samples recorded at one tailplane deflection '
+                    '(lighter = more time) and their time history.')
+    phase.add_argument('bag', type=Path, metavar='BAG')
+    phase.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+                       help='tailplane deflection, deg')
+    phase.add_argument('--width', type=_finite, default=0.125, metavar='DEG',
+                       help='half width of the delta_e window, deg (default 0.125)')
+    phase.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
+    phase.add_argument('--out', type=Path, required=True, metavar='FILE.png')
+    phase.set_defaults(handler=handle_phase)

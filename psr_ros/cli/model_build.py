@@ -1,0 +1,102 @@
+"""`psr model build` and `psr model validate`: the model table from sweep records, and back.
+
+Registered into the ``model`` group of ``psr_ros.cli.model`` through its
+``model_subparsers`` hook, so the order of ``register`` calls does not matter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from psr_ros.cli.analyze import read_bag
+from psr_ros.errors import InputError
+
+__all__ = ['handle_build', 'handle_validate', 'register']
+
+
+def handle_build(args: argparse.Namespace) -> int:
+    from psr_ros.core.model_builder import BuildOptions, build_model, write_table
+
+    if not args.out.parent.is_dir():
+        raise InputError(f'--out {args.out}: folder {args.out.parent} does not exist')
+    if args.plot is not None and not args.plot.parent.is_dir():
+        raise InputError(f'--plot {args.plot}: folder {args.plot.parent} does not exist')
+    if not args.row_step > 0:
+        raise InputError(f'--row-step must be > 0 deg, got {args.row_step:g}')
+    records = [read_bag(b, args.topic) for b in args.bags]
+    opts = BuildOptions(row_step=math.radians(args.row_step))
+    build = build_model(records, opts, progress=args.progress,  # type: ignore[arg-type]
+                        sources=[str(b) for b in args.bags])
+    write_table(build, args.out)
+    print(f'psr model build: {len(build.rows_delta_e)} rows, '
+          f'{len(build.table.bifurcations)} bifurcations, {len(build.transients)} transient '
+          f'fit(s) -> {args.out}')
+    if args.plot is not None:
+        from psr_ros.figures.sweep import model_figure, save
+
+        save(model_figure(build), args.plot)
+        print(f'psr model build: figure -> {args.plot}')
+    return 0
+
+
+def handle_validate(args: argparse.Namespace) -> int:
+    from psr_ros.core.limit_cycle_table import TableError, load_table
+    from psr_ros.core.model_builder import validate_model
+    from psr_ros.figures.sweep import save, validation_figure
+
+    if not args.segment > 0:
+        raise InputError(f'--segment must be > 0 s, got {args.segment:g}')
+    try:
+        table = load_table(args.table)
+    except TableError as error:
+        raise InputError(f'--table: {error}') from error
+    cols = read_bag(args.bag, args.topic)
+    result = validate_model(table, cols, args.segment,  # type: ignore[arg-type]
+                            source=str(args.bag))
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise InputError(f'--out {out} exists and is not a folder')
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'validation.json').write_text(json.dumps(result.to_dict(), indent=1) + '\n',
+                                         encoding='utf-8')
+    save(validation_figure(result), out / 'validation.png')
+    print(f'psr model validate: RMS theta {math.degrees(result.rms_theta):.3f} deg, q '
+          f'{math.degrees(result.rms_q):.2f} deg/s over {result.n_segments} segments -> {out}')
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``build`` and ``validate`` to the ``psr model`` group."""
+    from psr_ros.cli.model import model_subparsers
+
+    group = model_subparsers(subparsers)
+    build = group.add_parser(
+        'build', help='build the model table from sweep (and dwell/transient) bags',
+        description='Tabulate the tanh-envelope model against delta_e from the experimental '
+                    'bifurcation diagram of the sweep bags (trim, stable and unstable sets, '
+                    'Hopf and fold events), omega from the cycles\' spectra and K from '
+                    'transient envelopes (Davidson et al. 2003, Sec. V.B).')
+    build.add_argument('bags', nargs='+', type=Path, metavar='BAG')
+    build.add_argument('--out', type=Path, required=True, metavar='TABLE.yaml')
+    build.add_argument('--plot', type=Path, metavar='FILE.png',
+                       help='also draw the model over the diagram')
+    build.add_argument('--row-step', type=float, default=1.0, metavar='DEG',
+                       help='row spacing, deg (default 1)')
+    build.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
+    build.add_argument('--progress', action='store_true', help='show progress bars')
+    build.set_defaults(handler=handle_build)
+    val = group.add_parser(
+        'validate', help='replay a bag through a model table (errors, Fig. 14 overlays)',
+        description='Simulate the model along the recorded delta_e from re-anchored recorded '
+                    'states; write DIR/validation.json (RMS theta and q errors, amplitude and '
+                    'trim per dwell) and DIR/validation.png.')
+    val.add_argument('--table', type=Path, required=True, metavar='FILE')
+    val.add_argument('--bag', type=Path, required=True, metavar='FILE')
+    val.add_argument('--out', type=Path, required=True, metavar='DIR')
+    val.add_argument('--segment', type=float, default=10.0, metavar='S',
+                     help='re-anchoring interval, s (default 10)')
+    val.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
+    val.set_defaults(handler=handle_validate)

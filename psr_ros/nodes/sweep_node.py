@@ -1,0 +1,296 @@
+"""Sweep manager node: quasi-static tailplane sweeps on rig time, with online orbit points.
+
+The schedule (psr_ros.core.sweep_plan) advances only with the rig samples' own clock, so it is
+exact under any time scale and simply pauses when samples stop. Commands are republished at
+a steady wall rate so the driver's watchdog stays fed; every command is inside the servo
+envelope of the rig config. If the driver goes away mid-sweep the node holds, then resumes
+(re-arming the rig) or aborts, as the `on_driver_restart` parameter says.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from typing import Any
+
+from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
+from psr_interfaces.srv import StartSweep
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
+from std_srvs.srv import SetBool, Trigger
+
+from psr_ros.core.limit_cycle_table import load_table
+from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.sweep_analysis import (
+    OnlineOrbitDiagram,
+    SweepAnalysisOptions,
+    max_quasi_static_rate,
+)
+from psr_ros.core.sweep_plan import DONE, SweepPlan, SweepRequest
+from psr_ros.nodes.common import (
+    COMMAND_QOS,
+    RIG_ARM,
+    RIG_SAMPLE,
+    SAMPLE_QOS,
+    SWEEP_ABORT,
+    SWEEP_POINTS,
+    SWEEP_START,
+    SWEEP_STATUS,
+    TAILPLANE_COMMAND,
+    ParameterizedNode,
+    ParameterSpec,
+    run_node,
+)
+from psr_ros.paths import config_directory
+
+IDLE, HOLDING, ABORTED = 'idle', 'holding', 'aborted'
+POINT_KINDS = {'fixed_point': BifurcationPoint.FIXED_POINT,
+               'cycle_max': BifurcationPoint.CYCLE_MAX, 'cycle_min': BifurcationPoint.CYCLE_MIN}
+RESTART_POLICIES = ('resume', 'abort')
+RETURN_TIME = 3.0   # wall s of safe-deflection commands after an abort or the end of a sweep
+
+
+def _policy_problem(value: str) -> str | None:
+    return None if value in RESTART_POLICIES else \
+        f'on_driver_restart {value!r} is not one of {", ".join(RESTART_POLICIES)}'
+
+
+class SweepNode(ParameterizedNode):
+    """Runs sweeps requested on sweep/start. See the README for topics and parameters."""
+
+    PARAMETERS = (
+        ParameterSpec('rig_config', str(config_directory() / 'rigs' / 'hawk_1dof.yaml'),
+                      'rig YAML: servo envelope and safe deflection', read_only=True),
+        ParameterSpec('table', str(config_directory() / 'models' / 'hawk_table1.yaml'),
+                      'limit-cycle table of the model: decides which rates are quasi-static',
+                      read_only=True),
+        ParameterSpec('command_rate', 50.0, 'tailplane command rate, Hz (wall)',
+                      minimum=5.0, maximum=1000.0),
+        ParameterSpec('status_rate', 5.0, 'SweepStatus rate, Hz (wall)', minimum=0.5),
+        ParameterSpec('q_tolerance', math.radians(2.0),
+                      'fixed-point band |q| < tolerance, rad/s', minimum=1e-4),
+        ParameterSpec('bin_width', math.radians(0.25), 'δe bin of the online diagram, rad',
+                      minimum=math.radians(0.01)),
+        ParameterSpec('max_rate', 0.0, 'largest accepted sweep rate, rad/s (0: the quasi-static '
+                      'limit of the table)', minimum=0.0),
+        ParameterSpec('dwell_deflections', [0.0], 'deflections to hold at on every leg, rad '
+                      '(only those strictly inside the sweep range are used)'),
+        ParameterSpec('dwell_time', 0.0, 'hold at each dwell deflection, s (0: no dwells)',
+                      minimum=0.0),
+        ParameterSpec('link_timeout', 1.0, 'wall s without rig samples before the sweep holds',
+                      minimum=0.1),
+        ParameterSpec('on_driver_restart', 'resume', 'after a hold: resume (re-arm) or abort',
+                      check=_policy_problem),
+        ParameterSpec('arm_rig', True, 'arm the rig (rig/arm) when a sweep starts'),
+    )
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('sweep_node', **kwargs)
+        self.rig = load_rig_config(self.param('rig_config'))
+        self.table = load_table(self.param('table'))
+        self._lock = threading.Lock()
+        self.state = IDLE
+        self.plan: SweepPlan | None = None
+        self.run_id = ''
+        self._plan_time = 0.0           # rig s into the plan
+        self._last_stamp: float | None = None
+        self._last_sample_wall = 0.0
+        self._command = self.rig.servo.safe
+        self._point = None
+        self._return_until = 0.0
+        self.diagram: OnlineOrbitDiagram | None = None
+
+        services = ReentrantCallbackGroup()
+        self.command_pub = self.create_publisher(TailplaneCommand, TAILPLANE_COMMAND, COMMAND_QOS)
+        self.status_pub = self.create_publisher(SweepStatus, SWEEP_STATUS, COMMAND_QOS)
+        self.points_pub = self.create_publisher(BifurcationPoint, SWEEP_POINTS, SAMPLE_QOS)
+        self.create_subscription(RigSample, RIG_SAMPLE, self._on_sample, SAMPLE_QOS,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(StartSweep, SWEEP_START, self._on_start, callback_group=services)
+        self.create_service(Trigger, SWEEP_ABORT, self._on_abort, callback_group=services)
+        self.arm_client = self.create_client(SetBool, RIG_ARM, callback_group=services)
+        timers = MutuallyExclusiveCallbackGroup()
+        self.create_timer(1.0 / self.param('command_rate'), self._publish_command,
+                          callback_group=timers)
+        self.create_timer(1.0 / self.param('status_rate'), self._publish_status,
+                          callback_group=timers)
+
+    # ---- requests -----------------------------------------------------------------------
+
+    def _rate_problem(self, rate: float, low: float, high: float) -> str:
+        configured = self.param('max_rate')
+        if configured > 0:
+            return '' if rate <= configured else (
+                f'sweep rate {math.degrees(rate):.4g} deg/s exceeds max_rate '
+                f'{math.degrees(configured):.4g} deg/s')
+        table_low, table_high = self.table.delta_e_range
+        limit = max_quasi_static_rate(self.table, (max(low, table_low), min(high, table_high)),
+                                      bin_width=self.param('bin_width'))
+        return limit.check(rate)
+
+    def validate(self, request: SweepRequest) -> str:
+        """Why a request is refused ('' if it is acceptable)."""
+        servo = self.rig.servo
+        try:
+            plan = SweepPlan(request)
+        except ValueError as error:
+            return str(error)
+        low, high = plan.extremes()
+        if low < servo.min or high > servo.max:
+            return (f'refused: the sweep spans [{math.degrees(low):.2f}, '
+                    f'{math.degrees(high):.2f}] deg, outside the servo limits '
+                    f'[{math.degrees(servo.min):.2f}, {math.degrees(servo.max):.2f}] deg')
+        problem = self._rate_problem(request.rate, low, high)
+        return f'refused: {problem} (not quasi-static for this model; see max_rate)' \
+            if problem else ''
+
+    def _on_start(self, request: StartSweep.Request,
+                  response: StartSweep.Response) -> StartSweep.Response:
+        dwell_time = self.param('dwell_time')
+        sweep = SweepRequest(request.delta_e_start, request.delta_e_end, request.rate,
+                             request.settle_time, request.round_trip,
+                             tuple(self.param('dwell_deflections')) if dwell_time > 0 else (),
+                             dwell_time)
+        with self._lock:
+            if self.state not in (IDLE, ABORTED, DONE):
+                response.accepted = False
+                response.message = f'refused: sweep {self.run_id} is {self.state}; abort it first'
+                return response
+        problem = self.validate(sweep)
+        if problem:
+            response.accepted, response.message = False, problem
+            return response
+        if self.param('arm_rig'):
+            armed, message = self._arm()
+            if not armed:
+                response.accepted, response.message = False, f'refused: cannot arm: {message}'
+                return response
+        with self._lock:
+            self.plan = SweepPlan(sweep)
+            self.run_id = f'sweep-{time.strftime("%Y%m%d-%H%M%S")}-{uuid.uuid4().hex[:6]}'
+            self._plan_time = 0.0
+            self._last_stamp = None
+            self._point = self.plan.at(0.0)
+            self._command = self._point.delta_e
+            self.diagram = OnlineOrbitDiagram(SweepAnalysisOptions(
+                q_tol=self.param('q_tolerance'), bin_width=self.param('bin_width')))
+            self.state = self._point.state
+        response.accepted, response.run_id = True, self.run_id
+        response.message = (f'sweep {self.run_id}: {math.degrees(sweep.delta_e_start):.2f} -> '
+                            f'{math.degrees(sweep.delta_e_end):.2f} deg at '
+                            f'{math.degrees(sweep.rate):.4f} deg/s, '
+                            f'{self.plan.duration:.0f} rig s')
+        self.get_logger().info(response.message)
+        return response
+
+    def _arm(self) -> tuple[bool, str]:
+        if not self.arm_client.wait_for_service(timeout_sec=5.0):
+            return False, 'no rig/arm service (is daq_node running?)'
+        future = self.arm_client.call_async(SetBool.Request(data=True))
+        deadline = time.monotonic() + 5.0
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if not future.done():
+            return False, 'rig/arm did not answer'
+        result = future.result()
+        return result.success, result.message
+
+    def _on_abort(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            running = self.state not in (IDLE, ABORTED, DONE)
+            if running:
+                self._finish(ABORTED)
+        response.success = True
+        response.message = f'sweep {self.run_id} aborted; tailplane to the safe deflection' \
+            if running else 'no sweep running; tailplane commanded to the safe deflection'
+        if not running:
+            with self._lock:
+                self._command = self.rig.servo.safe
+                self._return_until = time.monotonic() + RETURN_TIME
+        self.get_logger().warning(response.message)
+        return response
+
+    def _finish(self, state: str) -> None:
+        """End the sweep (lock held): the tailplane goes back to the safe deflection."""
+        self.state = state
+        self._command = self.rig.servo.safe
+        self._return_until = time.monotonic() + RETURN_TIME
+
+    # ---- rig time -----------------------------------------------------------------------
+
+    def _on_sample(self, sample: RigSample) -> None:
+        stamp = sample.header.stamp.sec + sample.header.stamp.nanosec * 1e-9
+        with self._lock:
+            self._last_sample_wall = time.monotonic()
+            if self.plan is None or self.state in (IDLE, ABORTED, DONE):
+                return
+            if self.state == HOLDING:
+                if self.param('on_driver_restart') == 'abort':
+                    self._finish(ABORTED)
+                    self.get_logger().error(f'sweep {self.run_id} aborted: the rig link came '
+                                            'back after a hold (on_driver_restart = abort)')
+                    return
+                self.state = self._point.state if self._point else IDLE
+                self._last_stamp = None
+                self.get_logger().warning(f'sweep {self.run_id} resumes after a hold')
+                if self.param('arm_rig') and not sample.status & RigSample.STATUS_ARMED:
+                    threading.Thread(target=self._arm, daemon=True).start()
+            if self._last_stamp is not None and stamp > self._last_stamp:
+                # A jump in rig time (lost link, rebooted rig) does not advance the plan.
+                self._plan_time += min(stamp - self._last_stamp, 0.1)
+            self._last_stamp = stamp
+            self._point = self.plan.at(self._plan_time)
+            self._command = self._point.delta_e
+            points = []
+            if self._point.state == DONE:
+                self._finish(DONE)
+                self.get_logger().info(f'sweep {self.run_id} done')
+                if self.diagram is not None:
+                    points = self.diagram.flush()
+            else:
+                self.state = self._point.state
+                direction = self._point.direction
+                if self.diagram is not None and direction:
+                    points = self.diagram.update(stamp, sample.theta, sample.q, sample.delta_e,
+                                                 direction)
+        for point in points:
+            message = BifurcationPoint(delta_e=point.delta_e, theta=point.theta,
+                                       kind=POINT_KINDS[point.kind], direction=point.direction)
+            message.header.stamp = sample.header.stamp
+            self.points_pub.publish(message)
+
+    def _publish_command(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            running = self.state not in (IDLE, ABORTED, DONE, HOLDING)
+            if running and now - self._last_sample_wall > self.param('link_timeout'):
+                self.state = HOLDING
+                self.get_logger().warning(f'sweep {self.run_id} holds: no rig samples for '
+                                          f'{self.param("link_timeout"):g} s')
+            if not running and now > self._return_until:
+                return
+            servo = self.rig.servo
+            delta_e = min(max(self._command, servo.min), servo.max)
+        # A zero stamp: apply at once (the schedule already follows rig time).
+        self.command_pub.publish(TailplaneCommand(delta_e=delta_e, source=self.get_name()))
+
+    def _publish_status(self) -> None:
+        with self._lock:
+            point, state = self._point, self.state
+            message = SweepStatus(state=state, delta_e=self._command, run_id=self.run_id)
+            if point is not None:
+                message.delta_e_target = point.target
+                message.direction = point.direction if state not in (DONE, ABORTED) else 0
+                message.progress = float(point.progress if state != DONE else 1.0)
+        message.header.stamp = self.get_clock().now().to_msg()
+        self.status_pub.publish(message)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SweepNode, args, executor_factory=lambda: MultiThreadedExecutor(4))
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,104 @@
+"""Tests of building the tanh-envelope model table from emulated sweeps, and validating it."""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _sweep_cases import DEG, round_trip, round_trip_analysis, steps_record  # noqa: E402
+
+from psr_ros.core.limit_cycle_model import attractors  # noqa: E402
+from psr_ros.core.limit_cycle_table import load_table  # noqa: E402
+from psr_ros.core.model_builder import (  # noqa: E402
+    ModelBuild,
+    build_model,
+    fit_logistic_envelope,
+    validate_model,
+    write_table,
+)
+from psr_ros.core.sweep_simulation import SweepProfile, simulate_record  # noqa: E402
+from psr_ros.errors import AnalysisError  # noqa: E402
+
+
+@functools.cache
+def built() -> ModelBuild:
+    return build_model([round_trip().columns(), steps_record().columns()],
+                       analysis=round_trip_analysis())
+
+
+def test_logistic_envelope_fit_recovers_k() -> None:
+    t = np.linspace(0.0, 10.0, 1001)
+    a, a_u, k, t0 = 6.0 * DEG, 0.0, 0.7, 3.0
+    delta = 0.5 * (a_u - a)
+    psi = a_u - delta * (1.0 + np.tanh(k * (t - t0)))
+    fit = fit_logistic_envelope(t, psi, a, a_u)
+    assert fit is not None
+    assert fit[0] == pytest.approx(k, rel=1e-6) and fit[1] == pytest.approx(t0, abs=1e-6)
+
+
+def test_table_loads_and_has_the_bifurcation_structure(tmp_path: Path) -> None:
+    path = write_table(built(), tmp_path / 'built.yaml')
+    table = load_table(path)  # what the estimator does
+    kinds = sorted((b.kind, b.cycles_on) for b in table.bifurcations)
+    assert kinds == [('fold', 'higher'), ('hopf', 'higher'), ('hopf', 'lower'),
+                     ('hopf', 'lower')]
+    fold = next(b for b in table.bifurcations if b.kind == 'fold')
+    assert abs(fold.delta_e / DEG + 21.0) <= 0.3
+    assert 6.0 * DEG < fold.amplitude < 7.5 * DEG
+    hopfs = sorted(b.delta_e / DEG for b in table.bifurcations if b.kind == 'hopf')
+    assert abs(hopfs[0] + 19.5) <= 0.3 and abs(hopfs[1] + 7.5) <= 0.5
+    assert abs(hopfs[2] + 2.5) <= 0.5
+
+
+def test_rows_follow_theory_and_data() -> None:
+    table = built().table
+    # Hysteresis band: stable trim, unstable cycle, stable cycle.
+    sets = table.sets_at(-20.2 * DEG)
+    assert int(sets.count[0]) == 4 and list(sets.stable[0, :3]) == [True, False, True]
+    a_u, a_s = sets.amplitudes[0, 1], sets.amplitudes[0, 2]
+    assert 2.0 * DEG < a_u < a_s and abs(a_s - 6.55 * DEG) < 0.5 * DEG
+    # Inside the cycle: an unstable trim at the centre.
+    p = table.parameters_at(-15.0 * DEG)
+    assert not p.sets.stable[0, 0]
+    assert abs(p.sets.amplitudes[0, 1] - 5.5 * DEG) < 0.4 * DEG
+    assert abs(p.theta_trim[0] - 20.9 * DEG) < 0.3 * DEG
+    assert abs(p.omega[0] - 8.6) < 0.3
+    assert 0.05 < p.k[0] < 3.0
+    # Fixed point only, and the attractor list the estimator derives.
+    att = attractors(table, -5.0 * DEG)
+    assert [a.kind for a in att] == ['fixed_point']
+    assert abs(att[0].centre - 12.5 * DEG) < 0.3 * DEG
+
+
+def test_transients_give_k() -> None:
+    fits = built().transients
+    assert {f.kind for f in fits} >= {'jump', 'step'}
+    assert all(f.k > 0 for f in fits)
+    step = [f for f in fits if f.kind == 'step' and f.delta_e < -21.0 * DEG]
+    # The plant's fixed point at -22 deg decays at 0.61 1/s = 2K.
+    assert step and 0.15 < step[0].k < 0.6
+
+
+def test_validation_on_dwells() -> None:
+    levels = [x * DEG for x in (-15.0, -22.0, -5.0)]
+    rec = simulate_record(SweepProfile.steps(levels, 25.0), seed=11)
+    res = validate_model(built().table, rec.columns(), segment=5.0, n_overlays=3)
+    assert res.n_segments == 14 and len(res.overlays) == 3
+    assert res.rms_theta < 1.5 * DEG
+    by = {round(d.delta_e / DEG): d for d in res.dwells}
+    assert abs(by[-15].amplitude_model - by[-15].amplitude_measured) < 0.5 * DEG
+    assert abs(by[-5].trim_model - by[-5].trim_measured) < 0.3 * DEG
+    doc = res.to_dict()
+    assert doc['rms_theta_deg'] == pytest.approx(math.degrees(res.rms_theta), abs=1e-3)
+
+
+def test_no_sweep_is_an_error() -> None:
+    with pytest.raises(AnalysisError, match='no sweep'):
+        build_model(steps_record().columns())

@@ -1,0 +1,189 @@
+"""Tests of the sweep analysis against the emulator's documented ground truth."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis  # noqa: E402
+
+from psr_ros.core.bag_columns import read_columns  # noqa: E402
+from psr_ros.core.plant_1dof import Plant1Dof  # noqa: E402
+from psr_ros.core.sweep_analysis import (  # noqa: E402
+    OnlineOrbitDiagram,
+    SweepAnalysisOptions,
+    analyze_sweep,
+    max_quasi_static_rate,
+    phase_portrait,
+    sweep_direction,
+)
+from psr_ros.core.sweep_simulation import (  # noqa: E402
+    SweepProfile,
+    default_rig,
+    simulate_record,
+    write_bag,
+)
+from psr_ros.errors import AnalysisError, InputError  # noqa: E402
+
+
+def _events(kind: str, direction: int) -> list[float]:
+    return [e.delta_e / DEG for e in round_trip_analysis().bifurcations
+            if e.type == kind and e.direction == direction]
+
+
+def test_fast_engine_is_the_plant() -> None:
+    prof = SweepProfile.steps([-10.0 * DEG, -20.0 * DEG], 2.0)
+    fast = simulate_record(prof, seed=3, engine='fast')
+    ref = simulate_record(prof, seed=3, engine='plant')
+    assert np.max(np.abs(fast.theta_true - ref.theta_true)) < 1e-12
+    assert np.max(np.abs(fast.q_true - ref.q_true)) < 1e-10
+    assert np.array_equal(fast.theta, ref.theta)  # same seeds, same sensor readings
+
+
+def test_the_test_sweep_is_quasi_static() -> None:
+    gt = Plant1Dof.from_config(default_rig()).ground_truth()
+    limit = max_quasi_static_rate(gt, (-25.0 * DEG, 0.0))
+    assert limit.check(PAPER_RATE) == ''
+    assert 'exceeds' in limit.check(10.0 * PAPER_RATE)
+    assert 0.0 < limit.sigma_min < 0.5
+    assert len(limit.excluded) == 4
+
+
+def test_jumps_match_ground_truth() -> None:
+    sub = _events('hopf_subcritical', 1)
+    fold = _events('cyclic_fold', -1)
+    assert len(sub) == 1 and abs(sub[0] + 19.5) <= 0.3
+    assert len(fold) == 1 and abs(fold[0] + 21.0) <= 0.3
+    assert not _events('hopf_subcritical', -1) and not _events('cyclic_fold', 1)
+
+
+def test_hysteresis_band_matches_ground_truth() -> None:
+    bands = round_trip_analysis().hysteresis
+    assert len(bands) == 1
+    assert abs(bands[0].delta_e_low / DEG + 21.0) <= 0.3
+    assert abs(bands[0].delta_e_high / DEG + 19.5) <= 0.3
+
+
+@pytest.mark.parametrize('direction', [-1, 1])
+def test_supercritical_onsets_by_square_root_law(direction: int) -> None:
+    onsets = sorted(_events('hopf_supercritical', direction))
+    assert len(onsets) == 2
+    large, small = onsets
+    assert abs(large + 7.5) <= 0.5
+    assert abs(small + 2.5) <= 0.5
+    ev = [e for e in round_trip_analysis().bifurcations if e.type == 'hopf_supercritical'
+          and e.direction == direction]
+    sides = {round(e.delta_e / DEG): e.cycles_on for e in ev}
+    assert sides[-8] == 'lower' or sides.get(-7) == 'lower'
+    assert all(e.fit is not None and e.fit.gain > 0 for e in ev)
+
+
+def test_orbit_points_follow_the_attractors() -> None:
+    a = round_trip_analysis()
+    gt = Plant1Dof.from_config(default_rig()).ground_truth()
+    kinds = {p.kind for p in a.points}
+    assert kinds == {'fixed_point', 'cycle_max', 'cycle_min'}
+    assert {p.direction for p in a.points} == {-1, 1}
+    for p in a.points:
+        x = p.delta_e
+        trim = float(gt.trim(x))
+        # Cycles above ~1.5 deg are classified; smaller ones hide in the turbulence (as in
+        # the paper, which saw the large cycle only from about -12 deg).
+        if p.kind == 'fixed_point' and -19.0 * DEG < x < -11.0 * DEG:
+            pytest.fail(f'fixed point inside the large-cycle range at {x / DEG:.2f} deg')
+        if p.kind == 'cycle_max' and -18.5 * DEG < x < -13.0 * DEG:
+            amp = float(gt.branch_amplitude('large_stable', x))
+            assert abs(p.theta - (trim + amp)) < 0.6 * DEG
+        if p.kind == 'fixed_point' and x < -22.0 * DEG:
+            assert abs(p.theta - trim) < 0.3 * DEG
+    # Inside the hysteresis band the two directions sit on different attractors.
+    band = [b for b in a.bins if -20.7 * DEG < b.delta_e < -19.9 * DEG]
+    assert {b.kind for b in band if b.direction == -1} == {'cycle'}
+    assert {b.kind for b in band if b.direction == 1} == {'fixed_point'}
+
+
+def test_frequencies_from_the_spectra() -> None:
+    gt = Plant1Dof.from_config(default_rig()).ground_truth()
+    for b in round_trip_analysis().bins:
+        if b.kind == 'cycle' and b.amplitude > 2.0 * DEG:
+            assert abs(b.omega - float(gt.omega(b.delta_e))) < 0.25
+
+
+def test_json_document_contract() -> None:
+    doc = round_trip_analysis().to_dict()
+    assert set(doc) >= {'points', 'bifurcations', 'hysteresis'}
+    p = doc['points'][0]
+    assert set(p) == {'delta_e_deg', 'theta_deg', 'kind', 'direction'}
+    assert all(b['type'] in ('hopf_supercritical', 'hopf_subcritical', 'cyclic_fold', 'fold')
+               and b['direction'] in (-1, 1) for b in doc['bifurcations'])
+    assert set(doc['hysteresis'][0]) == {'delta_e_low_deg', 'delta_e_high_deg'}
+
+
+def test_direction_from_command_trend() -> None:
+    t = np.arange(0.0, 300.0, 0.01)
+    prof = SweepProfile.round_trip(0.0, -2.0 * DEG, 0.02 * DEG, settle=60.0, turn_dwell=60.0)
+    d = sweep_direction(t, prof.command(t), 20.0, 0.01 * DEG)
+    assert np.all(d[t < 45.0] == 0)  # settling
+    assert np.all(d[(t > 75.0) & (t < 150.0)] == -1)
+    assert np.all(d[(t > 175.0) & (t < 195.0)] == 0)  # the turning dwell
+    assert np.all(d[(t > 225.0) & (t < 280.0)] == 1)
+
+
+def test_online_matches_offline_bins() -> None:
+    rec = round_trip()
+    sel = (rec.delta_e < -12.0 * DEG) & (rec.delta_e > -16.0 * DEG)
+    idx = np.flatnonzero(sel)
+    idx = idx[idx < np.argmin(rec.delta_e)]  # the decreasing leg
+    diagram = OnlineOrbitDiagram()
+    points = []
+    for i in idx:
+        points += diagram.update(rec.t[i], rec.theta[i], rec.q[i], rec.delta_e[i], -1)
+    points += diagram.flush()
+    assert diagram.bins and all(p.direction == -1 for p in points)
+    offline = {b.index: b for b in round_trip_analysis().direction_bins(-1)}
+    compared = 0
+    for b in diagram.bins[1:-1]:  # the first and last are partial
+        ref = offline[b.index]
+        assert b.kind == ref.kind == 'cycle'
+        assert abs(b.amplitude - ref.amplitude) < 0.1 * DEG
+        compared += 1
+    assert compared >= 10
+    assert {p.kind for p in points} == {'cycle_max', 'cycle_min'}
+
+
+def test_bag_round_trip_and_phase_portrait(tmp_path: Path) -> None:
+    prof = SweepProfile.steps([-20.0 * DEG], 30.0)
+    rec = simulate_record(prof, seed=2)
+    bag = write_bag(rec, tmp_path / 'dwell')
+    cols = read_columns(bag)
+    assert np.array_equal(cols.theta, rec.theta) and np.array_equal(cols.delta_e_cmd,
+                                                                    rec.delta_e_cmd)
+    por = phase_portrait(cols, -20.0 * DEG)
+    assert por.histogram.sum() == por.theta.size > 2500
+    with pytest.raises(InputError, match='recorded δe spans'):
+        phase_portrait(cols, -5.0 * DEG)
+
+
+def test_no_sweep_is_an_analysis_error() -> None:
+    rec = simulate_record(SweepProfile.steps([-5.0 * DEG], 30.0), seed=1)
+    with pytest.raises(AnalysisError):
+        analyze_sweep(rec.columns())
+    with pytest.raises(InputError):
+        SweepAnalysisOptions(q_tol=-1.0)
+
+
+def test_table_quasi_static_rate() -> None:
+    from psr_ros.core.limit_cycle_table import load_table
+    from psr_ros.paths import config_directory
+
+    table = load_table(config_directory() / 'models' / 'hawk_table1.yaml')
+    limit = max_quasi_static_rate(table)
+    # Every attractor of the tanh model relaxes at 2K; the slowest row has K = 0.4 1/s.
+    assert math.isclose(limit.sigma_min, 0.8, rel_tol=0.05)
+    assert limit.rate == pytest.approx(0.8 * 0.25 * DEG / 3.0, rel=0.05)

@@ -1,0 +1,86 @@
+"""CLI tests: `psr analyze sweep|phase`, `psr model build|validate` on emulated bags."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from psr_ros.cli import analyze, model, model_build
+from psr_ros.core.limit_cycle_table import load_table
+from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag
+from psr_ros.errors import PsrError
+
+DEG = math.pi / 180.0
+
+
+def run(argv: list[str]) -> int:
+    """Parse and dispatch like psr_ros.cli.main with the analysis commands registered."""
+    parser = argparse.ArgumentParser(prog='psr')
+    sub = parser.add_subparsers(dest='command', required=True)
+    for module in (model, analyze, model_build):
+        module.register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except PsrError as error:
+        return error.exit_code
+
+
+@pytest.fixture(scope='module')
+def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A fast round-trip sweep (0 -> -25 -> 0 at 0.05 deg/s) and a dwell record, as bags."""
+    root = tmp_path_factory.mktemp('bags')
+    sweep = simulate_record(SweepProfile.round_trip(0.0, -25.0 * DEG, 0.05 * DEG), seed=3)
+    dwell = simulate_record(SweepProfile.steps([-15.0 * DEG, -20.0 * DEG, -22.0 * DEG], 30.0),
+                            seed=4)
+    return {'sweep': write_bag(sweep, root / 'sweep'),
+            'dwell': write_bag(dwell, root / 'dwell', storage='sqlite3')}
+
+
+def test_analyze_sweep_writes_json_and_png(bags: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / 'out'
+    assert run(['analyze', 'sweep', str(bags['sweep']), '--out', str(out), '--bin', '0.5',
+                '--q-tol', '2']) == 0
+    doc = json.loads((out / 'bifurcation.json').read_text())
+    assert (out / 'bifurcation.png').stat().st_size > 10_000
+    assert doc['points'] and {p['kind'] for p in doc['points']} == {
+        'fixed_point', 'cycle_max', 'cycle_min'}
+    types = {(b['type'], b['direction']) for b in doc['bifurcations']}
+    assert ('cyclic_fold', -1) in types and ('hopf_subcritical', 1) in types
+    assert len(doc['hysteresis']) == 1
+    assert doc['options']['bin_deg'] == 0.5
+
+
+def test_analyze_phase(bags: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / 'phase.png'
+    assert run(['analyze', 'phase', str(bags['dwell']), '--delta-e', '-15', '--out',
+                str(out)]) == 0
+    assert out.stat().st_size > 5_000
+    assert run(['analyze', 'phase', str(bags['dwell']), '--delta-e', '-5', '--out',
+                str(out)]) == 2
+
+
+def test_bad_bag_is_input_error(tmp_path: Path) -> None:
+    assert run(['analyze', 'sweep', str(tmp_path / 'missing'), '--out', str(tmp_path)]) == 2
+
+
+def test_model_build_and_validate(bags: dict[str, Path], tmp_path: Path) -> None:
+    table = tmp_path / 'table.yaml'
+    plot = tmp_path / 'model.png'
+    assert run(['model', 'build', str(bags['sweep']), str(bags['dwell']), '--out', str(table),
+                '--plot', str(plot)]) == 0
+    loaded = load_table(table)
+    assert any(b.kind == 'fold' for b in loaded.bifurcations)
+    assert plot.stat().st_size > 10_000
+    out = tmp_path / 'val'
+    assert run(['model', 'validate', '--table', str(table), '--bag', str(bags['dwell']),
+                '--out', str(out)]) == 0
+    doc = json.loads((out / 'validation.json').read_text())
+    # The sweep here is fast (not quasi-static): only the contract is checked.
+    assert math.isfinite(doc['rms_theta_deg']) and len(doc['dwells']) == 3
+    assert {'rms_q_deg_per_s', 'rms_amplitude_error_deg', 'rms_trim_error_deg'} <= set(doc)
+    assert (out / 'validation.png').stat().st_size > 10_000

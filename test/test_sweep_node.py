@@ -1,0 +1,128 @@
+"""sweep_node: refusals, a sweep on the emulated rig, abort, and holding through a lost driver."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
+from psr_interfaces.srv import StartSweep
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
+from test_daq_node import Emulator, make_node
+
+from psr_ros.core.rig_config import load_rig_config
+from psr_ros.nodes.sweep_node import SweepNode
+
+REPO = Path(__file__).resolve().parent.parent
+HAWK = load_rig_config(REPO / 'config' / 'rigs' / 'hawk_1dof.yaml')
+DEG = math.radians(1.0)
+
+
+def sweep_node(ros, **parameters: object) -> SweepNode:
+    overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+    return ros.add(SweepNode(context=ros.context, parameter_overrides=overrides))
+
+
+def start(ros, start_deg: float, end_deg: float, rate_deg: float, settle: float = 0.0,
+          round_trip: bool = False) -> StartSweep.Response:
+    return ros.call(StartSweep, 'sweep/start', StartSweep.Request(
+        delta_e_start=start_deg * DEG, delta_e_end=end_deg * DEG, rate=rate_deg * DEG,
+        settle_time=settle, round_trip=round_trip), timeout=15)
+
+
+def stamped(seq: int, dt: float, delta_e: float = -5 * DEG) -> RigSample:
+    sample = RigSample(seq=seq, theta=math.radians(12.5), q=0.0, delta_e=delta_e,
+                       status=RigSample.STATUS_ARMED)
+    t = seq * dt
+    sample.header.stamp.sec, sample.header.stamp.nanosec = int(t), int(round((t % 1) * 1e9))
+    return sample
+
+
+def test_refusals_name_the_reason(ros) -> None:
+    sweep_node(ros, arm_rig=False)
+    outside = start(ros, 0.0, -40.0, 0.005)
+    assert not outside.accepted and 'servo limits' in outside.message
+    too_fast = start(ros, 0.0, -25.0, 1.0)
+    assert not too_fast.accepted and 'quasi-static' in too_fast.message
+    nothing = start(ros, -5.0, -5.0, 0.005)
+    assert not nothing.accepted and 'nothing to sweep' in nothing.message
+    assert start(ros, -5.0, -6.0, 0.005).accepted
+    busy = start(ros, -5.0, -6.0, 0.005)
+    assert not busy.accepted and 'abort it first' in busy.message
+
+
+def test_sweep_on_the_emulated_rig(ros_mt, tmp_path: Path) -> None:
+    ros = ros_mt
+    rig = Emulator(tmp_path / 'rig', time_scale=20.0)
+    rig.start()
+    try:
+        samples = ros.collect(RigSample, 'rig/sample')
+        status = ros.collect(SweepStatus, 'sweep/status')
+        points = ros.collect(BifurcationPoint, 'sweep/points')
+        commands = ros.collect(TailplaneCommand, 'tailplane/command')
+        make_node(ros, rig.port)
+        sweep_node(ros, max_rate=1.0 * DEG, bin_width=0.5 * DEG)
+        assert ros.wait_for_messages(samples, 10, timeout=15)
+        response = start(ros, -5.0, -9.0, 0.1, settle=2.0, round_trip=True)
+        assert response.accepted, response.message
+        assert ros.spin_until(lambda: status and status[-1].state == 'done', timeout=90)
+    finally:
+        rig.stop()
+    assert {s.run_id for s in status if s.state == 'ramping'} == {response.run_id}
+    lowest = min(s.delta_e_cmd for s in samples)
+    assert lowest == pytest.approx(-9 * DEG, abs=0.05 * DEG), 'the rig followed the sweep'
+    assert all(HAWK.servo.min <= c.delta_e <= HAWK.servo.max for c in commands)
+    directions = {s.direction for s in status if s.state == 'ramping'}
+    assert directions == {-1, 1}, 'down then back up'
+    fixed = [p for p in points if p.kind == BifurcationPoint.FIXED_POINT]
+    assert fixed and {p.direction for p in fixed} == {-1, 1}
+    # Between -5 and -9 deg the emulator has a stable trim (cycles start below -7.5 deg but
+    # stay far smaller than the fixed-point band); its θ rises as δe falls.
+    assert all(math.radians(11) < p.theta < math.radians(19) for p in fixed)
+    assert all(-9.6 * DEG < p.delta_e < -4.4 * DEG for p in points)
+
+
+def test_abort_returns_to_safe(ros) -> None:
+    commands = ros.collect(TailplaneCommand, 'tailplane/command')
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    sweep_node(ros, arm_rig=False, max_rate=1.0 * DEG)
+    assert start(ros, -5.0, -15.0, 0.5).accepted
+    for seq in range(300):
+        feed.publish(stamped(seq, 0.01))
+        ros.spin_for(0.005)
+    assert commands and commands[-1].delta_e < -5.5 * DEG
+    response = ros.call(Trigger, 'sweep/abort', Trigger.Request())
+    assert response.success and 'aborted' in response.message
+    ros.spin_for(0.5)
+    assert commands[-1].delta_e == pytest.approx(HAWK.servo.safe)
+
+
+@pytest.mark.parametrize('policy, after', [('resume', 'ramping'), ('abort', 'aborted')])
+def test_holds_when_the_driver_goes_away(ros, policy: str, after: str) -> None:
+    status = ros.collect(SweepStatus, 'sweep/status')
+    commands = ros.collect(TailplaneCommand, 'tailplane/command')
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    sweep_node(ros, arm_rig=False, max_rate=1.0 * DEG, link_timeout=0.3,
+               on_driver_restart=policy, status_rate=20.0)
+    assert start(ros, -5.0, -15.0, 0.5).accepted
+    seq = 0
+    for seq in range(200):
+        feed.publish(stamped(seq, 0.01))
+        ros.spin_for(0.003)
+    ros.spin_for(0.15)     # the last samples in the queue are processed
+    before_hold = commands[-1].delta_e
+    ros.spin_for(1.0)      # the driver died: no samples
+    assert status[-1].state == 'holding'
+    assert commands[-1].delta_e == pytest.approx(before_hold), 'holds, does not run on'
+    # The driver comes back (its rig clock restarted at zero).
+    for seq in range(100):
+        feed.publish(stamped(seq, 0.01))
+        ros.spin_for(0.003)
+    ros.spin_for(0.2)
+    assert status[-1].state == after
+    if policy == 'abort':
+        assert commands[-1].delta_e == pytest.approx(HAWK.servo.safe)
+    else:
+        assert commands[-1].delta_e < before_hold, 'the sweep went on'
