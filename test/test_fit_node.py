@@ -122,3 +122,29 @@ def test_bad_requests_fail_with_a_fix(ros, bag: Path, tmp_path: Path, case: str,
     assert list(res.values) == [] and res.report_path == ''
     assert node.last_result is None
     assert not (tmp_path / 'reports').exists()
+
+
+def test_limit_cycle_model_service_builds_a_loadable_table(ros, tmp_path: Path) -> None:
+    from psr_interfaces.srv import BuildLimitCycleModel
+
+    from psr_ros.core.limit_cycle_table import load_table
+    from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag
+
+    deg = math.pi / 180
+    profile = SweepProfile.round_trip(0.0, -25.0 * deg, 2 * 25.0 * deg / 3600.0)
+    sweep_bag = write_bag(simulate_record(profile, seed=7), tmp_path / 'sweep')
+    ros.add(FitNode(context=ros.context, namespace=NS, parameter_overrides=[
+        Parameter('report_dir', value=str(tmp_path / 'reports'))]))
+    service = f'{NS}/fit/limit_cycle_model'
+    table = tmp_path / 'table.yaml'
+    response = ros.call(BuildLimitCycleModel, service, BuildLimitCycleModel.Request(
+        bag_paths=[str(sweep_bag)], output_table=str(table)), timeout=120)
+    assert response.success, response.message
+    assert response.table_path == str(table)
+    model = load_table(table)
+    assert any(b.kind == 'fold' for b in model.bifurcations)
+    bad = ros.call(BuildLimitCycleModel, service, BuildLimitCycleModel.Request(
+        bag_paths=[str(tmp_path / 'nowhere')], output_table=str(table)))
+    assert not bad.success and 'not found' in bad.message
+    empty = ros.call(BuildLimitCycleModel, service, BuildLimitCycleModel.Request())
+    assert not empty.success and 'bag_paths' in empty.message

@@ -12,8 +12,9 @@ Services (relative to the node namespace, default ``/psr``):
         report path. A request that cannot be served (missing bag, no RigSample topic, window
         outside the record, bad rig configuration key) gets ``success: false`` and a message
         that says what to fix; nothing is raised into the executor.
-    ``fit/limit_cycle_model``: reserved for the limit-cycle model fit (added separately; see
-        ``_create_limit_cycle_service``).
+    ``fit/limit_cycle_model`` (BuildLimitCycleModel): builds the tanh-envelope model table
+        from quasi-static sweep bags (as ``psr model build``) and writes it to
+        ``output_table`` (default: a new file under ``report_dir``).
 
 Topics:
     ``fit/progress`` (std_msgs/String): one JSON object per inner fit while a request runs:
@@ -34,7 +35,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from psr_interfaces.srv import FitDerivatives
+from psr_interfaces.srv import BuildLimitCycleModel, FitDerivatives
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from std_msgs.msg import String
@@ -47,10 +48,11 @@ from psr_ros.core.identification import (
     model_from_config,
 )
 from psr_ros.core.rig_config import load_rig_config
-from psr_ros.errors import PsrError
+from psr_ros.errors import InputError, PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
     FIT_DERIVATIVES,
+    FIT_LIMIT_CYCLE_MODEL,
     ParameterizedNode,
     ParameterSpec,
     run_node,
@@ -95,7 +97,49 @@ class FitNode(ParameterizedNode):
         self.last_result: IdentificationResult | None = None
 
     def _create_limit_cycle_service(self) -> None:
-        """Place for ``fit/limit_cycle_model`` (FIT_LIMIT_CYCLE_MODEL), with its own group."""
+        """``fit/limit_cycle_model`` on its own group: a table build and a fit run side by side."""
+        self.create_service(BuildLimitCycleModel, FIT_LIMIT_CYCLE_MODEL,
+                            self._on_build_limit_cycle_model,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+
+    def _on_build_limit_cycle_model(
+            self, request: BuildLimitCycleModel.Request,
+            response: BuildLimitCycleModel.Response) -> BuildLimitCycleModel.Response:
+        """Build the estimator's table from sweep bags (what `psr model build` does)."""
+        from psr_ros.core.bag_columns import BagColumnsError, read_columns
+        from psr_ros.core.model_builder import build_model, write_table
+
+        try:
+            if not request.bag_paths:
+                raise InputError('bag_paths is empty: give one or more sweep bags')
+            missing = [b for b in request.bag_paths if not Path(b).exists()]
+            if missing:
+                raise InputError(f'bag(s) not found: {", ".join(missing)}')
+            default_name = f'limit_cycle_{time.strftime("%Y%m%d-%H%M%S")}.yaml'
+            output = Path(request.output_table
+                          or Path(self.param('report_dir')) / default_name)
+            if output.suffix not in ('.yaml', '.yml'):
+                raise InputError(f'output_table {output} must end in .yaml')
+            output.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                records = [read_columns(b) for b in request.bag_paths]
+            except BagColumnsError as error:
+                raise InputError(str(error)) from error
+            build = build_model(records, sources=list(request.bag_paths))
+            write_table(build, output)
+        except PsrError as error:
+            response.success, response.message = False, str(error)
+            self.get_logger().warning(f'fit/limit_cycle_model rejected: {error}')
+            return response
+        except Exception as error:  # a bug must not kill the service; report it
+            response.success = False
+            response.message = f'internal error: {type(error).__name__}: {error}'
+            self.get_logger().error(response.message)
+            return response
+        response.success, response.table_path = True, str(output)
+        response.message = (f'{len(build.rows_delta_e)} rows, {len(build.table.bifurcations)} '
+                            f'bifurcations from {len(records)} bag(s)')
+        return response
 
     # ---- fit/derivatives ----------------------------------------------------------------------
 
