@@ -1,13 +1,15 @@
-"""The demo: an emulated Hawk rig swept quasi-statically, recorded, analysed and modelled.
+"""The demo: both rigs emulated, driven through the node graph, recorded and analysed.
 
-    psr demo [--out demo_output] [--time-scale 25] [--rate-deg 0.0133]
+    psr demo [--out demo_output] [--time-scale 15] [--rate-deg 0.0139]
 
-1. Starts the `demo_hawk` graph: rig emulator (faster than real time), daq_node, sweep_node,
-   estimator_node and recorder_node.
-2. Asks sweep_node for a round trip 0 -> -25 -> 0 deg, as the paper's two 60-minute runs.
-3. Stops the graph, then runs `psr analyze sweep`, `psr model build`, `psr model validate`
-   and `psr continue` on the recording, and compares the recovered bifurcation points with the
-   emulator's documented ground truth.
+1. Hawk 1-DOF rig (Davidson et al.): the `demo_hawk` graph — rig emulator (faster than real
+   time), daq_node, sweep_node, estimator_node, recorder_node — runs a quasi-static round trip
+   0 -> -25 -> 0 deg (the paper's two runs, at twice their rate); then `psr analyze sweep`,
+   `psr model build`, `psr model validate` and `psr continue` run on the recording, and the
+   recovered bifurcation points are compared with the emulator's documented ground truth.
+2. M2370 2-DOF rig (Gatto): the `rig_m2370` graph at 1 kHz, a +10 deg x 0.2 s tailplane
+   impulse from trim (`psr rig impulse`), then `psr identify` on the recording, compared with
+   the emulator's derivatives.
 Everything lands in one run folder, printed at the end.
 """
 
@@ -27,6 +29,11 @@ from psr_ros.launcher import GraphLauncher, LaunchResult
 # Accuracy the sweep analysis must reach against the emulator's ground truth, deg.
 JUMP_TOLERANCE_DEG = 0.3
 ONSET_TOLERANCE_DEG = 0.5
+# Identification of the well-determined derivatives (Gatto; see the errata on
+# identifiability) against the emulator's values.
+WELL_DETERMINED = ('Cma', 'Cmq', 'Cme', 'CLa', 'CD0', 'k')
+DERIVATIVE_TOLERANCE = 0.02
+DELAY_TOLERANCE = 0.002  # s
 # Ground-truth kinds of the plant and the bifurcation types of bifurcation.json.
 JSON_TYPE = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
              'cyclic_fold': 'cyclic_fold', 'fold': 'fold'}
@@ -38,11 +45,13 @@ class DemoOptions:
 
     Attributes:
         out: Folder for the run folders.
-        time_scale: Rig seconds per wall second.
+        time_scale: Rig seconds per wall second (Hawk rig).
         rate_deg: Sweep rate, deg/s of rig time.
         start_deg: Start (and end) of the round trip, deg.
         end_deg: Turning point, deg.
         settle_time: Rig seconds at the start before the ramp.
+        impulse_deg: Impulse amplitude on the 2-DOF rig, deg.
+        impulse_record_time: Rig seconds recorded around the impulse.
     """
 
     out: Path
@@ -50,7 +59,9 @@ class DemoOptions:
     rate_deg: float
     start_deg: float = 0.0
     end_deg: float = -25.0
-    settle_time: float = 60.0
+    settle_time: float = 30.0
+    impulse_deg: float = 10.0
+    impulse_record_time: float = 12.0
 
 
 def _say(text: str) -> None:
@@ -191,10 +202,65 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
     return ok, lines
 
 
+def _run_impulse(options: DemoOptions, run_dir: Path) -> Path:
+    """The 2-DOF part: graph up, impulse, graph down; returns the bag path."""
+    from psr_ros.cli.launch import prepare_graph
+    from psr_ros.nodes.impulse_client import ImpulseRequest, run_impulse
+
+    bag = run_dir / 'impulse_bag'
+    graph, log_dir = prepare_graph('rig_m2370', run_dir / 'logs_m2370', {'bag': str(bag)})
+    launcher = GraphLauncher(graph, log_dir, echo=None)
+    box: dict[str, LaunchResult] = {}
+    thread = threading.Thread(target=lambda: box.setdefault('result', launcher.run()),
+                              daemon=True)
+    thread.start()
+    try:
+        _say(f'M2370 rig graph up; +{options.impulse_deg:g} deg x 0.2 s impulse from trim')
+        run_impulse(ImpulseRequest(amplitude=math.radians(options.impulse_deg), duration=0.2,
+                                   record_time=options.impulse_record_time))
+    finally:
+        launcher.request_stop()
+        thread.join(timeout=60)
+    result = box.get('result')
+    if result is None or not result.success:
+        raise AnalysisError(f'the M2370 graph did not stop cleanly: '
+                            f'{result.message if result else "timeout"}')
+    return bag
+
+
+def compare_derivatives(derivatives_json: Path) -> tuple[bool, list[str]]:
+    """Identified derivatives against the emulator's; returns (all within, report)."""
+    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.paths import config_directory
+
+    rig = load_rig_config(config_directory() / 'rigs' / 'm2370_2dof.yaml')
+    truth = rig.aero.as_dict()
+    result = json.loads(derivatives_json.read_text())
+    lines, ok = [], True
+    delay = result['delay']
+    within = abs(delay['value'] - rig.servo.delay) <= DELAY_TOLERANCE
+    ok &= within
+    lines.append(f'{"delay":<6} {1e3 * delay["value"]:9.2f} ± {1e3 * delay["std_error"]:.2f} ms'
+                 f'   emulator {1e3 * rig.servo.delay:.2f} ms {"ok" if within else "OUT"}')
+    for name, estimate in result['parameters'].items():
+        error = estimate['value'] - truth[name]
+        relative = abs(error) / abs(truth[name]) if truth[name] else math.nan
+        checked = name in WELL_DETERMINED
+        within = (relative <= DERIVATIVE_TOLERANCE) if checked else True
+        ok &= within
+        lines.append(f'{name:<6} {estimate["value"]:9.4f} ± {estimate["std_error"]:.4f}   '
+                     f'emulator {truth[name]:8.4f}'
+                     + (f'   {100 * relative:5.2f} % {"ok" if within else "OUT"}'
+                        if checked else ''))
+    return ok, lines
+
+
 def run_demo(options: DemoOptions) -> int:
     """Run the whole demo; returns the exit code."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
+    from psr_ros.paths import config_directory
+
     run_dir = (options.out / time.strftime('run-%Y%m%d-%H%M%S')).resolve()
     run_dir.mkdir(parents=True)
     started = time.monotonic()
@@ -210,9 +276,18 @@ def run_demo(options: DemoOptions) -> int:
     _psr('continue', '--model', 'estimator', '--table', str(model / 'table.yaml'), '--from',
          str(options.start_deg), '--to', str(options.end_deg), '--out',
          str(run_dir / 'continuation'), '--overlay', str(analysis))
-    ok, lines = compare_with_ground_truth(analysis / 'bifurcation.json')
-    _say('recovered bifurcation points against the emulator ground truth:')
-    for line in lines:
+    sweep_ok, sweep_lines = compare_with_ground_truth(analysis / 'bifurcation.json')
+    impulse_bag = _run_impulse(options, run_dir)
+    _psr('identify', str(impulse_bag), '--rig',
+         str(config_directory() / 'rigs' / 'm2370_2dof.yaml'), '--out',
+         str(run_dir / 'identification'), '--quiet')
+    derivatives_ok, derivative_lines = compare_derivatives(
+        run_dir / 'identification' / 'derivatives.json')
+    _say('Hawk rig: recovered bifurcation points against the emulator ground truth:')
+    for line in sweep_lines:
+        print('    ' + line)
+    _say('M2370 rig: identified derivatives (per rad) against the emulator:')
+    for line in derivative_lines:
         print('    ' + line)
     _say(f'finished in {time.monotonic() - started:.0f} s; everything is in {run_dir}')
-    return 0 if ok else 1
+    return 0 if sweep_ok and derivatives_ok else 1

@@ -33,18 +33,6 @@ def ros(ros_domain: int) -> Iterator[object]:
 
 
 @pytest.fixture
-def ros_mt(ros_domain: int) -> Iterator[object]:
-    """A RosHarness spun by a MultiThreadedExecutor."""
-    from ros_harness import RosHarness
-
-    harness = RosHarness(ros_domain, multithreaded=True)
-    try:
-        yield harness
-    finally:
-        harness.close()
-
-
-@pytest.fixture
 def ros_env(ros_domain: int) -> dict[str, str]:
     """Environment for child processes that must discover this test's nodes."""
     return {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}

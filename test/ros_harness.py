@@ -10,7 +10,7 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -32,16 +32,13 @@ class RosHarness:
 
     Args:
         domain_id: ROS domain of the context.
-        multithreaded: Spin with a MultiThreadedExecutor (for nodes whose callbacks wait on
-            other callbacks, as in production).
     """
 
-    def __init__(self, domain_id: int, multithreaded: bool = False) -> None:
+    def __init__(self, domain_id: int) -> None:
         self.domain_id = domain_id
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = (MultiThreadedExecutor(num_threads=4, context=self.context)
-                         if multithreaded else SingleThreadedExecutor(context=self.context))
+        self.executor = SingleThreadedExecutor(context=self.context)
         self._nodes: list[Node] = []
         self.probe = self.add(Node('test_probe', context=self.context))
 

@@ -53,8 +53,7 @@ def test_refusals_name_the_reason(ros) -> None:
     assert not busy.accepted and 'abort it first' in busy.message
 
 
-def test_sweep_on_the_emulated_rig(ros_mt, tmp_path: Path) -> None:
-    ros = ros_mt
+def test_sweep_on_the_emulated_rig(ros, tmp_path: Path) -> None:
     rig = Emulator(tmp_path / 'rig', time_scale=20.0)
     rig.start()
     try:

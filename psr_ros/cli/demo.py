@@ -19,11 +19,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description=demo.__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, default=Path('demo_output'),
                         help='folder for the run folder (default demo_output)')
-    parser.add_argument('--time-scale', type=float, default=25.0,
-                        help='rig seconds per wall second (default 25)')
-    parser.add_argument('--rate-deg', type=float, default=0.0133,
-                        help='sweep rate, deg per rig second (default 0.0133: 0 -> -25 deg in '
-                             'about 31 rig minutes)')
-    parser.add_argument('--settle-time', type=float, default=60.0,
+    parser.add_argument('--time-scale', type=float, default=15.0,
+                        help='Hawk rig seconds per wall second (default 15)')
+    parser.add_argument('--rate-deg', type=float, default=0.0139,
+                        help='sweep rate, deg per rig second (default 0.0139: twice the '
+                             "paper's 25 deg per hour)")
+    parser.add_argument('--settle-time', type=float, default=30.0,
                         help='rig seconds at the start deflection before the ramp')
     parser.set_defaults(handler=handle)

@@ -3,7 +3,12 @@
 Requests arrive from anywhere (a sweep, an impulse, a user); only the guard decides what the
 servo is told. It clamps to the servo's travel, limits the commanded rate, moves the servo only
 while armed, falls back to the safe deflection when requests stop (the watchdog), and disarms
-on an emergency stop or a gimbal-limit hit. Times are seconds on one monotonic clock.
+on an emergency stop or a gimbal-limit hit.
+
+Two clocks: `now` is rig time (s), which paces the rate limit and scheduled requests; the
+watchdog watches the senders, so it runs on the host's monotonic clock when the caller gives
+one (`host_time`) — an emulated rig faster than real time must not starve it — and on rig time
+otherwise.
 """
 
 from __future__ import annotations
@@ -89,7 +94,8 @@ class TailplaneGuard:
         """Deflection most recently commanded to the servo, rad."""
         return self._setpoint
 
-    def request(self, delta_e: float, now: float, effective_at: float = 0.0) -> float:
+    def request(self, delta_e: float, now: float, effective_at: float = 0.0,
+                host_time: float | None = None) -> float:
         """Record a requested deflection; returns the value after clamping to the travel.
 
         Args:
@@ -98,6 +104,7 @@ class TailplaneGuard:
             effective_at: Rig time from which the request applies, s; 0 or a time not within
                 MAX_LOOKAHEAD ahead: at once. Scheduling ahead lets a sender with a jittery
                 link place a sharp input (an impulse edge) on the exact rig sample.
+            host_time: Arrival on the host clock, s (the watchdog's clock), or None.
         """
         if not math.isfinite(delta_e):
             self.last_reason = f'non-finite request {delta_e} ignored'
@@ -107,7 +114,7 @@ class TailplaneGuard:
             self.flags |= GuardFlag.CLAMPED
         else:
             self.flags &= ~GuardFlag.CLAMPED
-        self._request_time = now
+        self._request_time = now if host_time is None else host_time
         self.flags &= ~GuardFlag.WATCHDOG
         if now < effective_at <= now + MAX_LOOKAHEAD:
             bisect.insort(self._scheduled, (effective_at, clamped))
@@ -127,7 +134,7 @@ class TailplaneGuard:
             return 'refused: a gimbal limit is active; bring the model back inside first'
         return ''
 
-    def arm(self, now: float) -> tuple[bool, str]:
+    def arm(self, now: float, host_time: float | None = None) -> tuple[bool, str]:
         """Arm the servo. Refused while the rig sits at a gimbal stop."""
         refusal = self.arm_refusal()
         if refusal:
@@ -137,7 +144,7 @@ class TailplaneGuard:
         # Arming never jumps: hold where the servo is until a fresh request arrives.
         self._request = self._setpoint
         self._scheduled.clear()
-        self._request_time = now
+        self._request_time = now if host_time is None else host_time
         self.last_reason = 'armed'
         return True, 'armed'
 
@@ -164,19 +171,20 @@ class TailplaneGuard:
             self.disarm(f'gimbal limit hit ({new.name})')
         return new
 
-    def target(self, now: float) -> float:
+    def target(self, now: float, host_time: float | None = None) -> float:
         """Deflection the servo should head for now."""
         self._apply_due(now)
         if not self.armed:
             return self.envelope.safe
-        if now - self._request_time > self.envelope.watchdog_timeout:
+        watch = now if host_time is None else host_time
+        if watch - self._request_time > self.envelope.watchdog_timeout:
             self.flags |= GuardFlag.WATCHDOG
             return self.envelope.safe
         return self._request
 
-    def update(self, now: float) -> float:
-        """Advance the rate-limited setpoint to time `now`; returns it (rad)."""
-        target = self.target(now)
+    def update(self, now: float, host_time: float | None = None) -> float:
+        """Advance the rate-limited setpoint to rig time `now`; returns it (rad)."""
+        target = self.target(now, host_time)
         if self._last_update is None:
             self._last_update = now
         step = self.envelope.rate_limit * max(0.0, now - self._last_update)

@@ -159,9 +159,10 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        # A signal that lands between two spins invalidates the context first; that is the
-        # same requested shutdown, anything else is a real error.
+    except (RCLError, RuntimeError):
+        # A signal that lands mid-spin shuts the context down under the executor, which then
+        # fails in whatever it was doing; with the context gone that is the requested
+        # shutdown, anything else is a real error.
         if node is None or node.context.ok():
             raise
     finally:

@@ -77,8 +77,8 @@ class DaqNode(ParameterizedNode):
                       read_only=True, check=_check_rig_config),
         ParameterSpec('frame_id', 'psr_rig', 'frame_id of every RigSample header'),
         ParameterSpec('watchdog_timeout', 0.5,
-                      'rig seconds without a tailplane command before the tailplane returns '
-                      'to the safe deflection', minimum=0.01, maximum=10.0),
+                      'seconds (host clock) without a tailplane command before the tailplane '
+                      'returns to the safe deflection', minimum=0.01, maximum=10.0),
         ParameterSpec('heartbeat_period', 0.25, 'wall seconds between host heartbeats',
                       minimum=0.01, maximum=0.9),
         ParameterSpec('reconnect_min', 0.2, 'first reconnect delay, s', minimum=0.01),
@@ -271,7 +271,7 @@ class DaqNode(ParameterizedNode):
                                   f'(status {rig_status!r}); arm again when safe')
                 self.get_logger().warning(self.guard.last_reason)
             hits = self.guard.check_limits(sample.theta, sample.gamma)
-            setpoint = self.guard.update(linked.rig_time)
+            setpoint = self.guard.update(linked.rig_time, host_time=time.monotonic())
             command = None
             # Send on a real change or as a keep-alive, not on every sample: at 1 kHz and
             # faster-than-real-time rigs a frame per sample would only fill the link.
@@ -317,7 +317,8 @@ class DaqNode(ParameterizedNode):
     def _on_command(self, command: TailplaneCommand) -> None:
         stamp = command.header.stamp.sec + command.header.stamp.nanosec * 1e-9
         with self._lock:
-            clamped = self.guard.request(command.delta_e, self._rig_time, effective_at=stamp)
+            clamped = self.guard.request(command.delta_e, self._rig_time, effective_at=stamp,
+                                         host_time=time.monotonic())
         if clamped != command.delta_e:
             self.get_logger().warning(
                 f'tailplane request {math.degrees(command.delta_e):.2f} deg from '
@@ -355,7 +356,7 @@ class DaqNode(ParameterizedNode):
             # Armed on the host only once the rig is: samples sent before its ACK still say
             # disarmed and must not read as the rig disarming itself.
             with self._lock:
-                ok, reason = self.guard.arm(self._rig_time)
+                ok, reason = self.guard.arm(self._rig_time, host_time=time.monotonic())
             response.success, response.message = ok, reason
             if ok:
                 self.get_logger().info('armed: the tailplane follows commands')

@@ -1,8 +1,9 @@
 """Sweep manager node: quasi-static tailplane sweeps on rig time, with online orbit points.
 
 The schedule (psr_ros.core.sweep_plan) advances only with the rig samples' own clock, so it is
-exact under any time scale and simply pauses when samples stop. Commands are republished at
-a steady wall rate so the driver's watchdog stays fed; every command is inside the servo
+exact under any time scale and simply pauses when samples stop. Commands go out at a steady
+rate of rig time from the sample callback, and a wall-clock timer repeats the latest one when
+samples are sparse, so the driver's watchdog stays fed; every command is inside the servo
 envelope of the rig config. If the driver goes away mid-sweep the node holds, then resumes
 (re-arming the rig) or aborts, as the `on_driver_restart` parameter says.
 """
@@ -18,7 +19,6 @@ from typing import Any
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.limit_cycle_table import load_table
@@ -66,8 +66,8 @@ class SweepNode(ParameterizedNode):
         ParameterSpec('table', str(config_directory() / 'models' / 'hawk_table1.yaml'),
                       'limit-cycle table of the model: decides which rates are quasi-static',
                       read_only=True),
-        ParameterSpec('command_rate', 50.0, 'tailplane command rate, Hz (wall)',
-                      minimum=5.0, maximum=1000.0),
+        ParameterSpec('command_rate', 20.0, 'tailplane command rate, Hz of rig time (and at '
+                      'least this often in wall time)', minimum=5.0, maximum=1000.0),
         ParameterSpec('status_rate', 5.0, 'SweepStatus rate, Hz (wall)', minimum=0.5),
         ParameterSpec('q_tolerance', math.radians(2.0),
                       'fixed-point band |q| < tolerance, rad/s', minimum=1e-4),
@@ -100,6 +100,8 @@ class SweepNode(ParameterizedNode):
         self._command = self.rig.servo.safe
         self._point = None
         self._return_until = 0.0
+        self._last_command_stamp = -math.inf
+        self._last_command_wall = -math.inf
         self.diagram: OnlineOrbitDiagram | None = None
 
         services = ReentrantCallbackGroup()
@@ -112,7 +114,7 @@ class SweepNode(ParameterizedNode):
         self.create_service(Trigger, SWEEP_ABORT, self._on_abort, callback_group=services)
         self.arm_client = self.create_client(SetBool, RIG_ARM, callback_group=services)
         timers = MutuallyExclusiveCallbackGroup()
-        self.create_timer(1.0 / self.param('command_rate'), self._publish_command,
+        self.create_timer(0.5 / self.param('command_rate'), self._on_command_timer,
                           callback_group=timers)
         self.create_timer(1.0 / self.param('status_rate'), self._publish_status,
                           callback_group=timers)
@@ -146,8 +148,8 @@ class SweepNode(ParameterizedNode):
         return f'refused: {problem} (not quasi-static for this model; see max_rate)' \
             if problem else ''
 
-    def _on_start(self, request: StartSweep.Request,
-                  response: StartSweep.Response) -> StartSweep.Response:
+    async def _on_start(self, request: StartSweep.Request,
+                        response: StartSweep.Response) -> StartSweep.Response:
         dwell_time = self.param('dwell_time')
         sweep = SweepRequest(request.delta_e_start, request.delta_e_end, request.rate,
                              request.settle_time, request.round_trip,
@@ -163,7 +165,7 @@ class SweepNode(ParameterizedNode):
             response.accepted, response.message = False, problem
             return response
         if self.param('arm_rig'):
-            armed, message = self._arm()
+            armed, message = await self._arm()
             if not armed:
                 response.accepted, response.message = False, f'refused: cannot arm: {message}'
                 return response
@@ -185,16 +187,12 @@ class SweepNode(ParameterizedNode):
         self.get_logger().info(response.message)
         return response
 
-    def _arm(self) -> tuple[bool, str]:
-        if not self.arm_client.wait_for_service(timeout_sec=5.0):
+    async def _arm(self) -> tuple[bool, str]:
+        # A coroutine: the executor keeps spinning (samples, timers) while the driver answers,
+        # so one thread suffices; a multi-threaded executor costs far more per sample.
+        if not self.arm_client.service_is_ready():
             return False, 'no rig/arm service (is daq_node running?)'
-        future = self.arm_client.call_async(SetBool.Request(data=True))
-        deadline = time.monotonic() + 5.0
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        if not future.done():
-            return False, 'rig/arm did not answer'
-        result = future.result()
+        result = await self.arm_client.call_async(SetBool.Request(data=True))
         return result.success, result.message
 
     def _on_abort(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -236,7 +234,7 @@ class SweepNode(ParameterizedNode):
                 self._last_stamp = None
                 self.get_logger().warning(f'sweep {self.run_id} resumes after a hold')
                 if self.param('arm_rig') and not sample.status & RigSample.STATUS_ARMED:
-                    threading.Thread(target=self._arm, daemon=True).start()
+                    self.executor.create_task(self._arm())
             if self._last_stamp is not None and stamp > self._last_stamp:
                 # A jump in rig time (lost link, rebooted rig) does not advance the plan.
                 self._plan_time += min(stamp - self._last_stamp, 0.1)
@@ -255,11 +253,19 @@ class SweepNode(ParameterizedNode):
                 if self.diagram is not None and direction:
                     points = self.diagram.update(stamp, sample.theta, sample.q, sample.delta_e,
                                                  direction)
+        if stamp - self._last_command_stamp >= 1.0 / self.param('command_rate'):
+            self._last_command_stamp = stamp
+            self._publish_command()
         for point in points:
             message = BifurcationPoint(delta_e=point.delta_e, theta=point.theta,
                                        kind=POINT_KINDS[point.kind], direction=point.direction)
             message.header.stamp = sample.header.stamp
             self.points_pub.publish(message)
+
+    def _on_command_timer(self) -> None:
+        """Wall-clock keep-alive: repeat the command when rig samples are sparse or gone."""
+        if time.monotonic() - self._last_command_wall >= 1.0 / self.param('command_rate'):
+            self._publish_command()
 
     def _publish_command(self) -> None:
         now = time.monotonic()
@@ -274,6 +280,7 @@ class SweepNode(ParameterizedNode):
             servo = self.rig.servo
             delta_e = min(max(self._command, servo.min), servo.max)
         # A zero stamp: apply at once (the schedule already follows rig time).
+        self._last_command_wall = now
         self.command_pub.publish(TailplaneCommand(delta_e=delta_e, source=self.get_name()))
 
     def _publish_status(self) -> None:
@@ -289,7 +296,7 @@ class SweepNode(ParameterizedNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(SweepNode, args, executor_factory=lambda: MultiThreadedExecutor(4))
+    return run_node(SweepNode, args)
 
 
 if __name__ == '__main__':
