@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -20,6 +21,7 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from rclpy.signals import SignalHandlerOptions
 
 # Topic and service names, relative to the node's namespace (default /psr).
 RIG_SAMPLE = 'rig/sample'
@@ -35,6 +37,7 @@ SWEEP_ABORT = 'sweep/abort'
 FIT_DERIVATIVES = 'fit/derivatives'
 FIT_LIMIT_CYCLE_MODEL = 'fit/limit_cycle_model'
 DIAGNOSTICS = '/diagnostics'
+SPIN_PERIOD = 0.1  # s; the longest a stop request waits for the spin loop
 
 # Rig samples: reliable with a deep queue, so a recorder that stalls for a few seconds at
 # 1 kHz loses nothing (a depth-10 reliable queue was seen to drop under CPU starvation).
@@ -143,10 +146,17 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
     """The body of every node's main(): init, spin, clean shutdown on Ctrl-C or SIGTERM.
 
+    SIGINT and SIGTERM only set a flag that the spin loop checks every SPIN_PERIOD: rclpy's
+    own handlers shut the context down under a running executor, which then fails in whatever
+    it was doing (a take, a wait set) instead of stopping.
+
     Returns:
         0 on a requested shutdown, 1 if the node could not start (the reason is logged).
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
     node: Node | None = None
     try:
         try:
@@ -156,15 +166,10 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             return 1
         executor = executor_factory()
         executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+    except ExternalShutdownException:
         pass
-    except (RCLError, RuntimeError):
-        # A signal that lands mid-spin shuts the context down under the executor, which then
-        # fails in whatever it was doing; with the context gone that is the requested
-        # shutdown, anything else is a real error.
-        if node is None or node.context.ok():
-            raise
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
