@@ -1,6 +1,6 @@
 """The demo: both rigs emulated, driven through the node graph, recorded and analysed.
 
-    psr demo [--out demo_output] [--time-scale 15] [--rate-deg 0.0139]
+    psr demo [--out demo_output] [--time-scale 12] [--rate-deg 0.0139]
 
 1. Hawk 1-DOF rig (Davidson et al.): the `demo_hawk` graph — rig emulator (faster than real
    time), daq_node, sweep_node, estimator_node, recorder_node — runs a quasi-static round trip
@@ -149,13 +149,14 @@ def _run_sweep(options: DemoOptions, run_dir: Path) -> Path:
     return bag
 
 
-def _psr(*argv: str) -> None:
+def _psr(*argv: str, allowed: tuple[int, ...] = (0,)) -> int:
     from psr_ros.cli.main import main
 
     _say('psr ' + ' '.join(argv))
     code = main(list(argv))
-    if code != 0:
+    if code not in allowed:
         raise AnalysisError(f'`psr {argv[0]} {argv[1]}` failed with exit code {code}')
+    return code
 
 
 def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
@@ -267,15 +268,22 @@ def run_demo(options: DemoOptions) -> int:
     _say(f'output folder: {run_dir}')
     bag = _run_sweep(options, run_dir)
     analysis, model, validation = run_dir / 'analysis', run_dir / 'model', run_dir / 'validation'
+    model.mkdir()
     _psr('bag', 'info', str(bag))
     _psr('analyze', 'sweep', str(bag), '--out', str(analysis))
     _psr('model', 'build', str(bag), '--out', str(model / 'table.yaml'), '--plot',
          str(model / 'table.png'))
     _psr('model', 'validate', '--table', str(model / 'table.yaml'), '--bag', str(bag), '--out',
          str(validation))
-    _psr('continue', '--model', 'estimator', '--table', str(model / 'table.yaml'), '--from',
-         str(options.start_deg), '--to', str(options.end_deg), '--out',
-         str(run_dir / 'continuation'), '--overlay', str(analysis))
+    from psr_ros.core.limit_cycle_table import load_table
+
+    low, high = (math.degrees(x) for x in load_table(model / 'table.yaml').delta_e_range)
+    # Exit 1 here means a branch could not be finished; the diagram and the reason are still
+    # written, and the demo reports it rather than stopping.
+    continuation_code = _psr(
+        'continue', '--model', 'estimator', '--table', str(model / 'table.yaml'), '--from',
+        f'{high:.4f}', '--to', f'{low:.4f}', '--out', str(run_dir / 'continuation'),
+        '--overlay', str(analysis), allowed=(0, 1))
     sweep_ok, sweep_lines = compare_with_ground_truth(analysis / 'bifurcation.json')
     impulse_bag = _run_impulse(options, run_dir)
     _psr('identify', str(impulse_bag), '--rig',
@@ -286,6 +294,9 @@ def run_demo(options: DemoOptions) -> int:
     _say('Hawk rig: recovered bifurcation points against the emulator ground truth:')
     for line in sweep_lines:
         print('    ' + line)
+    if continuation_code:
+        _say('continuation of the built model left a branch unfinished (see above); its '
+             'diagram is in continuation/')
     _say('M2370 rig: identified derivatives (per rad) against the emulator:')
     for line in derivative_lines:
         print('    ' + line)

@@ -191,14 +191,15 @@ def test_gimbal_limit_disarms(ros, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize('faults', ['bit_error=2e-4', 'drop=5e-4', 'insert=5e-4',
-                                    'truncate=0.01', 'stall=0.5:0.2'])
+                                    'truncate=0.01', 'stall=0.5:0.2', 'disconnect=1.0:0.3'])
 def test_faults_never_yield_corrupt_samples(ros, tmp_path: Path, faults: str) -> None:
     rig = Emulator(tmp_path / 'rig', faults=faults)
     rig.start()
     try:
         samples = ros.collect(RigSample, 'rig/sample')
         diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
-        make_node(ros, rig.port, diagnostics_period=0.5)
+        make_node(ros, rig.port, diagnostics_period=0.5, reconnect_min=0.05,
+                  reconnect_max=0.2, stale_timeout=0.2)
         assert ros.wait_for_messages(samples, 20, timeout=15)
         ros.spin_for(3.0)
     finally:
@@ -217,8 +218,10 @@ def test_faults_never_yield_corrupt_samples(ros, tmp_path: Path, faults: str) ->
     assert int(values['sequence_gaps_samples']) > 0
     if faults.startswith(('bit_error', 'truncate')):
         assert int(values['crc_errors']) > 0
-    if not faults.startswith('stall'):
+    if faults.startswith(('bit_error', 'drop', 'insert', 'truncate')):
         assert int(values['resyncs']) > 0
+    if faults.startswith('disconnect'):
+        assert int(values['reconnects']) > 0, 'the unplugged port was reopened'
 
 
 def test_reconnects_after_emulator_restart(ros, emulator: Emulator) -> None:

@@ -4,7 +4,7 @@
 graph:
   name: demo_hawk
   namespace: psr
-  variables: {time_scale: '15', bag: '${log}/sweep_bag'}
+  variables: {time_scale: '12', bag: '${log}/sweep_bag'}
   shutdown_timeout: 10.0
   nodes:
     - name: rig_emulator
@@ -23,8 +23,10 @@ graph:
       executable: recorder_node
       overrides:
         output: '${bag}'
+        # Not the 1 kHz-class estimator output: at this time scale two such streams would
+        # overload a 2-core machine (the model is validated offline from the samples instead).
         topics: [/psr/rig/sample, /psr/tailplane/command, /psr/sweep/status, /psr/sweep/points,
-                 /psr/estimator/estimate, /diagnostics]
+                 /diagnostics]
     - name: sweep_node
       executable: sweep_node
       overrides:

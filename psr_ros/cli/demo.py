@@ -19,8 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description=demo.__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, default=Path('demo_output'),
                         help='folder for the run folder (default demo_output)')
-    parser.add_argument('--time-scale', type=float, default=15.0,
-                        help='Hawk rig seconds per wall second (default 15)')
+    parser.add_argument('--time-scale', type=float, default=12.0,
+                        help='Hawk rig seconds per wall second (default 12)')
     parser.add_argument('--rate-deg', type=float, default=0.0139,
                         help='sweep rate, deg per rig second (default 0.0139: twice the '
                              "paper's 25 deg per hour)")
