@@ -1,10 +1,10 @@
 """Give an editable (pip -e) install of psr_ros the layout `ros2 run` expects.
 
 `ros2 run psr_ros EXE` finds the package prefix in the ament index and executes
-`<prefix>/lib/psr_ros/EXE`. pip puts console scripts in `<prefix>/bin` and ignores setup.cfg's
-script_dir for PEP 660 editable installs, so link each console script into lib/psr_ros and
-register the package (marker, package.xml, config and launch folders) under share/. Links
-point back into the source tree, so edits to config/ need no reinstall.
+`<prefix>/lib/psr_ros/EXE`. Depending on pip's editable route the console scripts land in
+`<prefix>/bin` or (honouring setup.cfg's script_dir) in `<prefix>/lib/psr_ros`; link each into
+the other place, and register the package (marker, package.xml, config and launch folders)
+under share/. Links point back into the source tree, so edits to config/ need no reinstall.
 """
 
 from __future__ import annotations
@@ -36,7 +36,20 @@ def main() -> int:
         if stale.is_symlink() and stale.name not in scripts:
             stale.unlink()
     for name in scripts:
-        replace_with_link(lib_dir / name, prefix / 'bin' / name)
+        # pip's legacy `setup.py develop` route honours setup.cfg's script_dir and puts the
+        # script in lib/psr_ros; the PEP 660 route puts it in bin. Link whichever is missing,
+        # so both `ros2 run` and the venv's bin find every executable.
+        in_lib, in_bin = lib_dir / name, prefix / 'bin' / name
+        lib_real = in_lib.is_file() and not in_lib.is_symlink()
+        bin_real = in_bin.is_file() and not in_bin.is_symlink()
+        if lib_real:
+            replace_with_link(in_bin, in_lib)
+        elif bin_real:
+            replace_with_link(in_lib, in_bin)
+        else:
+            print(f'{PACKAGE}: console script {name} is neither in {lib_dir} nor in '
+                  f'{in_bin.parent}; reinstall with `make clean setup`', file=sys.stderr)
+            return 1
     share = prefix / 'share'
     marker = share / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
     marker.parent.mkdir(parents=True, exist_ok=True)
