@@ -33,6 +33,23 @@ def ros(ros_domain: int) -> Iterator[object]:
 
 
 @pytest.fixture
+def psr(capsys: pytest.CaptureFixture[str]):
+    """Run `psr ARGS...` in-process; returns (exit code, stdout, stderr)."""
+    from psr_ros.cli import main as cli_main
+
+    def run(*argv: object) -> tuple[int, str, str]:
+        capsys.readouterr()
+        try:
+            code = cli_main.main([str(a) for a in argv])
+        except SystemExit as stop:   # argparse rejects an argument
+            code = int(stop.code or 0)
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
+
+
+@pytest.fixture
 def ros_env(ros_domain: int) -> dict[str, str]:
     """Environment for child processes that must discover this test's nodes."""
     return {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}

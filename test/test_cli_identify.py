@@ -12,8 +12,6 @@ import numpy as np
 import pytest
 import yaml
 
-from psr_ros.cli import identify
-from psr_ros.cli import main as cli_main
 from psr_ros.core.excitation import impulse_record, write_record_bag
 from psr_ros.core.identification import PARAMETER_NAMES, model_from_config
 from psr_ros.core.rig_config import load_rig_config
@@ -23,28 +21,6 @@ Run = Callable[..., tuple[int, str, str]]
 CONTRACT_KEYS = {'parameters', 'delay', 'cost', 'n_samples', 'correlation', 'fit',
                  'delay_profile'}
 QUICK = ('--delay-min', '0.03', '--delay-max', '0.07', '--quiet')
-
-
-@pytest.fixture
-def psr(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> Run:
-    """Run `psr ARGS...` in-process; returns (exit code, stdout, stderr)."""
-    try:
-        wired = identify in cli_main._command_modules()
-    except ImportError:
-        wired = False
-    if not wired:
-        monkeypatch.setattr(cli_main, '_command_modules', lambda: [identify])
-
-    def run(*argv: object) -> tuple[int, str, str]:
-        capsys.readouterr()
-        try:
-            code = cli_main.main([str(a) for a in argv])
-        except SystemExit as stop:   # argparse rejects an argument
-            code = int(stop.code or 0)
-        out, err = capsys.readouterr()
-        return code, out, err
-
-    return run
 
 
 @pytest.fixture(scope='module')

@@ -12,28 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.cli import main as cli_main
 from psr_ros.cli import model
 
 CM_PER_THETA_DDOT = 0.0343 / (0.5 * 1.225 * 20.0**2 * 0.078 * 0.135)
 Run = Callable[..., tuple[int, str, str]]
-
-
-@pytest.fixture
-def psr(capsys: pytest.CaptureFixture[str]) -> Run:
-    """Run `psr ARGS...` in-process; returns (exit code, stdout, stderr)."""
-    assert model in cli_main._command_modules()
-
-    def run(*argv: str) -> tuple[int, str, str]:
-        capsys.readouterr()
-        try:
-            code = cli_main.main([str(a) for a in argv])
-        except SystemExit as stop:   # argparse rejects an argument
-            code = int(stop.code or 0)
-        out, err = capsys.readouterr()
-        return code, out, err
-
-    return run
 
 
 def read_csv(path: Path) -> tuple[list[str], np.ndarray]:

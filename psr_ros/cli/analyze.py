@@ -15,19 +15,10 @@ import json
 import math
 from pathlib import Path
 
+from psr_ros.cli.arguments import finite_float
 from psr_ros.errors import InputError
 
 __all__ = ['handle_phase', 'handle_sweep', 'read_bag', 'register']
-
-
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f'{text!r} is not finite')
-    return value
 
 
 def read_bag(path: Path, topic: str | None = None) -> object:
@@ -108,9 +99,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     'DIR/bifurcation.png.')
     sweep.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='sweep bag(s)')
     sweep.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
-    sweep.add_argument('--q-tol', type=_finite, metavar='DEG_PER_S',
+    sweep.add_argument('--q-tol', type=finite_float, metavar='DEG_PER_S',
                        help='stationary pitch-rate band, deg/s (default 2)')
-    sweep.add_argument('--bin', type=_finite, metavar='DEG',
+    sweep.add_argument('--bin', type=finite_float, metavar='DEG',
                        help='tailplane bin width, deg (default 0.25)')
     sweep.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
     sweep.add_argument('--progress', action='store_true', help='show progress bars')
@@ -120,9 +111,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description='Density of the (theta, q) samples recorded at one tailplane deflection '
                     '(lighter = more time) and their time history.')
     phase.add_argument('bag', type=Path, metavar='BAG')
-    phase.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+    phase.add_argument('--delta-e', type=finite_float, required=True, metavar='DEG',
                        help='tailplane deflection, deg')
-    phase.add_argument('--width', type=_finite, default=0.125, metavar='DEG',
+    phase.add_argument('--width', type=finite_float, default=0.125, metavar='DEG',
                        help='half width of the delta_e window, deg (default 0.125)')
     phase.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
     phase.add_argument('--out', type=Path, required=True, metavar='FILE.png')

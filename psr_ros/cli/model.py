@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from psr_ros.cli.arguments import finite_float
 from psr_ros.core.limit_cycle_model import (
     Attractor,
     RigConstants,
@@ -312,16 +313,6 @@ def write_simulation_csv(history: SimulationHistory, path: Path) -> None:
 # -- argument handling ---------------------------------------------------------------------
 
 
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f'{text!r} is not finite')
-    return value
-
-
 def _table(args: argparse.Namespace) -> LimitCycleTable:
     try:
         return load_table(args.table)
@@ -467,17 +458,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     't,delta_e,theta,q,theta_ddot,cm (s, deg, deg, deg/s, deg/s^2, -).')
     _add_table(sim)
     _add_rig(sim)
-    sim.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+    sim.add_argument('--delta-e', type=finite_float, required=True, metavar='DEG',
                      help='tailplane angle (before the first schedule step), deg')
     sim.add_argument('--delta-e-schedule', type=Path, metavar='CSV',
                      help='CSV with columns t,delta_e (s, deg): delta_e steps to each row\'s '
                           'value at its time')
-    sim.add_argument('--theta0', type=_finite, required=True, metavar='DEG',
+    sim.add_argument('--theta0', type=finite_float, required=True, metavar='DEG',
                      help='initial pitch angle (absolute, not relative to trim), deg')
-    sim.add_argument('--q0', type=_finite, default=0.0, metavar='DEG_PER_S',
+    sim.add_argument('--q0', type=finite_float, default=0.0, metavar='DEG_PER_S',
                      help='initial pitch rate, deg/s (default 0)')
-    sim.add_argument('--t-end', type=_finite, required=True, metavar='S', help='duration, s')
-    sim.add_argument('--dt', type=_finite, default=0.01, metavar='S',
+    sim.add_argument('--t-end', type=finite_float, required=True, metavar='S', help='duration, s')
+    sim.add_argument('--dt', type=finite_float, default=0.01, metavar='S',
                      help='step, s (default 0.01, the rig\'s 100 Hz)')
     sim.add_argument('--out', type=Path, required=True, metavar='FILE.csv', help='output CSV')
     sim.add_argument('--plot', type=Path, metavar='FILE.png',
@@ -489,7 +480,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description='List the stable fixed points and stable limit cycles (centre and '
                     'amplitude, deg) of the model at one tailplane angle.')
     _add_table(att)
-    att.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+    att.add_argument('--delta-e', type=finite_float, required=True, metavar='DEG',
                      help='tailplane angle, deg')
     att.add_argument('--json', action='store_true', help='print JSON instead of a table')
     att.set_defaults(handler=handle_attractors)
@@ -501,13 +492,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     '(Davidson et al. 2003, Fig. 9a and 9b).')
     _add_table(surf)
     _add_rig(surf)
-    surf.add_argument('--delta-e', type=_finite, required=True, metavar='DEG',
+    surf.add_argument('--delta-e', type=finite_float, required=True, metavar='DEG',
                       help='tailplane angle, deg')
     surf.add_argument('--out', type=Path, required=True, metavar='FILE.png', help='figure')
-    surf.add_argument('--theta-range', type=_finite, metavar='DEG',
+    surf.add_argument('--theta-range', type=finite_float, metavar='DEG',
                       help='half width in theta about the trim, deg (default 1.5 x the '
                            'largest cycle, at least 5)')
-    surf.add_argument('--q-range', type=_finite, metavar='DEG_PER_S',
+    surf.add_argument('--q-range', type=finite_float, metavar='DEG_PER_S',
                       help='half width in q, deg/s (default omega x the theta half width)')
     surf.add_argument('--points', type=int, default=81, help='grid points per axis (default 81)')
     surf.set_defaults(handler=handle_cm_surface)

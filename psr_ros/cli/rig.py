@@ -14,14 +14,14 @@ def _emulate(args: argparse.Namespace) -> int:
 
 
 def _impulse(args: argparse.Namespace) -> int:
-    from psr_ros.nodes.impulse_client import LOOKAHEAD, ImpulseRequest, run_impulse
+    from psr_ros.nodes.impulse_client import EDGE_NOTICE, ImpulseRequest, run_impulse
 
     if args.duration <= 0 or args.record_time <= args.lead_time + args.duration:
         raise InputError('--duration must be > 0 and --record-time longer than '
                          '--lead-time + --duration')
-    if args.lead_time <= LOOKAHEAD:
-        raise InputError(f'--lead-time must exceed {LOOKAHEAD} s (commands are scheduled '
-                         'that far ahead)')
+    if args.lead_time <= EDGE_NOTICE:
+        raise InputError(f'--lead-time must exceed {EDGE_NOTICE} s (the impulse edges are '
+                         'scheduled that far ahead)')
     request = ImpulseRequest(
         amplitude=math.radians(args.amplitude), duration=args.duration,
         trim=None if args.trim is None else math.radians(args.trim),
@@ -50,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     impulse.add_argument('--duration', type=float, default=0.2, help='step length, s')
     impulse.add_argument('--trim', type=float, default=None,
                          help='trim deflection, deg (default: the measured one at the start)')
-    impulse.add_argument('--lead-time', type=float, default=1.0, help='s at trim before')
+    impulse.add_argument('--lead-time', type=float, default=1.5, help='s at trim before')
     impulse.add_argument('--record-time', type=float, default=20.0, help='s of the whole test')
     impulse.add_argument('--namespace', default='psr', help='namespace of the rig graph')
     impulse.set_defaults(handler=_impulse)

@@ -81,6 +81,7 @@ class TailplaneGuard:
         self._request = envelope.safe
         self._request_time = -math.inf
         self._scheduled: list[tuple[float, float]] = []   # (effective_at, delta_e), sorted
+        self._applied_at = 0.0   # stamp of the latest stamped request in force
         self._last_update: float | None = None
         self.flags = GuardFlag(0)
         self.last_reason = ''
@@ -103,7 +104,9 @@ class TailplaneGuard:
             now: Rig time of arrival, s (feeds the watchdog).
             effective_at: Rig time from which the request applies, s; 0 or a time not within
                 MAX_LOOKAHEAD ahead: at once. Scheduling ahead lets a sender with a jittery
-                link place a sharp input (an impulse edge) on the exact rig sample.
+                link place a sharp input (an impulse edge) on the exact rig sample; a stamped
+                request that arrives after a later-stamped one took effect is stale and
+                ignored.
             host_time: Arrival on the host clock, s (the watchdog's clock), or None.
         """
         if not math.isfinite(delta_e):
@@ -118,14 +121,18 @@ class TailplaneGuard:
         self.flags &= ~GuardFlag.WATCHDOG
         if now < effective_at <= now + MAX_LOOKAHEAD:
             bisect.insort(self._scheduled, (effective_at, clamped))
+        elif 0 < effective_at < self._applied_at:
+            pass  # arrived after a later-stamped request took effect: it is stale
         else:
             self._request = clamped
+            if 0 < effective_at <= now:
+                self._applied_at = effective_at
         return clamped
 
     def _apply_due(self, now: float) -> None:
         due = bisect.bisect_right(self._scheduled, (now, math.inf))
         if due:
-            self._request = self._scheduled[due - 1][1]
+            self._applied_at, self._request = self._scheduled[due - 1]
             del self._scheduled[:due]
 
     def arm_refusal(self) -> str:

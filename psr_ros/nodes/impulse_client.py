@@ -2,9 +2,9 @@
 
 Used by `psr rig impulse`: arms the rig, holds the trim deflection, steps it by the amplitude
 for the duration, returns to trim and holds until the record is long enough. On every rig
-sample the client sends the command for LOOKAHEAD seconds later, stamped with that rig time:
-the driver applies each on its own sample, so the impulse keeps its exact length in rig time
-however bursty the delivery of samples and commands is.
+sample the client sends the command for LOOKAHEAD seconds later, stamped with that rig time,
+and it sends the two edges EDGE_NOTICE ahead: the driver applies each on its own sample, so
+the impulse keeps its exact length in rig time however bursty the delivery is.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from psr_ros.errors import AnalysisError
 from psr_ros.nodes.common import COMMAND_QOS, RIG_ARM, RIG_SAMPLE, SAMPLE_QOS, TAILPLANE_COMMAND
 
 LOOKAHEAD = 0.25   # s of rig time between computing a command and the sample it applies to
+EDGE_NOTICE = 1.0  # s of rig time the impulse edges are sent ahead (the driver allows 2 s)
 
 
 @dataclass(frozen=True)
@@ -31,14 +32,14 @@ class ImpulseRequest:
         amplitude: Step added to the trim deflection, rad.
         duration: Length of the step, s (rig time).
         trim: Trim deflection, rad; None: the deflection measured when the test starts.
-        lead_time: Rig seconds at trim before the step (more than LOOKAHEAD).
+        lead_time: Rig seconds at trim before the step (more than EDGE_NOTICE).
         record_time: Rig seconds of the whole test (lead + step + free response).
     """
 
     amplitude: float
     duration: float
     trim: float | None = None
-    lead_time: float = 1.0
+    lead_time: float = 1.5
     record_time: float = 20.0
 
 
@@ -55,6 +56,7 @@ class ImpulseClient(Node):
         self.start_stamp: float | None = None
         self.elapsed = 0.0
         self.started = False
+        self._edges_sent: set[float] = set()
 
     def begin(self) -> None:
         """Start commanding from the next sample (after arming)."""
@@ -73,11 +75,21 @@ class ImpulseClient(Node):
             if self.trim is None:
                 self.trim = sample.delta_e
         self.elapsed = stamp - self.start_stamp
-        delta_e = float(impulse_signal(self.elapsed + LOOKAHEAD, self.trim,
-                                       self.request.amplitude, self.request.lead_time,
-                                       self.request.duration))
+        # The two edges go out EDGE_NOTICE ahead, so link bursts cannot move them; the
+        # per-sample commands keep the watchdog fed (late ones are stale and ignored).
+        for edge in (self.request.lead_time, self.request.lead_time + self.request.duration):
+            if edge not in self._edges_sent and self.elapsed + EDGE_NOTICE >= edge:
+                self._edges_sent.add(edge)
+                self._publish(self.start_stamp + edge, self._schedule(edge))
+        self._publish(stamp + LOOKAHEAD, self._schedule(self.elapsed + LOOKAHEAD))
+
+    def _schedule(self, elapsed: float) -> float:
+        assert self.trim is not None
+        return float(impulse_signal(elapsed, self.trim, self.request.amplitude,
+                                    self.request.lead_time, self.request.duration))
+
+    def _publish(self, effective_at: float, delta_e: float) -> None:
         command = TailplaneCommand(delta_e=delta_e, source='impulse')
-        effective_at = stamp + LOOKAHEAD
         command.header.stamp.sec = int(effective_at)
         command.header.stamp.nanosec = int(round((effective_at % 1.0) * 1e9)) % 1_000_000_000
         self.command_pub.publish(command)

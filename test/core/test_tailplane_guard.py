@@ -110,3 +110,13 @@ def test_far_future_stamp_applies_at_once() -> None:
     guard = armed_guard()
     guard.request(-0.3, 5.0, effective_at=1.7e9)   # a wall-clock stamp, not rig time
     assert guard.target(5.0) == pytest.approx(-0.3)
+
+
+def test_late_stamped_request_does_not_undo_a_later_one() -> None:
+    guard = armed_guard()
+    guard.request(-0.2, 0.0, effective_at=0.5)     # an edge sent well ahead
+    assert guard.target(0.5) == pytest.approx(-0.2)
+    guard.request(-0.1, 0.55, effective_at=0.45)   # a keep-alive for before the edge, late
+    assert guard.target(0.56) == pytest.approx(-0.2)
+    guard.request(-0.05, 0.6)                      # an unstamped request always applies
+    assert guard.target(0.6) == pytest.approx(-0.05)
