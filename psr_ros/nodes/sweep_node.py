@@ -19,6 +19,7 @@ from typing import Any
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.task import Future
 from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.limit_cycle_table import load_table
@@ -50,6 +51,7 @@ POINT_KINDS = {'fixed_point': BifurcationPoint.FIXED_POINT,
                'cycle_max': BifurcationPoint.CYCLE_MAX, 'cycle_min': BifurcationPoint.CYCLE_MIN}
 RESTART_POLICIES = ('resume', 'abort')
 RETURN_TIME = 3.0   # wall s of safe-deflection commands after an abort or the end of a sweep
+ARM_SERVICE_WAIT = 10.0  # wall s a sweep start waits for the driver's rig/arm service
 
 
 def _policy_problem(value: str) -> str | None:
@@ -190,10 +192,22 @@ class SweepNode(ParameterizedNode):
     async def _arm(self) -> tuple[bool, str]:
         # A coroutine: the executor keeps spinning (samples, timers) while the driver answers,
         # so one thread suffices; a multi-threaded executor costs far more per sample.
-        if not self.arm_client.service_is_ready():
-            return False, 'no rig/arm service (is daq_node running?)'
+        deadline = time.monotonic() + ARM_SERVICE_WAIT
+        while not self.arm_client.service_is_ready():
+            if time.monotonic() > deadline:
+                return False, 'no rig/arm service (is daq_node running?)'
+            await self._pause(0.1)
         result = await self.arm_client.call_async(SetBool.Request(data=True))
         return result.success, result.message
+
+    async def _pause(self, seconds: float) -> None:
+        """Yield to the executor for `seconds` (discovery of a just-started driver)."""
+        done = Future()
+        timer = self.create_timer(seconds, lambda: done.done() or done.set_result(None))
+        try:
+            await done
+        finally:
+            self.destroy_timer(timer)
 
     def _on_abort(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
