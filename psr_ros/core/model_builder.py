@@ -436,15 +436,16 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
                                 opts.analysis.direction_window,
                                 opts.analysis.direction_threshold)
             # A sweep moves the command smoothly while it ramps; a record with tailplane steps
-            # is a transient record (its dwells give K), not a sweep. One jump is allowed: the
-            # rate-limited move to the start deflection when the rig is armed (a few samples).
-            moving = np.asarray(d)[1:] != 0
+            # is a transient record (its dwells give K), not a sweep. The moves to the start
+            # deflection when the rig is armed and back to the safe one at the end happen
+            # within one direction window of the record's ends and do not count.
+            stamp = np.asarray(r.stamp, float)
             steps = np.abs(np.diff(np.asarray(r.delta_e_cmd, float)))
-            t_large = np.asarray(r.stamp, float)[1:][moving & (steps >= 0.4
-                                                              * opts.analysis.bin_width)]
-            # Large steps within a second of each other are one move.
-            jumps = 0 if t_large.size == 0 else 1 + int(np.count_nonzero(np.diff(t_large) > 1.0))
-            smooth = jumps <= 1
+            t_large = stamp[1:][(np.asarray(d)[1:] != 0)
+                                & (steps >= 0.4 * opts.analysis.bin_width)]
+            window = opts.analysis.direction_window
+            smooth = stamp.size == 0 or not np.any((t_large > stamp[0] + window)
+                                                   & (t_large < stamp[-1] - window))
             if smooth and np.count_nonzero(d) > 0.2 * d.size:
                 sweeps.append(r)
         if not sweeps:
