@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import sys
@@ -102,3 +103,21 @@ def test_validation_on_dwells() -> None:
 def test_no_sweep_is_an_error() -> None:
     with pytest.raises(AnalysisError, match='no sweep'):
         build_model(steps_record().columns())
+
+
+def test_a_live_sweep_with_arming_and_return_moves_is_still_a_sweep() -> None:
+    # On the rig the tailplane jumps from the safe deflection to the start when the sweep arms
+    # it, and back to safe when the sweep ends: those moves are not tailplane steps.
+    columns = round_trip().columns()
+    command = columns.delta_e_cmd.copy()
+    safe = -5.0 * DEG
+    command[:200] = safe
+    command[-200:] = safe
+    live = dataclasses.replace(columns, delta_e_cmd=command)
+    assert build_model(live).table is not None
+    # A step in the middle of the ramp does make it a step record.
+    middle = command.copy()
+    half = middle.size // 3
+    middle[half:half + 2000] += 3.0 * DEG
+    with pytest.raises(AnalysisError, match='no sweep'):
+        build_model(dataclasses.replace(columns, delta_e_cmd=middle))
