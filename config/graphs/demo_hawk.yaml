@@ -19,6 +19,9 @@ graph:
         port: '${run}/rig'
         rig_config: '${config}/rigs/hawk_1dof.yaml'
         joint_states_max_rate: 50.0
+        # The faster-than-real-time graph keeps both cores busy: give the command watchdog
+        # room for a scheduling hiccup (the real rig uses the 0.5 s default).
+        watchdog_timeout: 2.0
     - name: recorder_node
       executable: recorder_node
       overrides:
@@ -32,6 +35,7 @@ graph:
       overrides:
         rig_config: '${config}/rigs/hawk_1dof.yaml'
         table: '${config}/models/hawk_table1.yaml'
+        link_timeout: 3.0
     - name: estimator_node
       executable: estimator_node
       required: false
