@@ -436,16 +436,18 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
                                 opts.analysis.direction_window,
                                 opts.analysis.direction_threshold)
             # A sweep moves the command smoothly while it ramps; a record with tailplane steps
-            # is a transient record (its dwells give K), not a sweep. The moves to the start
-            # deflection when the rig is armed and back to the safe one at the end happen
-            # within one direction window of the record's ends and do not count.
+            # is a transient record (its dwells give K), not a sweep. The move back to the safe
+            # deflection at the end (within one direction window of the record's end) does not
+            # count, and one more move is allowed: the jump to the start deflection when the
+            # rig is armed. Large steps within a second of each other are one move.
             stamp = np.asarray(r.stamp, float)
             steps = np.abs(np.diff(np.asarray(r.delta_e_cmd, float)))
             t_large = stamp[1:][(np.asarray(d)[1:] != 0)
                                 & (steps >= 0.4 * opts.analysis.bin_width)]
-            window = opts.analysis.direction_window
-            smooth = stamp.size == 0 or not np.any((t_large > stamp[0] + window)
-                                                   & (t_large < stamp[-1] - window))
+            if stamp.size:
+                t_large = t_large[t_large < stamp[-1] - opts.analysis.direction_window]
+            moves = 0 if t_large.size == 0 else 1 + int(np.count_nonzero(np.diff(t_large) > 1.0))
+            smooth = moves <= 1
             if smooth and np.count_nonzero(d) > 0.2 * d.size:
                 sweeps.append(r)
         if not sweeps:
