@@ -56,6 +56,7 @@ class ImpulseClient(Node):
         self.start_stamp: float | None = None
         self.elapsed = 0.0
         self.started = False
+        self.samples_seen = 0
         self._edges_sent: set[float] = set()
 
     def begin(self) -> None:
@@ -67,6 +68,7 @@ class ImpulseClient(Node):
         return self.elapsed >= self.request.record_time
 
     def _on_sample(self, sample: RigSample) -> None:
+        self.samples_seen += 1
         if not self.started or self.finished:
             return
         stamp = sample.header.stamp.sec + sample.header.stamp.nanosec * 1e-9
@@ -110,9 +112,11 @@ def run_impulse(request: ImpulseRequest, namespace: str = 'psr', timeout: float 
     executor.add_node(client)
     try:
         deadline = time.monotonic() + 30
-        while not client.arm_client.service_is_ready():
+        # The driver is ready when its service is up and the rig's samples flow through it.
+        while not (client.arm_client.service_is_ready() and client.samples_seen):
             if time.monotonic() > deadline:
-                raise AnalysisError(f'no /{namespace}/{RIG_ARM} service: is daq_node running?')
+                raise AnalysisError(f'no rig samples or /{namespace}/{RIG_ARM} service after '
+                                    '30 s: is daq_node running and connected to the rig?')
             executor.spin_once(timeout_sec=0.1)
         future = client.arm_client.call_async(SetBool.Request(data=True))
         while not future.done():
