@@ -43,7 +43,7 @@ def test_impulse_from_the_graph_identifies_the_emulator(ros_env: dict[str, str],
     assert np.all(np.diff(columns.seq.astype(np.int64)) == 1), 'no lost samples at 1 kHz'
     commanded = np.flatnonzero(columns.delta_e_cmd > np.radians(4.0))
     # The commanded step lasts about 0.2 s of rig time. Under a loaded CI machine one edge
-    # has been seen 18 ms off (open: see the closing note); the identification below is the
+    # has been seen 18 ms off (a known scheduling issue); the identification below is the
     # accuracy check that matters.
     assert 0.17 <= columns.stamp[commanded[-1]] - columns.stamp[commanded[0]] <= 0.23
     out = tmp_path / 'ident'
