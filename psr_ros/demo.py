@@ -184,8 +184,10 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
         error = best['delta_e_deg'] - expected
         within = abs(error) <= tolerance
         ok &= within
-        lines.append(f'{kind:<20} truth {expected:7.2f} deg   found {best["delta_e_deg"]:7.2f} '
-                     f'deg   error {error:+.2f} (tolerance {tolerance}) '
+        se = best.get('onset_standard_error_deg')
+        spread = f' ± {se:.2f}' if se is not None else ''
+        lines.append(f'{kind:<20} truth {expected:7.2f} deg   found {best["delta_e_deg"]:7.2f}'
+                     f'{spread} deg   error {error:+.2f} (tolerance {tolerance}) '
                      f'{"ok" if within else "OUT"}')
     low, high = (math.degrees(edge) for edge in truth.hysteresis)
     bands = analysis.get('hysteresis', [])

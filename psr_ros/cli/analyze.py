@@ -58,8 +58,10 @@ def handle_sweep(args: argparse.Namespace) -> int:
                                           encoding='utf-8')
     save(bifurcation_figure(analysis), out / 'bifurcation.png')
     for e in analysis.bifurcations:
+        se = e.fit.delta_e_se if e.fit is not None else math.nan
+        spread = f' ± {math.degrees(se):.2f}' if math.isfinite(se) else ''
         print(f'  {e.type:<19} direction {e.direction:+d}  delta_e {math.degrees(e.delta_e):7.2f}'
-              f' deg  theta {math.degrees(e.theta):6.2f} deg')
+              f'{spread} deg  theta {math.degrees(e.theta):6.2f} deg')
     for h in analysis.hysteresis:
         print(f'  hysteresis {math.degrees(h.delta_e_low):.2f} .. '
               f'{math.degrees(h.delta_e_high):.2f} deg')

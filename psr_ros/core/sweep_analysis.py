@@ -32,14 +32,13 @@ Pipeline (one function per step, SI units and radians throughout):
    between the two attractors (``_locate_jump``), not at a bin. A continuous change between
    fixed point and cycle is a supercritical Hopf, located by the square-root law:
    ``A²(δe) = g max(0, ±(δe − δe_H))`` (onset gain g) is fitted over the bins near the onset
-   and extrapolated to zero amplitude, not read from the first visible bin. The amplitude
-   is the periodic one
-   (envelope moments, ``BinSummary.amplitude_periodic``), and the fit model is the noisy
-   normal form (``OnsetFit``), because near the onset the turbulence-driven wander grows as
-   the damping vanishes and would otherwise pull the onset onto the fixed-point side. When
-   both directions see the onset (a supercritical Hopf has no hysteresis) they are fitted
-   together. Jumps between fixed points
-   (θ discontinuity) are reported as folds.
+   and extrapolated to zero amplitude, not read from the first visible bin. Near the onset the
+   damping vanishes, and the turbulence-driven wander raises the mean squared envelope on both
+   sides of it alike, so the fit model is that ramp rounded by a Gaussian blur, on a constant
+   floor (``OnsetFit``); a line through the visible cycles would put the onset on the
+   fixed-point side. When both directions see the onset (a supercritical Hopf has no
+   hysteresis) they are fitted together. Jumps between fixed points (θ discontinuity) are
+   reported as folds.
 6. Hysteresis: δe bins visited in both directions whose classes disagree; each band's edges are
    moved onto the jumps that bound it.
 
@@ -61,7 +60,7 @@ from scipy.fft import next_fast_len
 from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.optimize import least_squares
 from scipy.signal import butter, hilbert, sosfiltfilt
-from scipy.special import log_ndtr
+from scipy.special import ndtr
 
 from psr_ros.errors import AnalysisError, InputError
 
@@ -95,6 +94,12 @@ CYCLE_MIN = 'cycle_min'
 # RigSample status bits that make a sample unusable: stop hit, e-stop, watchdog, stale link.
 _BAD_STATUS = 2 | 4 | 8 | 16 | 32
 _TRACE_RATE = 10.0  # Hz: decimated envelope trace kept per bin for locating jumps
+# Onset fit: the floor comes from fixed-point bins this far from the onset (rad), where the
+# turbulence-driven wander no longer grows; re-centring stops after _ONSET_ITERATIONS and
+# never moves the onset further than _ONSET_MAX_SHIFT from the first estimate (rad).
+_FLOOR_BAND = (1.75 * _DEG, 3.5 * _DEG)
+_ONSET_ITERATIONS = 4
+_ONSET_MAX_SHIFT = 1.0 * _DEG
 
 
 class SweepColumns(Protocol):
@@ -127,6 +132,8 @@ class SweepAnalysisOptions:
             rad.
         onset_window: Extent of the square-root fit on the cycle side of an onset, rad.
         onset_fixed_window: Extent of the fit on the fixed-point side, rad.
+        onset_rounding_max: Largest rounding width w of the onset fit, rad (``OnsetFit``):
+            a wider rounding would trade against the onset's location.
     """
 
     q_tol: float = 2.0 * _DEG
@@ -139,8 +146,9 @@ class SweepAnalysisOptions:
     min_bin_duration: float = 2.0
     jump_min: float = 1.5 * _DEG
     fold_theta_min: float = 2.0 * _DEG
-    onset_window: float = 2.5 * _DEG
-    onset_fixed_window: float = 2.0 * _DEG
+    onset_window: float = 2.0 * _DEG
+    onset_fixed_window: float = 2.5 * _DEG
+    onset_rounding_max: float = 1.25 * _DEG
 
     def __post_init__(self) -> None:
         """Validate.
@@ -149,7 +157,7 @@ class SweepAnalysisOptions:
             InputError: On a non-positive tolerance, bin, window or an invalid band.
         """
         for name in ('q_tol', 'bin_width', 'direction_window', 'min_bin_duration', 'jump_min',
-                     'onset_window', 'onset_fixed_window'):
+                     'onset_window', 'onset_fixed_window', 'onset_rounding_max'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise InputError(f'sweep analysis option {name} must be > 0, got {v!r}')
@@ -259,36 +267,47 @@ class BinSummary:
 class OnsetFit:
     """Square-root-law fit of a continuous onset.
 
-    The cycle's A² = g max(0, s (δe − δe_H)) (the square-root law) seen through turbulence:
-    the bins' mean squared envelope is fitted by ``E[A²] + c`` of the noisy Hopf normal form
-    (``_expected_square``: mean of a Gaussian in A² of mean g s (δe − δe_H) and width σ,
-    truncated at zero) plus a constant floor c (sensor noise, off-resonance wander).
+    The cycle's A² = g max(0, s (δe − δe_H)) (the square-root law) as a sweep through
+    turbulence measures it: the bins' mean squared envelope follows that ramp rounded over a
+    width w, ``g E[max(0, s (δe − δe_H) + w ε)]`` with ε standard normal, on top of a
+    constant floor c (sensor noise, off-resonance wander). Near the onset the damping
+    vanishes on both sides, so the turbulence-driven wander raises A² above the ramp about
+    equally on the fixed-point and on the cycle side; a symmetric rounding keeps δe_H where
+    the two asymptotes (c, and the ramp) meet, while a plain line through the visible cycles
+    would put it on the fixed-point side.
 
     Attributes:
-        delta_e: Onset δe_H, rad: where the fitted A² extrapolates to zero.
+        delta_e: Onset δe_H, rad: where the ramp starts.
         gain: g, rad²/rad.
-        noise: c, rad².
+        floor: c, rad² (the median of the fixed-point bins beyond the fit window).
         side: s: +1 if the cycles exist above δe_H, −1 below.
         rms: Fit residual, rad².
         n_bins: Bins used.
         delta_e_range: (low, high) of the bins used, rad.
-        sigma: σ, rad² (turbulence-driven spread of A² near the onset).
+        width: w, rad.
+        delta_e_se: Standard error of δe_H from the fit, rad (bins taken as independent).
         joint: Fitted to both sweep directions together.
     """
 
     delta_e: float
     gain: float
-    noise: float
+    floor: float
     side: int
     rms: float
     n_bins: int
     delta_e_range: tuple[float, float]
-    sigma: float = 0.0
+    width: float
+    delta_e_se: float
     joint: bool = False
 
     def amplitude(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fitted cycle amplitude √(g max(0, s (δe − δe_H))), rad."""
         return np.sqrt(self.gain * np.maximum(0.0, self.side * (delta_e - self.delta_e)))
+
+    def mean_square(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The fitted mean squared envelope (rounded ramp + floor), rad²."""
+        u = self.side * (np.asarray(delta_e, float) - self.delta_e)
+        return self.gain * _rounded_ramp(u, self.width) + self.floor
 
 
 @dataclass(frozen=True)
@@ -393,6 +412,8 @@ class SweepAnalysis:
                  'amplitude_after_deg': deg(e.amplitude_after),
                  **({'cycles_on': e.cycles_on} if e.cycles_on else {}),
                  **({'onset_gain_deg2_per_deg': round(e.fit.gain / _DEG, 5),
+                     'onset_standard_error_deg': deg(e.fit.delta_e_se)
+                     if math.isfinite(e.fit.delta_e_se) else None,
                      'fit_range_deg': [deg(e.fit.delta_e_range[0]),
                                        deg(e.fit.delta_e_range[1])]} if e.fit else {})}
                 for e in self.bifurcations],
@@ -566,33 +587,24 @@ def _replace(b: BinSummary, **changes: Any) -> BinSummary:
 # ---- events ------------------------------------------------------------------------------------
 
 
-def _expected_square(m: NDArray[np.float64], sigma: float) -> NDArray[np.float64]:
-    """Mean of A² for the noisy Hopf normal form: N(m, σ²) truncated to A² ≥ 0.
-
-    With additive noise the stationary density of s = A² of ``dA = (μA − bA³)dt + noise`` is
-    a Gaussian in s of mean m = μ/b and variance σ² = 2D/b, truncated at 0. Its mean is m
-    deep in the cycle regime and σ²/|m| deep in the fixed-point regime (the growth of the
-    turbulence-driven wander as the damping vanishes), smoothly in between.
-    """
-    z = np.clip(m / sigma, -30.0, 30.0)
-    ratio = np.exp(-0.5 * z * z - 0.5 * math.log(2.0 * math.pi) - log_ndtr(z))
-    return m + sigma * ratio
+def _rounded_ramp(u: NDArray[np.float64], width: float) -> NDArray[np.float64]:
+    """E[max(0, u + width·ε)] for ε ~ N(0, 1): the ramp max(0, u) rounded over ``width``."""
+    z = u / width
+    return width * (z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi))
 
 
 def _onset_data(bins: Sequence[BinSummary], x_t: float, side: int,
-                opts: SweepAnalysisOptions, lo: float, hi: float,
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float, float] | None:
-    """Bins for the square-root fit of an onset first seen at x_t, with starting values.
+                opts: SweepAnalysisOptions, lo: float, hi: float) -> float | None:
+    """First estimate of an onset first seen at x_t: the zero of a line through A².
 
     Along u = side (δe − x_t) (cycles at u > 0): the noise floor is the lower quartile of the
-    mean squared envelope over the fixed-point bins within 6 bins-widths... (``reach``) behind
-    x_t; the cycle branch starts at the first bin from which the envelope stays above 3 floors
-    up to x_t (small cycles become visible before they are classified), and extends past x_t
-    while each new bin continues the straight line of A² (the square-root law holds near the
-    onset only). The fixed side adds ``onset_fixed_window`` before the branch's start.
+    mean squared envelope of the fixed-point bins behind x_t; the cycle branch starts at the
+    first bin from which the envelope stays above 3 floors up to x_t (small cycles become
+    visible before they are classified), and extends past x_t while each new bin continues
+    the straight line of A² (the square-root law holds near the onset only).
 
     Returns:
-        (δe, A², δe_H guess, gain guess, floor) or None if there are too few bins.
+        The line's zero δe, rad, or None if there are too few bins.
     """
     xs = np.array([b.delta_e for b in bins])
     ys = np.array([b.amplitude_periodic for b in bins]) ** 2
@@ -634,56 +646,101 @@ def _onset_data(bins: Sequence[BinSummary], x_t: float, side: int,
     c = np.polyfit(xs[idx], ys[idx] - floor, 1)
     if c[0] == 0.0:
         return None
-    x0 = float(-c[1] / c[0])
-    sel = (u >= u[start] - opts.onset_fixed_window) & (np.arange(xs.size) <= idx[-1])
-    if np.count_nonzero(sel) < 5:
-        return None
-    return xs[sel], ys[sel], x0, abs(float(c[0])), floor
+    return float(-c[1] / c[0])
 
 
-def _fit_noisy_hopf(x: NDArray[np.float64], y: NDArray[np.float64], side: int, x0: float,
-                    gain: float, floor: float) -> OnsetFit | None:
-    """Least-squares fit of A² = E[s](g side (δe − δe_H); σ) + c to the bins (rad, rad²)."""
-    scale = max(float(np.max(y)), 1e-12)
-    yn = y / scale  # the fit works in units of the largest A²
+def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int, x0: float,
+                       gain: float, floor: float, max_width: float) -> OnsetFit | None:
+    """Least-squares fit of A² = g·R(side (δe − δe_H); w) + floor to bins (rad, rad²)."""
+    scale = max(float(np.max(y)), 1e-12)  # the fit works in units of the largest A²
 
     def res(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        xh, lg, ls, lc = p
-        m = math.exp(lg) * side * (x - xh) / scale
-        return _expected_square(m, math.exp(ls)) + math.exp(lc) - yn
+        xh, lg, lw = p
+        return (math.exp(lg) * _rounded_ramp(side * (x - xh), math.exp(lw)) + floor - y) / scale
 
+    lg0 = math.log(gain)
+    lower = np.array([x0 - _ONSET_MAX_SHIFT, lg0 - math.log(4.0), math.log(0.1 * _DEG)])
+    upper = np.array([x0 + _ONSET_MAX_SHIFT, lg0 + math.log(4.0), math.log(max_width)])
     best = None
-    # Bounds keep the fit on the branch the line found: σ and δe_H trade off (a wide σ can
-    # mimic the rise far onto the cycle side), so δe_H stays within 1 deg of the line's zero
-    # and the gain within a factor 3 of its slope.
-    lg0 = math.log(max(gain, 1e-12))
-    lower = np.array([x0 - 1.0 * _DEG, lg0 - math.log(3.0), math.log(1e-3), math.log(1e-6)])
-    upper = np.array([x0 + 1.0 * _DEG, lg0 + math.log(3.0), math.log(0.5), math.log(1.0)])
-    for s0 in (0.02, 0.08, 0.3):
-        p0 = np.array([x0, lg0, math.log(s0), math.log(min(max(0.5 * floor / scale, 2e-6),
-                                                           0.5))])
-        try:
-            r = least_squares(res, p0, bounds=(lower, upper),
-                              x_scale=np.array([_DEG, 1.0, 1.0, 1.0]))
-        except ValueError:
-            continue
+    for w0 in (0.3 * _DEG, 0.8 * _DEG):
+        p0 = np.clip([x0, lg0, math.log(w0)], lower + 1e-9, upper - 1e-9)
+        r = least_squares(res, p0, bounds=(lower, upper), x_scale=np.array([_DEG, 1.0, 1.0]))
         if best is None or r.cost < best.cost:
             best = r
-    if best is None:
-        return None
-    xh, lg, ls, lc = best.x
+    assert best is not None
+    xh, lg, lw = best.x
+    dof = max(1, x.size - 3)
     rms = math.sqrt(2.0 * best.cost / x.size) * scale
-    return OnsetFit(float(xh), math.exp(lg), math.exp(lc) * scale, side, rms, int(x.size),
-                    (float(x.min()), float(x.max())), math.exp(ls) * scale)
+    try:
+        cov = np.linalg.inv(best.jac.T @ best.jac) * (2.0 * best.cost / dof)
+        se = math.sqrt(max(0.0, float(cov[0, 0])))
+    except np.linalg.LinAlgError:
+        se = math.nan
+    return OnsetFit(float(xh), math.exp(lg), floor, side, rms, int(x.size),
+                    (float(x.min()), float(x.max())), math.exp(lw), se)
+
+
+def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, hi: float,
+                  opts: SweepAnalysisOptions) -> OnsetFit | None:
+    """Fit the rounded square-root law on windows centred on the onset, re-centred until still.
+
+    The window spans ``onset_fixed_window`` on the fixed-point side and ``onset_window`` on
+    the cycle side of the current estimate; the floor (sensor noise, off-resonance wander) is
+    the median A² of the fixed-point bins 1.75-3.5 deg from it, where the wander no longer
+    grows. The estimate may move at most ``_ONSET_MAX_SHIFT`` from x0.
+    """
+    xs = np.array([b.delta_e for b in bins])
+    ys = np.array([b.amplitude_rms for b in bins]) ** 2
+    inside = (xs >= lo) & (xs <= hi)
+    start = x = x0
+    fit = None
+    for _ in range(_ONSET_ITERATIONS):
+        u = side * (xs - x)
+        far = inside & (u <= -_FLOOR_BAND[0]) & (u >= -_FLOOR_BAND[1])
+        sel = inside & (u >= -opts.onset_fixed_window) & (u <= opts.onset_window)
+        cyc = sel & (u > 0.3 * opts.onset_window)
+        if np.count_nonzero(far) < 3 or np.count_nonzero(cyc) < 3 or \
+                np.count_nonzero(sel) < 6:
+            return fit
+        floor = float(np.median(ys[far]))
+        slope = abs(float(np.polyfit(xs[cyc], ys[cyc], 1)[0]))
+        new = _fit_rounded_onset(xs[sel], ys[sel], side, x, max(slope, 0.05 * _DEG), floor,
+                                 opts.onset_rounding_max)
+        if new is None:
+            return fit
+        clipped = min(max(new.delta_e, start - _ONSET_MAX_SHIFT), start + _ONSET_MAX_SHIFT)
+        fit = _replace(new, delta_e=clipped)
+        moved = abs(clipped - x)
+        x = clipped
+        if moved < 0.01 * _DEG:
+            break
+    return fit
+
+
+@dataclass(frozen=True)
+class _OnsetSearch:
+    """Where one direction's onset was searched (kept for the joint fit of both directions).
+
+    Attributes:
+        x_t: Boundary between the bins where the class changed, rad.
+        side: +1 if the cycles lie above the onset, −1 below.
+        lo: Lowest δe the fit may use, rad.
+        hi: Highest δe the fit may use, rad.
+    """
+
+    x_t: float
+    side: int
+    lo: float
+    hi: float
 
 
 def _onset(bins: Sequence[BinSummary], k: int, direction: int,
            opts: SweepAnalysisOptions, stops: Sequence[float],
-           ) -> tuple[BifurcationEvent, tuple[Any, ...]] | None:
+           ) -> tuple[BifurcationEvent, _OnsetSearch] | None:
     """Supercritical Hopf near the boundary of bins k, k+1 (sweep order).
 
     Returns:
-        The event and the fit data (for the joint fit of both directions), or None.
+        The event and its search region (for the joint fit of both directions), or None.
     """
     entering = bins[k + 1].kind == 'cycle'
     # Cycles lie on the sweep's side of the transition if it enters them, else behind it.
@@ -696,10 +753,10 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
             lo = max(lo, s + opts.bin_width)
         elif s > x_t + 0.5 * opts.bin_width:
             hi = min(hi, s - opts.bin_width)
-    data = _onset_data(bins, x_t, side, opts, lo, hi)
-    if data is None:
+    x0 = _onset_data(bins, x_t, side, opts, lo, hi)
+    if x0 is None or not lo <= x0 <= hi:
         return None
-    fit = _fit_noisy_hopf(*data[:2], side, *data[2:])
+    fit = _refine_onset(bins, x0, side, lo, hi, opts)
     if fit is None or not lo <= fit.delta_e <= hi:
         return None
     a_cyc = bins[k + 1].amplitude if entering else bins[k].amplitude
@@ -707,10 +764,10 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
     ev = BifurcationEvent('hopf_supercritical', fit.delta_e, _trim_at(bins, fit.delta_e),
                           direction, a_fix if entering else a_cyc,
                           a_cyc if entering else a_fix, 'higher' if side > 0 else 'lower', fit)
-    return ev, (data, side, lo, hi, x_t)
+    return ev, _OnsetSearch(x_t, side, lo, hi)
 
 
-def _joint_onsets(events: list[BifurcationEvent], fit_data: dict[int, tuple[Any, ...]],
+def _joint_onsets(events: list[BifurcationEvent], searches: dict[int, _OnsetSearch],
                   bins_by_dir: dict[int, list[BinSummary]],
                   opts: SweepAnalysisOptions) -> list[BifurcationEvent]:
     """Refit each supercritical Hopf seen in both directions with both directions' bins.
@@ -720,7 +777,7 @@ def _joint_onsets(events: list[BifurcationEvent], fit_data: dict[int, tuple[Any,
     Both events then carry the joint location (the per-direction fit stays in ``fit_single``).
     """
     out = list(events)
-    sup = [i for i, e in enumerate(out) if e.type == 'hopf_supercritical' and id(e) in fit_data]
+    sup = [i for i, e in enumerate(out) if e.type == 'hopf_supercritical' and id(e) in searches]
     used: set[int] = set()
     for i in sup:
         for j in sup:
@@ -728,16 +785,14 @@ def _joint_onsets(events: list[BifurcationEvent], fit_data: dict[int, tuple[Any,
             if (j <= i or i in used or j in used or ei.direction == ej.direction
                     or ei.fit is None or ej.fit is None or ei.fit.side != ej.fit.side):
                 continue
-            fi, fj = fit_data[id(ei)], fit_data[id(ej)]
+            si, sj = searches[id(ei)], searches[id(ej)]
             # Pair by where the cycles became visible (robust), not by the single fits.
-            if abs(fi[4] - fj[4]) > opts.onset_window:
+            if abs(si.x_t - sj.x_t) > opts.onset_window:
                 continue
-            di, dj = fi[0], fj[0]
-            x = np.concatenate([di[0], dj[0]])
-            y = np.concatenate([di[1], dj[1]])
-            guess = 0.5 * (di[2] + dj[2])
-            fit = _fit_noisy_hopf(x, y, ei.fit.side, guess, 0.5 * (di[3] + dj[3]),
-                                  0.5 * (di[4] + dj[4]))
+            guess = 0.5 * (ei.fit.delta_e + ej.fit.delta_e)
+            both = bins_by_dir[ei.direction] + bins_by_dir[ej.direction]
+            fit = _refine_onset(both, guess, si.side, max(si.lo, sj.lo), min(si.hi, sj.hi),
+                                opts)
             if fit is None or abs(fit.delta_e - guess) > opts.onset_window:
                 continue
             fit = _replace(fit, joint=True)
@@ -792,7 +847,7 @@ def _locate_jump(bins: Sequence[BinSummary], k: int, a_old: float,
 
 
 def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
-            fit_data: dict[int, tuple[Any, ...]] | None = None) -> list[BifurcationEvent]:
+            searches: dict[int, _OnsetSearch] | None = None) -> list[BifurcationEvent]:
     """Jumps and onsets of one direction's classified bins (in sweep order)."""
     n = len(bins)
     if n < 3:
@@ -853,12 +908,12 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
         found = _onset(bins, k, direction, opts, stops)
         if found is None:
             continue
-        ev, data = found
+        ev, search = found
         if not any(e.type == ev.type and abs(e.delta_e - ev.delta_e) <= opts.onset_window
                    for e in events):
             events.append(ev)
-            if fit_data is not None:
-                fit_data[id(ev)] = data
+            if searches is not None:
+                searches[id(ev)] = search
     return sorted(events, key=lambda e: -direction * e.delta_e)
 
 
@@ -928,14 +983,14 @@ def analyze_bins(bins: Iterable[BinSummary], opts: SweepAnalysisOptions | None =
     merged = {key: _merge(group) for key, group in groups.items()}
     by_dir: dict[int, list[BinSummary]] = {}
     events: list[BifurcationEvent] = []
-    fit_data: dict[int, tuple[Any, ...]] = {}
+    searches: dict[int, _OnsetSearch] = {}
     for d in (-1, 1):
         seq = sorted((b for (dd, _), b in merged.items() if dd == d),
                      key=lambda b: d * b.index)
         seq = classify(seq, opts)
         by_dir[d] = seq
-        events += _events(seq, d, opts, fit_data)
-    events = _joint_onsets(events, fit_data, by_dir, opts)
+        events += _events(seq, d, opts, searches)
+    events = _joint_onsets(events, searches, by_dir, opts)
     events.sort(key=lambda e: (e.direction, -e.direction * e.delta_e))
     hyst = _hysteresis(by_dir, events, opts)
     all_bins = tuple(by_dir[-1] + by_dir[1])

@@ -67,7 +67,7 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
                 label=f'{label}: cycle max/min')
         bins = analysis.direction_bins(d)
         x = np.degrees([b.delta_e for b in bins])
-        ax2.plot(x, np.degrees([b.amplitude_periodic for b in bins]) ** 2, marker, ms=3,
+        ax2.plot(x, np.degrees(np.degrees([b.amplitude_rms ** 2 for b in bins])), marker, ms=3,
                  color=color, ls='none', label=label)
     for h in analysis.hysteresis:
         for a in (ax, ax2):
@@ -84,14 +84,14 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
         if e.fit is not None:
             f = e.fit
             xs = np.linspace(f.delta_e_range[0], f.delta_e_range[1], 200)
-            ax2.plot(np.degrees(xs), np.degrees(np.degrees(f.gain * np.maximum(
-                0.0, f.side * (xs - f.delta_e)))), '-', color=color, lw=1.0)
+            ax2.plot(np.degrees(xs), np.degrees(np.degrees(f.mean_square(xs))), '-',
+                     color=color, lw=1.0)
     ax.set_ylabel('θ (deg)')
     ax.set_title('Experimental orbit diagram (yellow: hysteresis)')
     ax.legend(fontsize=7, loc='best', markerscale=1.5)
     ax.grid(alpha=0.3)
     ax2.set_xlabel('δe (deg)')
-    ax2.set_ylabel('A² (deg²), periodic')
+    ax2.set_ylabel('mean squared envelope (deg²)')
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=7)
     for a in (ax, ax2):

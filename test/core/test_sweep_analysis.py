@@ -16,8 +16,11 @@ from _sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis  # noq
 from psr_ros.core.bag_columns import read_columns  # noqa: E402
 from psr_ros.core.plant_1dof import Plant1Dof  # noqa: E402
 from psr_ros.core.sweep_analysis import (  # noqa: E402
+    BinSummary,
+    BinTrace,
     OnlineOrbitDiagram,
     SweepAnalysisOptions,
+    analyze_bins,
     analyze_sweep,
     max_quasi_static_rate,
     phase_portrait,
@@ -187,3 +190,42 @@ def test_table_quasi_static_rate() -> None:
     # Every attractor of the tanh model relaxes at 2K; the slowest row has K = 0.4 1/s.
     assert math.isclose(limit.sigma_min, 0.8, rel_tol=0.05)
     assert limit.rate == pytest.approx(0.8 * 0.25 * DEG / 3.0, rel=0.05)
+
+
+def _synthetic_onset_bins(onset: float, gain: float, width: float, floor: float,
+                          ) -> list[BinSummary]:
+    """Bins of both directions whose mean squared envelope is the rounded square-root law."""
+    from scipy.special import ndtr
+
+    bins = []
+    for direction in (-1, 1):
+        for index in range(-44, -11):  # -11 .. -2.75 deg
+            x = index * 0.25 * DEG
+            z = -(x - onset) / width  # cycles below the onset, as the Hawk's large cycle
+            ramp = width * (z * ndtr(z) + math.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi))
+            mean_square = gain * ramp + floor
+            skeleton = gain * max(0.0, -(x - onset))
+            cycle = skeleton > 0.1 * DEG ** 2
+            trace = BinTrace(*(np.zeros(2) for _ in range(4)))
+            bins.append(BinSummary(
+                direction, index, x, 1800, 18.0, 0.0, 0.0, 0.0, 0.5,
+                amplitude=math.sqrt(mean_square), amplitude_rms=math.sqrt(mean_square),
+                steadiness=0.8 if cycle else 0.4,
+                amplitude_periodic=math.sqrt(mean_square - 0.5 * floor), omega=7.0,
+                theta_max=math.nan, theta_min=math.nan, kind='', trace=trace))
+    return bins
+
+
+def test_onset_fit_is_not_pulled_by_the_rounding() -> None:
+    # Turbulence rounds the ramp symmetrically about the onset: the visible cycles start
+    # about a degree early and a line through them would put the onset there.
+    bins = _synthetic_onset_bins(-7.5 * DEG, 0.324 * DEG, 1.0 * DEG, 0.07 * DEG ** 2)
+    onsets = [e for e in analyze_bins(bins).bifurcations if e.type == 'hopf_supercritical']
+    assert {e.direction for e in onsets} == {-1, 1}
+    for e in onsets:
+        assert e.fit is not None and e.fit.joint
+        assert abs(e.delta_e / DEG + 7.5) < 0.05
+        assert e.fit.gain / DEG == pytest.approx(0.324, rel=0.05)
+        assert e.fit.width / DEG == pytest.approx(1.0, rel=0.1)
+        assert e.fit.delta_e_se < 0.01 * DEG
+        assert e.cycles_on == 'lower'

@@ -1,0 +1,38 @@
+"""The demo's comparison of a sweep analysis with the emulator's ground truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from psr_ros.demo import compare_with_ground_truth
+
+
+def _analysis(tmp_path: Path, large_onset_deg: float) -> Path:
+    onsets = [{'type': 'hopf_supercritical', 'delta_e_deg': x, 'theta_deg': 0.0,
+               'direction': d, 'onset_standard_error_deg': 0.21}
+              for x in (-2.55, large_onset_deg) for d in (-1, 1)]
+    jumps = [{'type': 'hopf_subcritical', 'delta_e_deg': -19.3, 'theta_deg': 0.0,
+              'direction': 1},
+             {'type': 'cyclic_fold', 'delta_e_deg': -21.1, 'theta_deg': 0.0, 'direction': -1}]
+    doc = {'points': [], 'bifurcations': onsets + jumps,
+           'hysteresis': [{'delta_e_low_deg': -21.1, 'delta_e_high_deg': -19.3}]}
+    path = tmp_path / 'bifurcation.json'
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_points_within_tolerance_pass_and_show_their_error_bars(tmp_path: Path) -> None:
+    ok, lines = compare_with_ground_truth(_analysis(tmp_path, -7.2))
+    assert ok, lines
+    large = next(line for line in lines if 'truth   -7.50' in line)
+    assert '-7.20 ± 0.21 deg' in large and 'error +0.30' in large and large.endswith('ok')
+    assert any(line.startswith('hysteresis') and line.endswith('ok') for line in lines)
+
+
+def test_an_onset_outside_its_tolerance_fails(tmp_path: Path) -> None:
+    ok, lines = compare_with_ground_truth(_analysis(tmp_path, -6.9))
+    assert not ok
+    assert [line for line in lines if line.endswith('OUT')] == [
+        next(line for line in lines if 'truth   -7.50' in line)]
+    assert any('error +0.60' in line for line in lines)
