@@ -281,7 +281,7 @@ def run_demo(options: DemoOptions) -> int:
 
     low, high = (math.degrees(x) for x in load_table(model / 'table.yaml').delta_e_range)
     # Exit 1 here means a branch could not be finished; the diagram and the reason are still
-    # written, and the demo reports it rather than stopping.
+    # written, and the demo goes on to the other rig and fails at the end.
     continuation_code = _psr(
         'continue', '--model', 'estimator', '--table', str(model / 'table.yaml'), '--from',
         f'{high:.4f}', '--to', f'{low:.4f}', '--out', str(run_dir / 'continuation'),
@@ -303,4 +303,4 @@ def run_demo(options: DemoOptions) -> int:
     for line in derivative_lines:
         print('    ' + line)
     _say(f'finished in {time.monotonic() - started:.0f} s; everything is in {run_dir}')
-    return 0 if sweep_ok and derivatives_ok else 1
+    return 0 if sweep_ok and derivatives_ok and continuation_code == 0 else 1

@@ -672,7 +672,7 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
         new = None
         at_bound = False
         fold_jump: _Point | None = None
-        tried_jump = False
+        tried_jump = tried_corner = False
         while new is None:
             pred = cur.y + ds * cur.tangent
             sys.set_reference(cur.y)
@@ -695,6 +695,11 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
                 # at small steps it is a genuine corner (the piecewise-linear tables).
                 if dist > 3.0 * ds + 1e-12 or (turn < opts.min_cos_turn and ds > 1e3 * opts.ds_min):
                     ok = False
+                # A corrector that moves as far as the step itself has left the predicted
+                # branch for a neighbour (two cycles close together near a fold).
+                moved = y - pred
+                if fix is None and math.sqrt(_dot(sys, moved, moved)) > 0.5 * ds + 1e-12:
+                    ok = False
             if ok:
                 spec, stable = sys.spectrum(y, jac)
                 new = _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
@@ -711,6 +716,15 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
                     its = opts.max_newton
                     break
             ds *= 0.5
+            if ds < opts.ds_min and not tried_corner:
+                # A corner of a field only continuous in p (a tabulated model's rows) can turn
+                # the branch by more than a right angle, where no hyperplane normal to the old
+                # tangent meets the new side. The parameter still moves on, so step it.
+                tried_corner = True
+                crossed = _cross_corner(sys, cur, opts)
+                if crossed is not None:
+                    new, its, ds = crossed, 4, opts.ds  # start afresh past the corner
+                    break
             if ds < opts.ds_min:
                 tr.status = STEP_FAILED
                 tr.message = (f'step fell below ds_min = {opts.ds_min:g} at parameter '
@@ -766,6 +780,34 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
     tr.status = MAX_STEPS
     tr.message = f'stopped after max_steps = {opts.max_steps} at parameter {cur.y[-1]:.6g}'
     return tr
+
+
+def _cross_corner(sys: _System, cur: _Point, opts: ContinuationOptions) -> _Point | None:
+    """One natural-parameter step past a corner of the branch, or None.
+
+    Steps of ``ds``, ``ds/10`` and ``ds/100`` in the parameter along the direction the branch
+    was moving, each corrected at fixed parameter from the tangent's prediction. Not for
+    turning points (the parameter cannot move on there): those are left to ``_jump_fold``.
+    """
+    tp = float(cur.tangent[-1])
+    if abs(tp) * math.sqrt(sys.weights[-1]) < 0.3:
+        return None
+    ref = np.zeros_like(cur.tangent)
+    ref[-1] = math.copysign(1.0, tp)  # the parameter keeps its direction across a corner
+    for dp in (opts.ds, 0.1 * opts.ds, 0.01 * opts.ds):
+        guess = cur.y + (dp / abs(tp)) * cur.tangent
+        sys.set_reference(cur.y)
+        y, jac, _, ok = _correct(sys, guess, opts, fix_param=float(cur.y[-1] + math.copysign(
+            dp, tp)))
+        if not ok:
+            continue
+        d = y - cur.y
+        if math.sqrt(_dot(sys, d, d)) > 10.0 * dp / abs(tp):
+            continue  # landed on another branch
+        t = _tangent(sys, jac, ref)
+        spec, stable = sys.spectrum(y, jac)
+        return _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
+    return None
 
 
 def _jump_fold(sys: _System, points: list[_Point], opts: ContinuationOptions

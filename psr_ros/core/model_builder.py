@@ -409,6 +409,31 @@ def _row_positions(regions: list[_Region], step: float, gap: float, lo: float,
     return out
 
 
+def _fold_node_amplitude(band: tuple[_Region, float, float, float],
+                         rows: Sequence[tuple[float, list[tuple[float, bool]]]],
+                         ) -> tuple[float, str]:
+    """Amplitude of a cyclic fold's table node, and where it comes from.
+
+    At a fold the stable and the unstable cycle meet with a vertical tangent, so next to it
+    the stable cycle is larger than the fold amplitude and the unstable one smaller. The
+    stable amplitude measured at the jump is kept when it lies between the two cycles of the
+    band's row nearest the fold; otherwise (sweep lag, turbulence) the node goes midway
+    between them, as the table's own rule for a fold without an amplitude does. Both branches
+    then turn at the node instead of meeting from one side in a cusp, which neither the
+    estimator nor a continuation can pass.
+    """
+    reg, x_fold, _, a_measured = band
+    inside = [(x, sets) for x, sets in rows if reg.lo <= x <= reg.hi and len(sets) == 3]
+    if not inside:
+        return a_measured, 'of the stable cycle there'
+    _, sets = min(inside, key=lambda row: abs(row[0] - x_fold))
+    a_u, a_s = sets[1][0], sets[2][0]
+    if a_u < a_measured < a_s:
+        return a_measured, 'of the stable cycle there'
+    return 0.5 * (a_u + a_s), ('midway between the cycles of the nearest row (the stable '
+                               'cycle measured at the jump was outside them)')
+
+
 def build_model(records: SweepColumns | Sequence[SweepColumns],
                 options: BuildOptions | None = None, *, analysis: SweepAnalysis | None = None,
                 progress: bool = False, sources: Sequence[str] = ()) -> ModelBuild:
@@ -512,6 +537,7 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
         return [(0.0, True), (a_u, False), (a_s, True)]
 
     rows = [(x, sets_at(x)) for x in rows_x]
+    fold_amplitudes = [_fold_node_amplitude(band, rows) for band in bands]
     trims = [_local(xs, np.where(cyc, centre, fixed_theta), x, h) for x in rows_x]
 
     transients = _transients(recs, analysis, sets_at, opts)
@@ -535,12 +561,12 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
                              'provenance': 'subcritical Hopf: jump of the sweep; the unstable '
                                            'cycle is born here'})
         elif set(pair) == {_F, _FC}:
-            band = next(bd for bd in bands if bd[0] in (a, b))
+            k = next(i for i, bd in enumerate(bands) if bd[0] in (a, b))
+            a_node, how = fold_amplitudes[k]
             bif_docs.append({'delta_e_deg': math.degrees(x), 'kind': 'fold',
                              'cycles_on': 'higher' if b.kind == _FC else 'lower',
-                             'amplitude_deg': math.degrees(band[3]),
-                             'provenance': 'cyclic fold: jump of the sweep; amplitude of the '
-                                           'stable cycle there'})
+                             'amplitude_deg': math.degrees(a_node),
+                             'provenance': f'cyclic fold: jump of the sweep; amplitude {how}'})
     row_docs = []
     for (x, sets), trim in zip(rows, trims):
         om = float(np.interp(x, om_x, om_v)) if om_x.size else 6.0

@@ -193,3 +193,19 @@ def test_continue_cycles_from_a_guess():
     # One end at the bound, the other where the unstable cycle shrinks onto the origin.
     msg = res.branches[0].message
     assert 'parameter bound' in msg and 'Hopf' in msg
+
+
+def _peaked(x: np.ndarray, p: float) -> np.ndarray:
+    # Equilibrium x0 = 3 - 30 |p|: a corner of about 160 deg in the scaled norm, as a
+    # linearly interpolated table makes where a branch peaks between two rows.
+    return np.stack([-(x[0] - (3.0 - 30.0 * abs(p))), -x[1]])
+
+
+def test_a_corner_sharper_than_a_right_angle_is_crossed() -> None:
+    problem = ContinuationProblem(_peaked, 2, (1.0, 1.0), 0.1, (-0.2, 0.2), 0, 'peaked')
+    result = continue_equilibria(problem, [0.0, 0.0], -0.1, (-0.1, 0.1))
+    assert result.success, result.message
+    (branch,) = result.branches
+    p, x = branch.parameter, branch.states[:, 0]
+    assert p.min() == pytest.approx(-0.1) and p.max() == pytest.approx(0.1)
+    assert np.allclose(x, 3.0 - 30.0 * np.abs(p), atol=1e-8)

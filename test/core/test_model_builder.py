@@ -121,3 +121,30 @@ def test_a_live_sweep_with_arming_and_return_moves_is_still_a_sweep() -> None:
     middle[half:half + 2000] += 3.0 * DEG
     with pytest.raises(AnalysisError, match='no sweep'):
         build_model(dataclasses.replace(columns, delta_e_cmd=middle))
+
+
+def test_fold_node_lies_between_the_cycles_next_to_it() -> None:
+    from psr_ros.core.model_builder import _FC, _fold_node_amplitude, _Region
+
+    band = _Region(-21.0 * DEG, -19.5 * DEG, _FC)
+    rows = [(-20.5 * DEG, [(0.0, True), (5.5 * DEG, False), (6.7 * DEG, True)]),
+            (-20.0 * DEG, [(0.0, True), (4.4 * DEG, False), (6.3 * DEG, True)])]
+    # Measured at the jump above the stable cycle of the nearest row: both branches would
+    # meet the node from below (a cusp), so the node goes midway.
+    a, how = _fold_node_amplitude((band, -21.0 * DEG, -19.5 * DEG, 6.8 * DEG), rows)
+    assert a == pytest.approx(6.1 * DEG) and 'midway' in how
+    a, how = _fold_node_amplitude((band, -21.0 * DEG, -19.5 * DEG, 6.2 * DEG), rows)
+    assert a == pytest.approx(6.2 * DEG) and 'midway' not in how
+
+
+def test_continuation_of_the_built_table_turns_at_the_cyclic_fold() -> None:
+    from psr_ros.core.continuation import ContinuationOptions, bifurcation_diagram
+    from psr_ros.core.continuation_models import estimator_problem
+
+    setup = estimator_problem(built().table)
+    lo, hi = setup.problem.param_bounds
+    result = bifurcation_diagram(setup.problem, setup.equilibrium_guess(hi), hi, (hi, lo),
+                                 ContinuationOptions())
+    assert result.success, result.message
+    folds = [s for s in result.special_points if s.type == 'cyclic_fold']
+    assert len(folds) == 1 and abs(folds[0].parameter / DEG + 21.0) <= 0.3
