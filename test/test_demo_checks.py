@@ -36,3 +36,15 @@ def test_an_onset_outside_its_tolerance_fails(tmp_path: Path) -> None:
     assert [line for line in lines if line.endswith('OUT')] == [
         next(line for line in lines if 'truth   -7.50' in line)]
     assert any('error +0.60' in line for line in lines)
+
+
+def test_a_derivative_is_checked_by_its_error_bar_only_where_it_is_not_resolved() -> None:
+    from psr_ros.demo import derivative_check
+
+    # Resolved (std error 0.05 %): 2 % is the test.
+    assert derivative_check(-0.356, 0.0002, -0.35)[0]
+    assert not derivative_check(-0.36, 0.0002, -0.35)[0]
+    # Std error 1.5 %: within 3 of them passes, beyond does not, whatever the percentage.
+    ok, how = derivative_check(0.2280, 0.0035, 0.236)
+    assert ok and '2.3 std errors' in how
+    assert not derivative_check(0.2240, 0.0035, 0.236)[0]

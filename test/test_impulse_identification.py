@@ -15,6 +15,12 @@ import pytest
 
 from psr_ros.core.bag_columns import read_columns
 from psr_ros.core.rig_config import load_rig_config
+from psr_ros.demo import (
+    DERIVATIVE_TOLERANCE,
+    RESOLVED_FRACTION,
+    WELL_DETERMINED,
+    derivative_check,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 PSR = [sys.executable, '-m', 'psr_ros.cli.main']
@@ -41,11 +47,13 @@ def test_impulse_from_the_graph_identifies_the_emulator(ros_env: dict[str, str],
     bag = logs / 'impulse_bag'
     columns = read_columns(bag)
     assert np.all(np.diff(columns.seq.astype(np.int64)) == 1), 'no lost samples at 1 kHz'
-    commanded = np.flatnonzero(columns.delta_e_cmd > np.radians(4.0))
-    # The commanded step lasts about 0.2 s of rig time. Under a loaded CI machine one edge
-    # has been seen 18 ms off (a known scheduling issue); the identification below is the
-    # accuracy check that matters.
-    assert 0.17 <= columns.stamp[commanded[-1]] - columns.stamp[commanded[0]] <= 0.23
+    # The command in force at the rig ramps at the servo's rate limit on both edges, so the
+    # step is 0.2 s of rig time between its crossings of the mid level (trim + 5 deg).
+    trim = float(np.median(columns.delta_e_cmd[:200]))
+    high = np.flatnonzero(columns.delta_e_cmd > trim + np.radians(5.0))
+    assert high.size and np.all(np.diff(high) == 1), 'one step'
+    length = columns.stamp[high[-1] + 1] - columns.stamp[high[0]]
+    assert abs(length - 0.2) <= 0.005, f'step of {length:.4f} s'
     out = tmp_path / 'ident'
     done = subprocess.run([*PSR, 'identify', str(bag), '--rig', str(RIG), '--out', str(out),
                            '--quiet', '--no-figures'], capture_output=True, text=True,
@@ -55,9 +63,14 @@ def test_impulse_from_the_graph_identifies_the_emulator(ros_env: dict[str, str],
     rig = load_rig_config(RIG)
     truth = rig.aero.as_dict()
     assert abs(result['delay']['value'] - rig.servo.delay) < 0.002
-    for name in ('Cma', 'Cmq', 'Cme', 'CLa', 'CD0', 'k'):
-        estimate = result['parameters'][name]['value']
-        assert estimate == pytest.approx(truth[name], rel=0.02), name
+    for name in WELL_DETERMINED:
+        estimate = result['parameters'][name]
+        within, how = derivative_check(estimate['value'], estimate['std_error'], truth[name])
+        assert within, f'{name}: {how}'
+    # Only k is too weakly determined on this record (turbulence) for the 2 % check.
+    resolved = [name for name in WELL_DETERMINED if result['parameters'][name]['std_error']
+                <= RESOLVED_FRACTION * DERIVATIVE_TOLERANCE * abs(truth[name])]
+    assert set(WELL_DETERMINED) - set(resolved) <= {'k'}
     for name, estimate in result['parameters'].items():
         error = estimate['value'] - truth[name]
         assert abs(error) <= 4 * estimate['std_error'] + 1e-9, name

@@ -1,14 +1,17 @@
 """Square tailplane impulse from trim, timed on rig time (Gatto's derivative-estimation input).
 
 Used by `psr rig impulse`: arms the rig, holds the trim deflection, steps it by the amplitude
-for the duration, returns to trim and holds until the record is long enough. On every rig
-sample the client sends the command for LOOKAHEAD seconds later, stamped with that rig time,
-and it sends the two edges EDGE_NOTICE ahead: the driver applies each on its own sample, so
-the impulse keeps its exact length in rig time however bursty the delivery is.
+for the duration, returns to trim and holds until the record is long enough. Every
+KEEPALIVE_PERIOD of rig time the client sends the command for LOOKAHEAD seconds later, stamped
+with that rig time, and it sends the two edges EDGE_NOTICE ahead: the driver applies each on
+its own sample, so the impulse keeps its exact length in rig time however bursty the delivery
+is. (A command per sample, 1000 a second, doubled the driver's work and made its own frames to
+the rig leave in bursts, which delayed the edges by up to 10 ms under load.)
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -22,6 +25,7 @@ from psr_ros.nodes.common import COMMAND_QOS, RIG_ARM, RIG_SAMPLE, SAMPLE_QOS, T
 
 LOOKAHEAD = 0.25   # s of rig time between computing a command and the sample it applies to
 EDGE_NOTICE = 1.0  # s of rig time the impulse edges are sent ahead (the driver allows 2 s)
+KEEPALIVE_PERIOD = 0.05  # s of rig time between keep-alive commands (watchdog 0.5 s)
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,7 @@ class ImpulseClient(Node):
         self.started = False
         self.samples_seen = 0
         self._edges_sent: set[float] = set()
+        self._last_keepalive = -math.inf
 
     def begin(self) -> None:
         """Start commanding from the next sample (after arming)."""
@@ -78,12 +83,14 @@ class ImpulseClient(Node):
                 self.trim = sample.delta_e
         self.elapsed = stamp - self.start_stamp
         # The two edges go out EDGE_NOTICE ahead, so link bursts cannot move them; the
-        # per-sample commands keep the watchdog fed (late ones are stale and ignored).
+        # keep-alive commands feed the watchdog (late ones are stale and ignored).
         for edge in (self.request.lead_time, self.request.lead_time + self.request.duration):
             if edge not in self._edges_sent and self.elapsed + EDGE_NOTICE >= edge:
                 self._edges_sent.add(edge)
                 self._publish(self.start_stamp + edge, self._schedule(edge))
-        self._publish(stamp + LOOKAHEAD, self._schedule(self.elapsed + LOOKAHEAD))
+        if stamp - self._last_keepalive >= KEEPALIVE_PERIOD:
+            self._last_keepalive = stamp
+            self._publish(stamp + LOOKAHEAD, self._schedule(self.elapsed + LOOKAHEAD))
 
     def _schedule(self, elapsed: float) -> float:
         assert self.trim is not None

@@ -1,0 +1,51 @@
+"""The impulse client: edges scheduled on rig time, a light keep-alive stream between them."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from psr_interfaces.msg import RigSample, TailplaneCommand
+
+from psr_ros.nodes.impulse_client import KEEPALIVE_PERIOD, ImpulseClient, ImpulseRequest
+
+TRIM, AMPLITUDE = math.radians(-1.6), math.radians(10.0)
+
+
+def _sample(t: float) -> RigSample:
+    sample = RigSample(delta_e=TRIM, status=RigSample.STATUS_ARMED)
+    sample.header.stamp.sec = int(t)
+    sample.header.stamp.nanosec = int(round((t % 1.0) * 1e9))
+    return sample
+
+
+def _stamp(command: TailplaneCommand) -> float:
+    return command.header.stamp.sec + command.header.stamp.nanosec * 1e-9
+
+
+def test_edges_on_rig_time_and_keep_alives_at_their_period(ros) -> None:
+    request = ImpulseRequest(AMPLITUDE, 0.2, lead_time=1.5, record_time=4.0)
+    client = ros.add(ImpulseClient(request, context=ros.context))
+    received = ros.collect(TailplaneCommand, 'tailplane/command')
+    assert ros.spin_until(lambda: client.command_pub.get_subscription_count() > 0, 10.0)
+    client.begin()
+    start = 100.0
+    n = 0
+    while not client.finished:  # 1 kHz of rig samples, as fast as the test can feed them
+        client._on_sample(_sample(start + 0.001 * n))
+        n += 1
+    assert ros.spin_until(lambda: len(received) >= 2 + 4.0 / KEEPALIVE_PERIOD, 10.0)
+    ros.spin_for(0.3)
+    edges = [c for c in received if _stamp(c) - start in (pytest.approx(1.5),
+                                                           pytest.approx(1.7))]
+    assert [round(_stamp(c) - start, 9) for c in edges] == [1.5, 1.7]
+    assert edges[0].delta_e == pytest.approx(TRIM + AMPLITUDE)
+    assert edges[1].delta_e == pytest.approx(TRIM)
+    # One command per keep-alive period, not per sample: the driver's link stays light.
+    assert len(received) == 2 + math.ceil(4.0 / KEEPALIVE_PERIOD)
+    keep = sorted(_stamp(c) for c in received if c not in edges)
+    assert min(b - a for a, b in zip(keep, keep[1:])) >= KEEPALIVE_PERIOD - 1e-6
+    # Each keep-alive carries the impulse's value at its own stamp.
+    for c in received:
+        high = 1.5 <= _stamp(c) - start < 1.7 - 1e-9
+        assert c.delta_e == pytest.approx(TRIM + AMPLITUDE if high else TRIM), _stamp(c)
