@@ -34,8 +34,8 @@ ONSET_TOLERANCE_DEG = 0.5
 WELL_DETERMINED = ('Cma', 'Cmq', 'Cme', 'CLa', 'CD0', 'k')
 DERIVATIVE_TOLERANCE = 0.02
 # A 2 % check means something only where the record resolves the derivative well inside it;
-# where the derivative's own standard error exceeds a third of the tolerance (k, through the
-# rig's turbulence), the estimate is checked against 3 standard errors instead.
+# where the derivative's own standard error exceeds a third of the tolerance (k, and at times
+# CLa, through the rig's turbulence), the estimate is checked against 3 standard errors.
 RESOLVED_FRACTION = 1.0 / 3.0
 DELAY_TOLERANCE = 0.002  # s
 # Ground-truth kinds of the plant and the bifurcation types of bifurcation.json.

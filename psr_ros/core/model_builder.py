@@ -72,6 +72,7 @@ __all__ = [
 
 _DEG = math.pi / 180.0
 _F, _C, _FC = 'F', 'C', 'FC'  # attractors at a δe: fixed point, cycle, both
+_STEP_MIN = 1.0 * _DEG  # smallest fast command move that makes a record a step record
 
 
 @dataclass(frozen=True)
@@ -434,6 +435,33 @@ def _fold_node_amplitude(band: tuple[_Region, float, float, float],
                                'cycle measured at the jump was outside them)')
 
 
+def _is_sweep(record: SweepColumns, options: SweepAnalysisOptions) -> bool:
+    """Whether a record is a quasi-static sweep (for the diagram), not a step record.
+
+    A sweep moves the command smoothly while it ramps; a record with tailplane steps is a
+    transient record (its dwells give K). A fast move is a run of samples whose command changes
+    by at least 0.4 bin widths each, runs within a second of each other being one move; it is a
+    step if it moves the command by ``_STEP_MIN`` or more. One step is allowed (the jump to the
+    start deflection when the sweep arms the rig), and the move back to the safe deflection at
+    the end (within one direction window of the record's end) does not count. A smaller fast
+    move is a sender catching up after a pause, not a step.
+    """
+    stamp = np.asarray(record.stamp, float)
+    command = np.asarray(record.delta_e_cmd, float)
+    if stamp.size < 2:
+        return False
+    d = sweep_direction(stamp, command, options.direction_window, options.direction_threshold)
+    fast = np.flatnonzero((np.abs(np.diff(command)) >= 0.4 * options.bin_width)
+                          & (d[1:] != 0) & (stamp[1:] < stamp[-1] - options.direction_window))
+    steps = 0
+    if fast.size:
+        cuts = np.flatnonzero(np.diff(stamp[1:][fast]) > 1.0) + 1
+        for move in np.split(fast, cuts):
+            if abs(command[move[-1] + 1] - command[move[0]]) >= _STEP_MIN:
+                steps += 1
+    return steps <= 1 and np.count_nonzero(d) > 0.2 * d.size
+
+
 def build_model(records: SweepColumns | Sequence[SweepColumns],
                 options: BuildOptions | None = None, *, analysis: SweepAnalysis | None = None,
                 progress: bool = False, sources: Sequence[str] = ()) -> ModelBuild:
@@ -455,26 +483,7 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
     opts = options or BuildOptions()
     recs = [records] if hasattr(records, 'stamp') else list(records)  # type: ignore[arg-type]
     if analysis is None:
-        sweeps = []
-        for r in recs:
-            d = sweep_direction(np.asarray(r.stamp, float), np.asarray(r.delta_e_cmd, float),
-                                opts.analysis.direction_window,
-                                opts.analysis.direction_threshold)
-            # A sweep moves the command smoothly while it ramps; a record with tailplane steps
-            # is a transient record (its dwells give K), not a sweep. The move back to the safe
-            # deflection at the end (within one direction window of the record's end) does not
-            # count, and one more move is allowed: the jump to the start deflection when the
-            # rig is armed. Large steps within a second of each other are one move.
-            stamp = np.asarray(r.stamp, float)
-            steps = np.abs(np.diff(np.asarray(r.delta_e_cmd, float)))
-            t_large = stamp[1:][(np.asarray(d)[1:] != 0)
-                                & (steps >= 0.4 * opts.analysis.bin_width)]
-            if stamp.size:
-                t_large = t_large[t_large < stamp[-1] - opts.analysis.direction_window]
-            moves = 0 if t_large.size == 0 else 1 + int(np.count_nonzero(np.diff(t_large) > 1.0))
-            smooth = moves <= 1
-            if smooth and np.count_nonzero(d) > 0.2 * d.size:
-                sweeps.append(r)
+        sweeps = [r for r in recs if _is_sweep(r, opts.analysis)]
         if not sweeps:
             raise AnalysisError('no sweep among the records: model build needs at least one '
                                 'quasi-static sweep for the bifurcation diagram')

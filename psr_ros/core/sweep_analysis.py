@@ -130,8 +130,11 @@ class SweepAnalysisOptions:
         jump_min: Smallest amplitude change within two bins that counts as a jump, rad.
         fold_theta_min: Smallest fixed-point θ change within two bins that counts as a fold,
             rad.
-        onset_window: Extent of the square-root fit on the cycle side of an onset, rad.
-        onset_fixed_window: Extent of the fit on the fixed-point side, rad.
+        onset_window: Reach of an onset's first estimate (a line through A²) on the cycle
+            side of where the class changed, rad; transitions closer than this are one onset,
+            and onsets of the two directions closer than this are one Hopf point.
+        onset_cycle_window: Extent of the onset fit (``OnsetFit``) on the cycle side, rad.
+        onset_fixed_window: Extent of the onset fit on the fixed-point side, rad.
         onset_rounding_max: Largest rounding width w of the onset fit, rad (``OnsetFit``):
             a wider rounding would trade against the onset's location.
     """
@@ -146,7 +149,8 @@ class SweepAnalysisOptions:
     min_bin_duration: float = 2.0
     jump_min: float = 1.5 * _DEG
     fold_theta_min: float = 2.0 * _DEG
-    onset_window: float = 2.0 * _DEG
+    onset_window: float = 2.5 * _DEG
+    onset_cycle_window: float = 2.0 * _DEG
     onset_fixed_window: float = 2.5 * _DEG
     onset_rounding_max: float = 1.25 * _DEG
 
@@ -157,7 +161,8 @@ class SweepAnalysisOptions:
             InputError: On a non-positive tolerance, bin, window or an invalid band.
         """
         for name in ('q_tol', 'bin_width', 'direction_window', 'min_bin_duration', 'jump_min',
-                     'onset_window', 'onset_fixed_window', 'onset_rounding_max'):
+                     'onset_window', 'onset_cycle_window', 'onset_fixed_window',
+                     'onset_rounding_max'):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise InputError(f'sweep analysis option {name} must be > 0, got {v!r}')
@@ -684,7 +689,7 @@ def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, h
                   opts: SweepAnalysisOptions) -> OnsetFit | None:
     """Fit the rounded square-root law on windows centred on the onset, re-centred until still.
 
-    The window spans ``onset_fixed_window`` on the fixed-point side and ``onset_window`` on
+    The window spans ``onset_fixed_window`` on the fixed-point side and ``onset_cycle_window`` on
     the cycle side of the current estimate; the floor (sensor noise, off-resonance wander) is
     the median A² of the fixed-point bins 1.75-3.5 deg from it, where the wander no longer
     grows. The estimate may move at most ``_ONSET_MAX_SHIFT`` from x0.
@@ -697,8 +702,8 @@ def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, h
     for _ in range(_ONSET_ITERATIONS):
         u = side * (xs - x)
         far = inside & (u <= -_FLOOR_BAND[0]) & (u >= -_FLOOR_BAND[1])
-        sel = inside & (u >= -opts.onset_fixed_window) & (u <= opts.onset_window)
-        cyc = sel & (u > 0.3 * opts.onset_window)
+        sel = inside & (u >= -opts.onset_fixed_window) & (u <= opts.onset_cycle_window)
+        cyc = sel & (u > 0.3 * opts.onset_cycle_window)
         if np.count_nonzero(far) < 3 or np.count_nonzero(cyc) < 3 or \
                 np.count_nonzero(sel) < 6:
             return fit

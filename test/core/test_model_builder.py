@@ -115,6 +115,10 @@ def test_a_live_sweep_with_arming_and_return_moves_is_still_a_sweep() -> None:
     command[-200:] = safe
     live = dataclasses.replace(columns, delta_e_cmd=command)
     assert build_model(live).table is not None
+    # A sender catching up after a pause (a 0.12-deg jump within the ramp) is no step.
+    caught_up = command.copy()
+    caught_up[caught_up.size // 3:] += 0.12 * DEG
+    assert build_model(dataclasses.replace(columns, delta_e_cmd=caught_up)).table is not None
     # A step in the middle of the ramp does make it a step record.
     middle = command.copy()
     half = middle.size // 3

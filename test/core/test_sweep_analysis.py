@@ -83,7 +83,7 @@ def test_supercritical_onsets_by_square_root_law(direction: int) -> None:
     ev = [e for e in round_trip_analysis().bifurcations if e.type == 'hopf_supercritical'
           and e.direction == direction]
     sides = {round(e.delta_e / DEG): e.cycles_on for e in ev}
-    assert sides[-8] == 'lower' or sides.get(-7) == 'lower'
+    assert sides.get(-8) == 'lower' or sides.get(-7) == 'lower'
     assert all(e.fit is not None and e.fit.gain > 0 for e in ev)
 
 
