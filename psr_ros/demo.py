@@ -29,6 +29,7 @@ from psr_ros.launcher import GraphLauncher, LaunchResult
 # Accuracy the sweep analysis must reach against the emulator's ground truth, deg.
 JUMP_TOLERANCE_DEG = 0.3
 ONSET_TOLERANCE_DEG = 0.5
+MATCH_RADIUS_DEG = 3.0  # a recovered point further than this from a true one is another point
 # Identification of the well-determined derivatives (Gatto; see the errata on
 # identifiability) against the emulator's values.
 WELL_DETERMINED = ('Cma', 'Cmq', 'Cme', 'CLa', 'CD0', 'k')
@@ -177,22 +178,29 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
     lines, ok = [], True
     for point in truth.points:
         kind = JSON_TYPE[point.kind]
-        candidates = [f for f in found if f['type'] == kind]
         expected = math.degrees(point.delta_e)
         tolerance = ONSET_TOLERANCE_DEG if kind == 'hopf_supercritical' else JUMP_TOLERANCE_DEG
-        if not candidates:
-            lines.append(f'{kind:<20} truth {expected:7.2f} deg   not found')
-            ok = False
-            continue
-        best = min(candidates, key=lambda f: abs(f['delta_e_deg'] - expected))
-        error = best['delta_e_deg'] - expected
-        within = abs(error) <= tolerance
-        ok &= within
-        se = best.get('onset_standard_error_deg')
-        spread = f' ± {se:.2f}' if se is not None else ''
-        lines.append(f'{kind:<20} truth {expected:7.2f} deg   found {best["delta_e_deg"]:7.2f}'
-                     f'{spread} deg   error {error:+.2f} (tolerance {tolerance}) '
-                     f'{"ok" if within else "OUT"}')
+        # A supercritical Hopf has no hysteresis: both sweep directions must find it. A jump
+        # is seen by the direction that leaves the attractor, whichever that is.
+        groups = ((-1, 1) if kind == 'hopf_supercritical' else (0,))
+        for direction in groups:
+            candidates = [f for f in found if f['type'] == kind
+                          and direction in (0, f['direction'])
+                          and abs(f['delta_e_deg'] - expected) <= MATCH_RADIUS_DEG]
+            label = f'{kind:<20}' + (f' {direction:+d}' if direction else '   ')
+            if not candidates:
+                lines.append(f'{label} truth {expected:7.2f} deg   not found')
+                ok = False
+                continue
+            best = min(candidates, key=lambda f: abs(f['delta_e_deg'] - expected))
+            error = best['delta_e_deg'] - expected
+            within = abs(error) <= tolerance
+            ok &= within
+            se = best.get('onset_standard_error_deg')
+            spread = f' ± {se:.2f}' if se is not None else ''
+            lines.append(f'{label} truth {expected:7.2f} deg   found {best["delta_e_deg"]:7.2f}'
+                         f'{spread} deg   error {error:+.2f} (tolerance {tolerance}) '
+                         f'{"ok" if within else "OUT"}')
     low, high = (math.degrees(edge) for edge in truth.hysteresis)
     bands = analysis.get('hysteresis', [])
     if not bands:

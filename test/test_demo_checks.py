@@ -8,10 +8,12 @@ from pathlib import Path
 from psr_ros.demo import compare_with_ground_truth
 
 
-def _analysis(tmp_path: Path, large_onset_deg: float) -> Path:
-    onsets = [{'type': 'hopf_supercritical', 'delta_e_deg': x, 'theta_deg': 0.0,
-               'direction': d, 'onset_standard_error_deg': 0.21}
-              for x in (-2.55, large_onset_deg) for d in (-1, 1)]
+def _analysis(tmp_path: Path, large_onset_deg: float, directions: tuple[int, ...] = (-1, 1),
+              ) -> Path:
+    onsets = [{'type': 'hopf_supercritical', 'delta_e_deg': -2.55, 'theta_deg': 0.0,
+               'direction': d, 'onset_standard_error_deg': 0.21} for d in (-1, 1)]
+    onsets += [{'type': 'hopf_supercritical', 'delta_e_deg': large_onset_deg, 'theta_deg': 0.0,
+                'direction': d, 'onset_standard_error_deg': 0.21} for d in directions]
     jumps = [{'type': 'hopf_subcritical', 'delta_e_deg': -19.3, 'theta_deg': 0.0,
               'direction': 1},
              {'type': 'cyclic_fold', 'delta_e_deg': -21.1, 'theta_deg': 0.0, 'direction': -1}]
@@ -25,8 +27,10 @@ def _analysis(tmp_path: Path, large_onset_deg: float) -> Path:
 def test_points_within_tolerance_pass_and_show_their_error_bars(tmp_path: Path) -> None:
     ok, lines = compare_with_ground_truth(_analysis(tmp_path, -7.2))
     assert ok, lines
-    large = next(line for line in lines if 'truth   -7.50' in line)
-    assert '-7.20 ± 0.21 deg' in large and 'error +0.30' in large and large.endswith('ok')
+    large = [line for line in lines if 'truth   -7.50' in line]
+    assert len(large) == 2 and {line.split()[1] for line in large} == {'-1', '+1'}
+    assert all('-7.20 ± 0.21 deg' in line and 'error +0.30' in line and line.endswith('ok')
+               for line in large)
     assert any(line.startswith('hysteresis') and line.endswith('ok') for line in lines)
 
 
@@ -34,8 +38,15 @@ def test_an_onset_outside_its_tolerance_fails(tmp_path: Path) -> None:
     ok, lines = compare_with_ground_truth(_analysis(tmp_path, -6.9))
     assert not ok
     assert [line for line in lines if line.endswith('OUT')] == [
-        next(line for line in lines if 'truth   -7.50' in line)]
+        line for line in lines if 'truth   -7.50' in line]
     assert any('error +0.60' in line for line in lines)
+
+
+def test_a_supercritical_onset_must_be_found_in_both_directions(tmp_path: Path) -> None:
+    ok, lines = compare_with_ground_truth(_analysis(tmp_path, -7.4, directions=(1,)))
+    assert not ok
+    missing = [line for line in lines if line.endswith('not found')]
+    assert len(missing) == 1 and missing[0].split()[1] == '-1' and '-7.50' in missing[0]
 
 
 def test_a_derivative_is_checked_by_its_error_bar_only_where_it_is_not_resolved() -> None:

@@ -598,6 +598,11 @@ def _rounded_ramp(u: NDArray[np.float64], width: float) -> NDArray[np.float64]:
     return width * (z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi))
 
 
+def _onset_lookback(opts: SweepAnalysisOptions) -> float:
+    """How far behind the visible transition an onset is looked for, rad."""
+    return opts.onset_window + 1.5 * _DEG
+
+
 def _onset_data(bins: Sequence[BinSummary], x_t: float, side: int,
                 opts: SweepAnalysisOptions, lo: float, hi: float) -> float | None:
     """First estimate of an onset first seen at x_t: the zero of a line through A².
@@ -619,7 +624,7 @@ def _onset_data(bins: Sequence[BinSummary], x_t: float, side: int,
     o = np.argsort(side * xs)
     xs, ys, kinds = xs[o], ys[o], kinds[o]
     u = side * (xs - x_t)
-    back = opts.onset_window + 1.5 * _DEG
+    back = _onset_lookback(opts)
     floor_sel = (u < 0) & (u > -2.0 * back) & (kinds == FIXED_POINT)
     if np.count_nonzero(floor_sel) < 3:
         return None
@@ -683,6 +688,15 @@ def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int
         se = math.nan
     return OnsetFit(float(xh), math.exp(lg), floor, side, rms, int(x.size),
                     (float(x.min()), float(x.max())), math.exp(lw), se)
+
+
+def _located(fit: OnsetFit, opts: SweepAnalysisOptions) -> bool:
+    """Whether the fit places the onset within onset_window (one standard error).
+
+    A class flicker in turbulence (no onset at all) gives a fit whose rounding trades freely
+    against its location; real onsets of the emulated Hawk have standard errors of 0.1-1.6 deg.
+    """
+    return fit.delta_e_se <= opts.onset_window  # False for nan
 
 
 def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, hi: float,
@@ -751,7 +765,7 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
     # Cycles lie on the sweep's side of the transition if it enters them, else behind it.
     side = direction if entering else -direction
     x_t = 0.5 * (bins[k].delta_e + bins[k + 1].delta_e)
-    reach = 2.0 * (opts.onset_window + 1.5 * _DEG)
+    reach = 2.0 * _onset_lookback(opts)
     lo, hi = x_t - reach, x_t + reach
     for s in stops:  # do not reach across other events of this direction
         if s < x_t - 0.5 * opts.bin_width:
@@ -759,10 +773,18 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
         elif s > x_t + 0.5 * opts.bin_width:
             hi = min(hi, s - opts.bin_width)
     x0 = _onset_data(bins, x_t, side, opts, lo, hi)
-    if x0 is None or not lo <= x0 <= hi:
+    if x0 is None:  # no fixed-point floor or no branch rising out of it: no onset here
+        return None
+    # The onset lies behind where the cycles became visible, as far back as the line looks;
+    # a line through flickering bins can extrapolate far outside that, and then the fit
+    # starts midway instead.
+    back = _onset_lookback(opts)
+    if not -back <= side * (x0 - x_t) <= opts.bin_width:
+        x0 = x_t - side * 0.5 * back
+    if not lo <= x0 <= hi:
         return None
     fit = _refine_onset(bins, x0, side, lo, hi, opts)
-    if fit is None or not lo <= fit.delta_e <= hi:
+    if fit is None or not lo <= fit.delta_e <= hi or not _located(fit, opts):
         return None
     a_cyc = bins[k + 1].amplitude if entering else bins[k].amplitude
     a_fix = bins[k].amplitude if entering else bins[k + 1].amplitude
@@ -798,7 +820,8 @@ def _joint_onsets(events: list[BifurcationEvent], searches: dict[int, _OnsetSear
             both = bins_by_dir[ei.direction] + bins_by_dir[ej.direction]
             fit = _refine_onset(both, guess, si.side, max(si.lo, sj.lo), min(si.hi, sj.hi),
                                 opts)
-            if fit is None or abs(fit.delta_e - guess) > opts.onset_window:
+            if fit is None or abs(fit.delta_e - guess) > opts.onset_window or \
+                    not _located(fit, opts):
                 continue
             fit = _replace(fit, joint=True)
             for k in (i, j):
