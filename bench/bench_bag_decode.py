@@ -14,60 +14,26 @@ import time
 from pathlib import Path
 
 import numpy as np
-from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from anyreader_baseline import read_with_anyreader  # noqa: E402
+
 from psr_ros.core.bag_columns import DEFAULT_TOPIC, VALUE_COLUMNS, read_columns  # noqa: E402
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore  # noqa: E402
+from psr_ros.core.bag_types import RIG_SAMPLE, encode_rig_samples, psr_typestore  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000  # ns
 RATE = 1000.0  # Hz
 
 
 def encode_payloads(n: int, seed: int = 0) -> np.ndarray:
-    """N RigSample CDR payloads (frame_id 'rig'), encoded with numpy: (n, size) uint8."""
-    ts = psr_typestore()
-    sample = ts.types[RIG_SAMPLE]
-    header = ts.types['std_msgs/msg/Header']
-    stamp = ts.types['builtin_interfaces/msg/Time']
-    template = sample(
-        header=header(stamp=stamp(sec=0, nanosec=0), frame_id='rig'),
-        seq=0,
-        theta=0.0,
-        q=0.0,
-        gamma=0.0,
-        gamma_dot=0.0,
-        delta_e=0.0,
-        delta_e_cmd=0.0,
-        airspeed=0.0,
-        status=0,
-    )
-    raw = bytes(ts.serialize_cdr(template, RIG_SAMPLE))
-    # Payload offsets with frame_id 'rig' (length 4 with the NUL), after the 4-byte CDR
-    # encapsulation header: stamp at 4, seq at 20, float64 from 28 (8-aligned in the body).
-    dt = np.dtype(
-        {
-            'names': ['sec', 'nanosec', 'seq', *VALUE_COLUMNS[1:-1], 'status'],
-            'formats': ['<i4', '<u4', '<u4', *['<f8'] * 7, '<u2'],
-            'offsets': [4, 8, 20, 28, 36, 44, 52, 60, 68, 76, 84],
-            'itemsize': len(raw),
-        }
-    )
-    # A bytearray, not .copy(): copying a structured array may not keep the bytes between
-    # fields (the string, the padding).
-    arr = np.frombuffer(bytearray(raw * n), dtype=dt)
+    """N RigSample CDR payloads (frame_id 'rig') with random values: (n, size) uint8."""
     rng = np.random.default_rng(seed)
-    t = T0 + np.arange(n, dtype=np.int64) * int(1e9 / RATE)
-    arr['sec'] = t // 10**9
-    arr['nanosec'] = t % 10**9
-    arr['seq'] = np.arange(n)
-    for c in VALUE_COLUMNS[1:-1]:
-        arr[c] = rng.normal(size=n)
-    arr['status'] = rng.integers(0, 256, n)
-    return arr.view(np.uint8).reshape(n, len(raw))
+    values = {c: rng.normal(size=n) for c in VALUE_COLUMNS[1:-1]}
+    values.update(seq=np.arange(n), status=rng.integers(0, 256, n))
+    return encode_rig_samples(T0 + np.arange(n, dtype=np.int64) * int(1e9 / RATE), values)
 
 
 def write(path: Path, payloads: np.ndarray, storage: str) -> float:
@@ -80,20 +46,6 @@ def write(path: Path, payloads: np.ndarray, storage: str) -> float:
         for i, row in enumerate(payloads):
             w.write(conn, T0 + 300_000 + i * step, row.tobytes())
     return time.perf_counter() - t0
-
-
-def read_generic(path: Path) -> dict[str, np.ndarray]:
-    """The baseline: AnyReader + deserialize per message, collected into arrays."""
-    cols: dict[str, list[float]] = {c: [] for c in ('stamp', *VALUE_COLUMNS, 'log_time')}
-    with AnyReader([path], default_typestore=psr_typestore()) as reader:
-        conns = [c for c in reader.connections if c.topic == DEFAULT_TOPIC]
-        for conn, t, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            cols['stamp'].append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-            for c in VALUE_COLUMNS:
-                cols[c].append(getattr(msg, c))
-            cols['log_time'].append(t)
-    return {c: np.asarray(v) for c, v in cols.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             fast = read_columns(bag)
             tf = time.perf_counter() - t0
             t0 = time.perf_counter()
-            ref = read_generic(bag)
+            ref = read_with_anyreader(bag, VALUE_COLUMNS)
             tg = time.perf_counter() - t0
             same = all(np.array_equal(getattr(fast, c), ref[c]) for c in ref)
             ok &= same and fast.method == 'fixed-layout'

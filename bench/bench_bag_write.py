@@ -25,7 +25,7 @@ from rosbags.rosbag2.enums import StoragePlugin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore  # noqa: E402
+from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore, rig_sample_cdr  # noqa: E402
 from psr_ros.core.bag_writer import BagRecorder  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000  # ns
@@ -34,23 +34,8 @@ TOPIC = '/psr/rig/sample'
 
 def payloads(n: int) -> list[bytes]:
     """N RigSample CDR payloads as a DAQ node would receive them (seq and stamp vary)."""
-    ts = psr_typestore()
-    typ = ts.types
-    template = typ[RIG_SAMPLE](
-        header=typ['std_msgs/msg/Header'](
-            stamp=typ['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id='rig'
-        ),
-        seq=0x5A5A5A5A,
-        theta=0.1,
-        q=0.2,
-        gamma=0.0,
-        gamma_dot=0.0,
-        delta_e=0.01,
-        delta_e_cmd=0.02,
-        airspeed=12.0,
-        status=1,
-    )
-    buf = bytearray(ts.serialize_cdr(template, RIG_SAMPLE))
+    buf = bytearray(rig_sample_cdr(seq=0x5A5A5A5A, theta=0.1, q=0.2, delta_e=0.01,
+                                   delta_e_cmd=0.02, airspeed=12.0, status=1))
     seq_at = buf.find(struct.pack('<I', 0x5A5A5A5A))
     out = []
     for i in range(n):

@@ -17,32 +17,16 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from psr_ros.core.bag_columns import DEFAULT_TOPIC, read_columns  # noqa: E402
-from psr_ros.core.bag_types import psr_typestore  # noqa: E402
+from anyreader_baseline import read_with_anyreader  # noqa: E402
+
+from psr_ros.core.bag_columns import read_columns  # noqa: E402
 from psr_ros.core.sweep_analysis import analyze_sweep  # noqa: E402
 from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag  # noqa: E402
 
 DEG = math.pi / 180.0
 FIELDS = ('theta', 'q', 'delta_e', 'delta_e_cmd', 'status')
-
-
-def read_anyreader(path: Path) -> SimpleNamespace:
-    """The baseline reader: AnyReader + deserialize per message, into arrays."""
-    from rosbags.highlevel import AnyReader
-
-    cols: dict[str, list[float]] = {c: [] for c in ('stamp', *FIELDS)}
-    with AnyReader([path], default_typestore=psr_typestore()) as reader:
-        conns = [c for c in reader.connections if c.topic == DEFAULT_TOPIC]
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            cols['stamp'].append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-            for c in FIELDS:
-                cols[c].append(getattr(msg, c))
-    return SimpleNamespace(**{c: np.asarray(v) for c, v in cols.items()})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
                     f'{t_read:5.2f} s)')
             if not args.skip_anyreader:
                 t0 = time.perf_counter()
-                ref_cols = read_anyreader(bag)
+                ref_cols = SimpleNamespace(**read_with_anyreader(bag, FIELDS))
                 t_ar_read = time.perf_counter() - t0
                 ref = analyze_sweep(ref_cols)  # type: ignore[arg-type]
                 t_ar = time.perf_counter() - t0

@@ -9,7 +9,7 @@ import pytest
 
 from psr_ros.cli import bag as bag_cli
 from psr_ros.cli import main as cli_main
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag_types import RIG_SAMPLE, rig_sample_cdr
 from psr_ros.core.bag_writer import BagRecorder
 
 T0 = 1_700_000_000_000_000_000
@@ -27,25 +27,8 @@ def psr(*argv: str) -> int:
 
 
 def payload(i: int) -> bytes:
-    ts = psr_typestore()
-    typ = ts.types
-    t = T0 + i * 1_000_000
-    msg = typ[RIG_SAMPLE](
-        header=typ['std_msgs/msg/Header'](
-            stamp=typ['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9),
-            frame_id='rig',
-        ),
-        seq=i,
-        theta=0.1,
-        q=0.2,
-        gamma=0.0,
-        gamma_dot=0.0,
-        delta_e=0.01,
-        delta_e_cmd=0.02,
-        airspeed=12.0,
-        status=1,
-    )
-    return bytes(ts.serialize_cdr(msg, RIG_SAMPLE))
+    return rig_sample_cdr(T0 + i * 1_000_000, seq=i, theta=0.1, q=0.2, delta_e=0.01,
+                          delta_e_cmd=0.02, airspeed=12.0, status=1)
 
 
 def crashed_bag(root: Path) -> Path:

@@ -25,24 +25,14 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import yaml
 
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag_types import RIG_SAMPLE, RIG_SAMPLE_VALUES, psr_typestore
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
 DEFAULT_TOPIC = '/psr/rig/sample'
 
-VALUE_COLUMNS = (
-    'seq',
-    'theta',
-    'q',
-    'gamma',
-    'gamma_dot',
-    'delta_e',
-    'delta_e_cmd',
-    'airspeed',
-    'status',
-)
+VALUE_COLUMNS = RIG_SAMPLE_VALUES
 """RigSample fields read into columns, besides the header stamp."""
 
 _COLUMN_DTYPES: dict[str, np.dtype] = {

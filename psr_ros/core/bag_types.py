@@ -5,17 +5,23 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 if TYPE_CHECKING:
+    from numpy.typing import NDArray
     from rosbags.typesys.store import Typestore
 
 PACKAGE = 'psr_interfaces'
 RIG_SAMPLE = 'psr_interfaces/msg/RigSample'
 """Type name of one DAQ sample."""
+RIG_SAMPLE_VALUES = ('seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e', 'delta_e_cmd',
+                     'airspeed', 'status')
+"""RigSample's fields after its header, in message order."""
 
 # Source tree first (editable installs, tests), then the installed share dirs.
 _SOURCE_MSG_DIR = Path(__file__).resolve().parents[2] / 'msg_defs' / PACKAGE / 'msg'
@@ -73,3 +79,64 @@ def psr_typestore() -> Typestore:
             raise BagTypesError(f'cannot parse {path} as {name}: {err}') from err
     store.register(types)
     return store
+
+
+def rig_sample(stamp_ns: int = 0, frame_id: str = 'rig', **values: float) -> Any:
+    """A RigSample of the typestore; fields not given are 0.
+
+    Args:
+        stamp_ns: Header stamp, ns.
+        frame_id: Header frame.
+        values: Any of RIG_SAMPLE_VALUES.
+
+    Raises:
+        TypeError: On a field RigSample does not have.
+    """
+    unknown = set(values) - set(RIG_SAMPLE_VALUES)
+    if unknown:
+        raise TypeError(f'RigSample has no field(s) {sorted(unknown)}')
+    types = psr_typestore().types
+    stamp = types['builtin_interfaces/msg/Time'](sec=stamp_ns // 10**9,
+                                                 nanosec=stamp_ns % 10**9)
+    fields = {name: type(0 if name in ('seq', 'status') else 0.0)(values.get(name, 0))
+              for name in RIG_SAMPLE_VALUES}
+    return types[RIG_SAMPLE](header=types['std_msgs/msg/Header'](stamp=stamp,
+                                                                 frame_id=frame_id), **fields)
+
+
+def rig_sample_cdr(stamp_ns: int = 0, frame_id: str = 'rig', **values: float) -> bytes:
+    """The CDR payload of ``rig_sample(stamp_ns, frame_id, **values)``."""
+    return bytes(psr_typestore().serialize_cdr(rig_sample(stamp_ns, frame_id, **values),
+                                               RIG_SAMPLE))
+
+
+def encode_rig_samples(stamp_ns: NDArray[np.int64],
+                       values: Mapping[str, NDArray[Any]]) -> NDArray[np.uint8]:
+    """CDR payloads of many RigSamples (frame_id 'rig') at once: (n, size) uint8.
+
+    Much faster than serializing message by message (a one-hour 1 kHz record is 3.6 million
+    samples). Fields not given are 0.
+
+    Args:
+        stamp_ns: Header stamps, ns, shape (n,).
+        values: Arrays (n,) for any of RIG_SAMPLE_VALUES.
+    """
+    raw = rig_sample_cdr()
+    # After the 4-byte encapsulation header: stamp at 4, frame_id 'rig' (length word and 4
+    # bytes with its NUL) at 12..20, seq at 20, the float64s 8-aligned in the body from 28.
+    dtype = np.dtype({'names': ['sec', 'nanosec', *RIG_SAMPLE_VALUES],
+                      'formats': ['<i4', '<u4', '<u4', *['<f8'] * 7, '<u2'],
+                      'offsets': [4, 8, 20, 28, 36, 44, 52, 60, 68, 76, 84],
+                      'itemsize': len(raw)})
+    stamp_ns = np.asarray(stamp_ns, np.int64)
+    n = stamp_ns.size
+    # A bytearray, not a structured copy: copying may drop the bytes between the fields (the
+    # string, the padding).
+    arr = np.frombuffer(bytearray(raw * n), dtype=dtype)
+    arr['sec'] = stamp_ns // 1_000_000_000
+    arr['nanosec'] = stamp_ns % 1_000_000_000
+    for name, column in values.items():
+        if name not in RIG_SAMPLE_VALUES:
+            raise TypeError(f'RigSample has no field {name!r}')
+        arr[name] = column
+    return arr.view(np.uint8).reshape(n, len(raw))

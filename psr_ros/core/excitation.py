@@ -127,13 +127,10 @@ def write_record_bag(record: RigRecord, path: str | Path, *, topic: str = DEFAUL
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
 
-    from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
+    from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore, rig_sample_cdr
 
     out = Path(path)
     ts = psr_typestore()
-    sample = ts.types[RIG_SAMPLE]
-    header = ts.types['std_msgs/msg/Header']
-    stamp = ts.types['builtin_interfaces/msg/Time']
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     q = np.zeros(record.n) if record.q is None else record.q
     gd = np.zeros(record.n) if record.gamma_dot is None else record.gamma_dot
@@ -142,14 +139,10 @@ def write_record_bag(record: RigRecord, path: str | Path, *, topic: str = DEFAUL
         conn = writer.add_connection(topic, RIG_SAMPLE, typestore=ts)
         for i in range(record.n):
             ns = int(t_ns[i])
-            msg = sample(
-                header=header(stamp=stamp(sec=ns // 10**9, nanosec=ns % 10**9),
-                              frame_id='psr_rig'),
-                seq=i, theta=float(record.theta[i]), q=float(q[i]),
-                gamma=float(record.gamma[i]), gamma_dot=float(gd[i]),
-                delta_e=float(record.delta_e[i]), delta_e_cmd=float(record.delta_e[i]),
-                airspeed=float(airspeed), status=1)
-            writer.write(conn, ns, ts.serialize_cdr(msg, RIG_SAMPLE))
+            writer.write(conn, ns, rig_sample_cdr(
+                ns, 'psr_rig', seq=i, theta=record.theta[i], q=q[i], gamma=record.gamma[i],
+                gamma_dot=gd[i], delta_e=record.delta_e[i], delta_e_cmd=record.delta_e[i],
+                airspeed=airspeed, status=1))
     return out
 
 

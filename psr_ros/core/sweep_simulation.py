@@ -28,7 +28,12 @@ import numpy as np
 from scipy.signal import lfilter
 
 from psr_ros.core.bag_columns import DEFAULT_TOPIC, RigSampleColumns
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag_types import (
+    RIG_SAMPLE,
+    RIG_SAMPLE_VALUES,
+    encode_rig_samples,
+    psr_typestore,
+)
 from psr_ros.core.plant_1dof import Gust, Plant1Dof, SensorModel
 from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.servo import Servo, ServoDynamics
@@ -371,33 +376,6 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
                        seed=seed)
 
 
-def _payloads(cols: RigSampleColumns) -> NDArray[np.uint8]:
-    """CDR payloads of every sample (frame_id 'rig'), encoded with numpy: (n, size) uint8."""
-    ts = psr_typestore()
-    msg = ts.types[RIG_SAMPLE]
-    header = ts.types['std_msgs/msg/Header']
-    stamp = ts.types['builtin_interfaces/msg/Time']
-    template = msg(header=header(stamp=stamp(sec=0, nanosec=0), frame_id='rig'), seq=0,
-                   theta=0.0, q=0.0, gamma=0.0, gamma_dot=0.0, delta_e=0.0, delta_e_cmd=0.0,
-                   airspeed=0.0, status=0)
-    raw = bytes(ts.serialize_cdr(template, RIG_SAMPLE))
-    # Offsets after the 4-byte encapsulation header with frame_id 'rig' (4 bytes with NUL):
-    # stamp at 4, the string at 12..20, seq at 20, the float64s 8-aligned from 28.
-    names = ['sec', 'nanosec', 'seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e',
-             'delta_e_cmd', 'airspeed', 'status']
-    dt = np.dtype({'names': names,
-                   'formats': ['<i4', '<u4', '<u4', *['<f8'] * 7, '<u2'],
-                   'offsets': [4, 8, 20, 28, 36, 44, 52, 60, 68, 76, 84],
-                   'itemsize': len(raw)})
-    n = len(cols)
-    arr = np.frombuffer(bytearray(raw * n), dtype=dt)
-    arr['sec'] = cols.stamp_ns // 1_000_000_000
-    arr['nanosec'] = cols.stamp_ns % 1_000_000_000
-    for name in names[2:]:
-        arr[name] = getattr(cols, name)
-    return arr.view(np.uint8).reshape(n, len(raw))
-
-
 def write_bag(record: SweepRecord | RigSampleColumns, path: str | Path,
               storage: Literal['mcap', 'sqlite3'] = 'mcap',
               topic: str = DEFAULT_TOPIC) -> Path:
@@ -424,7 +402,8 @@ def write_bag(record: SweepRecord | RigSampleColumns, path: str | Path,
     out = Path(path)
     if out.exists():
         raise InputError(f'write_bag: {out} exists; choose a new bag path')
-    payloads = _payloads(cols)
+    payloads = encode_rig_samples(cols.stamp_ns, {name: getattr(cols, name)
+                                                  for name in RIG_SAMPLE_VALUES})
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     with Writer(out, version=9, storage_plugin=plugin) as w:
         conn = w.add_connection(topic, RIG_SAMPLE, typestore=psr_typestore())

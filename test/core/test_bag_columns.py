@@ -18,40 +18,29 @@ from psr_ros.core.bag_columns import (
     TopicError,
     read_columns,
 )
-from psr_ros.core.bag_types import RIG_SAMPLE, find_msg_dir, psr_typestore
+from psr_ros.core.bag_types import (
+    RIG_SAMPLE,
+    encode_rig_samples,
+    find_msg_dir,
+    psr_typestore,
+    rig_sample,
+    rig_sample_cdr,
+)
 
 T0 = 1_700_000_000_000_000_000  # ns
 
 
 def make_msgs(n: int, seed: int = 0, frame_ids: tuple[str, ...] = ('rig',)) -> list[object]:
     """RigSample messages with random values, 1 ms apart."""
-    ts = psr_typestore()
-    sample = ts.types[RIG_SAMPLE]
-    header = ts.types['std_msgs/msg/Header']
-    time = ts.types['builtin_interfaces/msg/Time']
     rng = np.random.default_rng(seed)
     v = rng.normal(size=(n, 7))
     status = rng.integers(0, 256, n)
     out = []
     for i in range(n):
         t = T0 + i * 1_000_000 + int(rng.integers(0, 1000))
-        out.append(
-            sample(
-                header=header(
-                    stamp=time(sec=t // 10**9, nanosec=t % 10**9),
-                    frame_id=frame_ids[i % len(frame_ids)],
-                ),
-                seq=i,
-                theta=float(v[i, 0]),
-                q=float(v[i, 1]),
-                gamma=float(v[i, 2]),
-                gamma_dot=float(v[i, 3]),
-                delta_e=float(v[i, 4]),
-                delta_e_cmd=float(v[i, 5]),
-                airspeed=float(v[i, 6]),
-                status=int(status[i]),
-            )
-        )
+        floats = dict(zip(VALUE_COLUMNS[1:-1], v[i]))
+        out.append(rig_sample(t, frame_ids[i % len(frame_ids)], seq=i, status=status[i],
+                              **floats))
     return out
 
 
@@ -279,3 +268,20 @@ def test_corrupted_files(tmp_path: Path) -> None:
     path.write_bytes(bytes(data))
     with pytest.raises(BagFormatError, match='ends properly: the file is corrupted'):
         read_columns(tmp_path / 'bag')
+
+
+def test_rig_sample_encoders_agree() -> None:
+    ts = psr_typestore()
+    stamps = T0 + np.array([0, 1_000_001, 2_500_000_123], dtype=np.int64)
+    values = {name: np.arange(3) + 0.5 for name in VALUE_COLUMNS[1:-1]}
+    values.update(seq=np.array([3, 4, 5]), status=np.array([1, 2, 65535]))
+    rows = encode_rig_samples(stamps, values)
+    for i, stamp in enumerate(stamps.tolist()):
+        one = rig_sample_cdr(stamp, **{name: v[i] for name, v in values.items()})
+        assert bytes(rows[i]) == one
+        msg = ts.deserialize_cdr(one, RIG_SAMPLE)
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp
+        assert msg.header.frame_id == 'rig' and msg.status == values['status'][i]
+        assert msg.delta_e_cmd == values['delta_e_cmd'][i]
+    with pytest.raises(TypeError, match='alpha'):
+        rig_sample(alpha=1.0)

@@ -30,7 +30,7 @@ from psr_ros.core.bag_tools import (
     format_info,
     recover_bag,
 )
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore, rig_sample_cdr
 from psr_ros.core.bag_writer import BagRecorder
 from psr_ros.errors import InputError
 
@@ -343,23 +343,8 @@ def _crashed_copy(tmp_path: Path, storage: str) -> Path:
 
 
 def read_payload() -> bytes:
-    ts = psr_typestore()
-    typ = ts.types
-    msg = typ[RIG_SAMPLE](
-        header=typ['std_msgs/msg/Header'](
-            stamp=typ['builtin_interfaces/msg/Time'](sec=5, nanosec=6), frame_id='rig'
-        ),
-        seq=1,
-        theta=0.1,
-        q=0.2,
-        gamma=0.0,
-        gamma_dot=0.0,
-        delta_e=0.01,
-        delta_e_cmd=0.02,
-        airspeed=12.0,
-        status=1,
-    )
-    return bytes(ts.serialize_cdr(msg, RIG_SAMPLE))
+    return rig_sample_cdr(5_000_000_006, seq=1, theta=0.1, q=0.2, delta_e=0.01,
+                          delta_e_cmd=0.02, airspeed=12.0, status=1)
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
