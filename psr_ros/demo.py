@@ -182,8 +182,8 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
         tolerance = ONSET_TOLERANCE_DEG if kind == 'hopf_supercritical' else JUMP_TOLERANCE_DEG
         # A supercritical Hopf has no hysteresis: both sweep directions must find it. A jump
         # is seen by the direction that leaves the attractor, whichever that is.
-        groups = ((-1, 1) if kind == 'hopf_supercritical' else (0,))
-        for direction in groups:
+        directions = (-1, 1) if kind == 'hopf_supercritical' else (0,)
+        for direction in directions:
             candidates = [f for f in found if f['type'] == kind
                           and direction in (0, f['direction'])
                           and abs(f['delta_e_deg'] - expected) <= MATCH_RADIUS_DEG]

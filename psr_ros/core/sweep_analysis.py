@@ -660,7 +660,7 @@ def _onset_data(bins: Sequence[BinSummary], x_t: float, side: int,
 
 
 def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int, x0: float,
-                       gain: float, floor: float, max_width: float) -> OnsetFit | None:
+                       gain: float, floor: float, max_width: float) -> OnsetFit:
     """Least-squares fit of A² = g·R(side (δe − δe_H); w) + floor to bins (rad, rad²)."""
     scale = max(float(np.max(y)), 1e-12)  # the fit works in units of the largest A²
 
@@ -725,8 +725,6 @@ def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, h
         slope = abs(float(np.polyfit(xs[cyc], ys[cyc], 1)[0]))
         new = _fit_rounded_onset(xs[sel], ys[sel], side, x, max(slope, 0.05 * _DEG), floor,
                                  opts.onset_rounding_max)
-        if new is None:
-            return fit
         clipped = min(max(new.delta_e, start - _ONSET_MAX_SHIFT), start + _ONSET_MAX_SHIFT)
         fit = _replace(new, delta_e=clipped)
         moved = abs(clipped - x)
