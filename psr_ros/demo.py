@@ -22,9 +22,14 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from psr_ros.errors import AnalysisError
 from psr_ros.launcher import GraphLauncher, LaunchResult
+
+if TYPE_CHECKING:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
 
 # Accuracy the sweep analysis must reach against the emulator's ground truth, deg.
 JUMP_TOLERANCE_DEG = 0.3
@@ -73,85 +78,118 @@ def _say(text: str) -> None:
     print(f'[psr demo] {text}', flush=True)
 
 
+class _BackgroundGraph:
+    """A graph file run by the launcher on a thread: started on entry, stopped on exit.
+
+    Leaving the block without an error also checks that the graph stopped cleanly.
+    """
+
+    def __init__(self, name: str, log_dir: Path, variables: dict[str, str], label: str) -> None:
+        from psr_ros.cli.launch import prepare_graph
+
+        graph, self.log_dir = prepare_graph(name, log_dir, variables)
+        self.label = label
+        self._launcher = GraphLauncher(graph, self.log_dir, echo=None)
+        self._result: LaunchResult | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        self._result = self._launcher.run()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    @property
+    def outcome(self) -> str:
+        """The launcher's message once it has ended."""
+        return self._result.message if self._result is not None else 'no result'
+
+    def __enter__(self) -> _BackgroundGraph:
+        self._thread.start()
+        return self
+
+    def __exit__(self, exc_type: object, *_: object) -> None:
+        self._launcher.request_stop()
+        self._thread.join(timeout=60)
+        if exc_type is None and (self._result is None or not self._result.success):
+            raise AnalysisError(f'the {self.label} did not stop cleanly: '
+                                f'{self.outcome if self._result else "timeout"}')
+
+
 def _run_sweep(options: DemoOptions, run_dir: Path) -> Path:
     """Run the graph and the sweep; returns the bag path."""
     import rclpy
-    from psr_interfaces.msg import SweepStatus
-    from psr_interfaces.srv import StartSweep
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    from psr_ros.cli.launch import prepare_graph
-
     bag = run_dir / 'sweep_bag'
-    graph, log_dir = prepare_graph('demo_hawk', run_dir / 'logs', {
-        'time_scale': f'{options.time_scale:g}', 'bag': str(bag)})
-    launcher = GraphLauncher(graph, log_dir, echo=None)
-    box: dict[str, LaunchResult] = {}
-    thread = threading.Thread(target=lambda: box.setdefault('result', launcher.run()),
-                              daemon=True)
-    thread.start()
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('psr_demo', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    with _BackgroundGraph('demo_hawk', run_dir / 'logs', {
+            'time_scale': f'{options.time_scale:g}', 'bag': str(bag)}, 'graph') as graph:
+        context = Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node('psr_demo', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            _sweep(options, graph, node, executor)
+        finally:
+            node.destroy_node()
+            executor.shutdown()
+            context.try_shutdown()
+    return bag
+
+
+def _sweep(options: DemoOptions, graph: _BackgroundGraph, node: Node,
+           executor: SingleThreadedExecutor) -> None:
+    """Start the round trip on the running graph and follow it to its end."""
+    from psr_interfaces.msg import SweepStatus
+    from psr_interfaces.srv import StartSweep
+
     status: list[SweepStatus] = []
     node.create_subscription(SweepStatus, '/psr/sweep/status', status.append, 10)
-    try:
-        client = node.create_client(StartSweep, '/psr/sweep/start')
-        deadline = time.monotonic() + 60
-        while not client.service_is_ready():
-            if not thread.is_alive() or time.monotonic() > deadline:
-                raise AnalysisError('the demo graph did not come up: '
-                                    + (box['result'].message if 'result' in box
-                                       else f'no sweep service after 60 s (logs: {log_dir})'))
-            executor.spin_once(timeout_sec=0.1)
-        _say('graph up; starting the sweep')
-        request = StartSweep.Request(
-            delta_e_start=math.radians(options.start_deg),
-            delta_e_end=math.radians(options.end_deg), rate=math.radians(options.rate_deg),
-            settle_time=options.settle_time, round_trip=True)
-        future = client.call_async(request)
-        while not future.done():
-            executor.spin_once(timeout_sec=0.1)
-        response = future.result()
-        if not response.accepted:
-            raise AnalysisError(f'sweep refused: {response.message}')
-        _say(response.message)
-        rig_duration = 2 * abs(options.end_deg - options.start_deg) / options.rate_deg \
-            + options.settle_time
-        deadline = time.monotonic() + 3 * rig_duration / options.time_scale + 60
-        last_report = 0.0
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.2)
-            if not thread.is_alive():
-                raise AnalysisError(f'the graph stopped during the sweep: '
-                                    f'{box["result"].message}')
-            if status and status[-1].run_id == response.run_id:
-                latest = status[-1]
-                if time.monotonic() - last_report > 10:
-                    last_report = time.monotonic()
-                    _say(f'{latest.state}: δe = {math.degrees(latest.delta_e):7.2f} deg, '
-                         f'{100 * latest.progress:5.1f} %')
-                if latest.state in ('done', 'aborted'):
-                    break
-        else:
-            raise AnalysisError('the sweep did not finish in time')
-        if status[-1].state != 'done':
-            raise AnalysisError(f'the sweep ended as {status[-1].state}')
-        _say('sweep done; stopping the graph')
-    finally:
-        node.destroy_node()
-        executor.shutdown()
-        context.try_shutdown()
-        launcher.request_stop()
-        thread.join(timeout=60)
-    result = box.get('result')
-    if result is None or not result.success:
-        raise AnalysisError(f'the graph did not stop cleanly: '
-                            f'{result.message if result else "timeout"}')
-    return bag
+    client = node.create_client(StartSweep, '/psr/sweep/start')
+    deadline = time.monotonic() + 60
+    while not client.service_is_ready():
+        if not graph.running:
+            raise AnalysisError(f'the demo graph did not come up: {graph.outcome}')
+        if time.monotonic() > deadline:
+            raise AnalysisError('the demo graph did not come up: no sweep service after 60 s '
+                                f'(logs: {graph.log_dir})')
+        executor.spin_once(timeout_sec=0.1)
+    _say('graph up; starting the sweep')
+    request = StartSweep.Request(
+        delta_e_start=math.radians(options.start_deg),
+        delta_e_end=math.radians(options.end_deg), rate=math.radians(options.rate_deg),
+        settle_time=options.settle_time, round_trip=True)
+    future = client.call_async(request)
+    while not future.done():
+        executor.spin_once(timeout_sec=0.1)
+    response = future.result()
+    if not response.accepted:
+        raise AnalysisError(f'sweep refused: {response.message}')
+    _say(response.message)
+    rig_duration = 2 * abs(options.end_deg - options.start_deg) / options.rate_deg \
+        + options.settle_time
+    deadline = time.monotonic() + 3 * rig_duration / options.time_scale + 60
+    last_report = 0.0
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.2)
+        if not graph.running:
+            raise AnalysisError(f'the graph stopped during the sweep: {graph.outcome}')
+        if status and status[-1].run_id == response.run_id:
+            latest = status[-1]
+            if time.monotonic() - last_report > 10:
+                last_report = time.monotonic()
+                _say(f'{latest.state}: δe = {math.degrees(latest.delta_e):7.2f} deg, '
+                     f'{100 * latest.progress:5.1f} %')
+            if latest.state in ('done', 'aborted'):
+                break
+    else:
+        raise AnalysisError('the sweep did not finish in time')
+    if status[-1].state != 'done':
+        raise AnalysisError(f'the sweep ended as {status[-1].state}')
+    _say('sweep done; stopping the graph')
 
 
 def _psr(*argv: str, allowed: tuple[int, ...] = (0,)) -> int:
@@ -219,27 +257,14 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
 
 def _run_impulse(options: DemoOptions, run_dir: Path) -> Path:
     """The 2-DOF part: graph up, impulse, graph down; returns the bag path."""
-    from psr_ros.cli.launch import prepare_graph
     from psr_ros.nodes.impulse_client import ImpulseRequest, run_impulse
 
     bag = run_dir / 'impulse_bag'
-    graph, log_dir = prepare_graph('rig_m2370', run_dir / 'logs_m2370', {'bag': str(bag)})
-    launcher = GraphLauncher(graph, log_dir, echo=None)
-    box: dict[str, LaunchResult] = {}
-    thread = threading.Thread(target=lambda: box.setdefault('result', launcher.run()),
-                              daemon=True)
-    thread.start()
-    try:
+    with _BackgroundGraph('rig_m2370', run_dir / 'logs_m2370', {'bag': str(bag)},
+                          'M2370 graph'):
         _say(f'M2370 rig graph up; +{options.impulse_deg:g} deg x 0.2 s impulse from trim')
         run_impulse(ImpulseRequest(amplitude=math.radians(options.impulse_deg), duration=0.2,
                                    record_time=options.impulse_record_time))
-    finally:
-        launcher.request_stop()
-        thread.join(timeout=60)
-    result = box.get('result')
-    if result is None or not result.success:
-        raise AnalysisError(f'the M2370 graph did not stop cleanly: '
-                            f'{result.message if result else "timeout"}')
     return bag
 
 

@@ -102,6 +102,17 @@ class FitNode(ParameterizedNode):
                             self._on_build_limit_cycle_model,
                             callback_group=MutuallyExclusiveCallbackGroup())
 
+    def _failed(self, response: Any, service: str, error: Exception) -> Any:
+        """Fill a failed response: a bad request is rejected, anything else is a bug."""
+        response.success = False
+        if isinstance(error, PsrError):
+            response.message = str(error)
+            self.get_logger().warning(f'{service} rejected: {error}')
+        else:
+            response.message = f'internal error: {type(error).__name__}: {error}'
+            self.get_logger().error(response.message)
+        return response
+
     def _on_build_limit_cycle_model(
             self, request: BuildLimitCycleModel.Request,
             response: BuildLimitCycleModel.Response) -> BuildLimitCycleModel.Response:
@@ -127,15 +138,8 @@ class FitNode(ParameterizedNode):
                 raise InputError(str(error)) from error
             build = build_model(records, sources=list(request.bag_paths))
             write_table(build, output)
-        except PsrError as error:
-            response.success, response.message = False, str(error)
-            self.get_logger().warning(f'fit/limit_cycle_model rejected: {error}')
-            return response
-        except Exception as error:  # a bug must not kill the service; report it
-            response.success = False
-            response.message = f'internal error: {type(error).__name__}: {error}'
-            self.get_logger().error(response.message)
-            return response
+        except Exception as error:  # a bug must not kill the service either; report it
+            return self._failed(response, 'fit/limit_cycle_model', error)
         response.success, response.table_path = True, str(output)
         response.message = (f'{len(build.rows_delta_e)} rows, {len(build.table.bifurcations)} '
                             f'bifurcations from {len(records)} bag(s)')
@@ -148,16 +152,8 @@ class FitNode(ParameterizedNode):
         with self._busy:
             try:
                 result, report = self._fit(request)
-            except PsrError as err:
-                response.success = False
-                response.message = str(err)
-                self.get_logger().warning(f'fit/derivatives rejected: {err}')
-                return response
-            except Exception as err:  # a bug must not kill the service; report it
-                response.success = False
-                response.message = f'internal error: {type(err).__name__}: {err}'
-                self.get_logger().error(response.message)
-                return response
+            except Exception as err:  # a bug must not kill the service either; report it
+                return self._failed(response, 'fit/derivatives', err)
         response.success = bool(result.success)
         response.message = (f'identified in {result.elapsed:.1f} s: {result.message}'
                             if result.success else f'did not converge: {result.message}')
