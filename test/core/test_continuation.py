@@ -209,3 +209,87 @@ def test_a_corner_sharper_than_a_right_angle_is_crossed() -> None:
     p, x = branch.parameter, branch.states[:, 0]
     assert p.min() == pytest.approx(-0.1) and p.max() == pytest.approx(0.1)
     assert np.allclose(x, 3.0 - 30.0 * np.abs(p), atol=1e-8)
+
+
+# Rössler system x' = -y - z, y' = x + a y, z' = b + z (x - c), a = b = 0.2: its cycle
+# period-doubles near c = 2.83 (the first step of the textbook cascade). The check below is
+# independent of the continuation: brute-force integration and the Poincaré section y = 0.
+ROSSLER_AB = 0.2
+
+
+def _rossler(x: np.ndarray, c: float) -> np.ndarray:
+    a = b = ROSSLER_AB
+    return np.stack([-x[1] - x[2], x[0] + a * x[1], b + x[2] * (x[0] - c)])
+
+
+ROSSLER = ContinuationProblem(_rossler, 3, (1.0, 1.0, 1.0), 0.1, (1.5, 4.0), 0, 'Rössler')
+
+
+def _upward(t: float, x: np.ndarray) -> float:
+    return x[1]
+
+
+_upward.direction = 1.0  # type: ignore[attr-defined]
+
+
+def _section_returns(c: float, x0: np.ndarray, duration: float) -> np.ndarray:
+    """States where the orbit from x0 crosses y = 0 upwards (rows x, y, z), in time order."""
+    from scipy.integrate import solve_ivp
+
+    sol = solve_ivp(lambda t, x: _rossler(x, c), (0.0, duration), x0, rtol=1e-10,
+                    atol=1e-12, events=_upward)
+    return sol.y_events[0]
+
+
+@pytest.fixture(scope='module')
+def rossler_cycles():
+    c0 = 2.5
+    settled = _section_returns(c0, np.array([1.0, 1.0, 0.0]), 300.0)[-1]
+    from scipy.integrate import solve_ivp
+
+    sol = solve_ivp(lambda t, x: _rossler(x, c0), (0.0, 20.0), settled, rtol=1e-10,
+                    atol=1e-12, dense_output=True, events=_upward)
+    period = float(next(t for t in sol.t_events[0] if t > 1.0))
+    profile = sol.sol(period * np.arange(64) / 64).T
+    opts = ContinuationOptions(ds=0.05, ds_max=0.2, mesh_points=64)
+    return continue_cycles(ROSSLER, profile, period, c0, (2.0, 3.2), opts), settled
+
+
+def test_period_doubling_is_located_where_the_orbit_doubles(rossler_cycles):
+    res, settled = rossler_cycles
+    assert res.success, res.message
+    pds = [sp for sp in res.special_points if sp.type == 'period_doubling']
+    assert len(pds) == 1
+    c_pd = pds[0].parameter
+    assert 2.7 < c_pd < 2.95
+    # Below it the section's two alternating return points merge (the alternation decays),
+    # above it they stay apart.
+    def alternation(c: float) -> np.ndarray:
+        x = _section_returns(c, settled, 400.0)[:, 0]
+        return np.abs(np.diff(x))[-21:]
+
+    below, above = alternation(c_pd - 0.15), alternation(c_pd + 0.1)
+    assert below[-1] < 0.01 and below[-1] < 0.3 * below[0]
+    assert above[-1] > 0.1 and above[-1] == pytest.approx(above[0], rel=0.05)
+    # The branch loses stability there: stable below, unstable above.
+    b = res.branches[0]
+    assert np.all(b.stable[b.parameter < c_pd - 0.01])
+    assert not np.any(b.stable[b.parameter > c_pd + 0.01])
+
+
+def test_floquet_multiplier_matches_the_section_map(rossler_cycles):
+    res, settled = rossler_cycles
+    b = res.branches[0]
+    i = int(np.argmin(np.abs(b.parameter - 2.5)))
+    c = float(b.parameter[i])
+    # The critical multiplier from the continuation's monodromy matrix ...
+    mu = b.spectrum[i][np.argmin(b.spectrum[i].real)].real
+    # ... against the decay of a kick across successive section returns (the other
+    # nontrivial multiplier is negligible for this strongly contracting flow).
+    fixed = _section_returns(c, settled, 300.0)[-1]
+    kicked = fixed + np.array([0.02, 0.0, 0.0])
+    x = _section_returns(c, kicked, 60.0)[:, 0]
+    d = x - _section_returns(c, fixed, 60.0)[: x.size, 0]
+    ratios = d[3:8] / d[2:7]
+    assert mu == pytest.approx(float(np.median(ratios)), abs=0.02)
+    assert -1.0 < mu < -0.5
