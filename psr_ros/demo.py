@@ -41,7 +41,7 @@ WELL_DETERMINED = ('Cma', 'Cmq', 'Cme', 'CLa', 'CD0', 'k')
 DERIVATIVE_TOLERANCE = 0.02
 # A 2 % check means something only where the record resolves the derivative well inside it;
 # where the derivative's own standard error exceeds a third of the tolerance (k, and at times
-# CLa, through the rig's turbulence), the estimate is checked against 3 standard errors.
+# CLa, through the rig's sensor noise), the estimate is checked against 3 standard errors.
 RESOLVED_FRACTION = 1.0 / 3.0
 DELAY_TOLERANCE = 0.002  # s
 # Ground-truth kinds of the plant and the bifurcation types of bifurcation.json.

@@ -74,9 +74,11 @@ class Servo:
     def __init__(self, dynamics: ServoDynamics, dt: float, initial: float = 0.0) -> None:
         self.dynamics = dynamics
         self.dt = dt
+        # The positions of the last delay_steps + 1 sample instants: the flow's deflection over
+        # a step runs between the two oldest.
         delay_steps = max(0, round(dynamics.delay / dt))
         self._pipeline: collections.deque[float] = collections.deque(
-            [initial] * delay_steps, maxlen=delay_steps or None)
+            [initial] * (delay_steps + 1), maxlen=delay_steps + 1)
         self.position = initial
         self.rate = 0.0
         # Substeps keep the explicit update of the fast second-order loop stable.
@@ -85,14 +87,19 @@ class Servo:
 
     @property
     def effective(self) -> float:
-        """Deflection the flow sees now (the position `delay` seconds ago), rad."""
-        return self._pipeline[0] if self._pipeline.maxlen else self.position
+        """Deflection the flow sees over the last step: the position `delay` earlier, rad.
+
+        The plant holds it over the step, so it is the step's mean (linear between the two
+        sample instants): holding the value at the step's end would shorten the delay by half
+        a step, which an identification at the sample rate resolves.
+        """
+        later = self._pipeline[1] if len(self._pipeline) > 1 else self.position
+        return 0.5 * (self._pipeline[0] + later)
 
     def step(self, command: float) -> float:
         """Advance one period with `command` in force; returns the measured deflection, rad."""
         d = self.dynamics
-        if self._pipeline.maxlen:
-            self._pipeline.append(self.position)
+        self._pipeline.append(self.position)
         if math.isinf(d.natural_frequency):
             step = d.rate_limit * self.dt
             target = min(max(command, d.minimum), d.maximum)

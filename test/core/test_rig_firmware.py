@@ -80,8 +80,28 @@ def test_servo_rate_limit_delay_and_overshoot() -> None:
     assert np.max(np.abs(np.diff(positions))) <= 3.0 * 0.001 + 1e-12
     overshoot = positions.max() - 0.1745
     assert 0.0 < overshoot < 0.1745 * 0.3
-    np.testing.assert_allclose(effective[50:], positions[:-50], atol=1e-15)
+    # The flow sees the mean over each step of the deflection measured 50 steps earlier.
+    np.testing.assert_allclose(effective[51:], 0.5 * (positions[:-51] + positions[1:-50]),
+                               atol=1e-15)
     assert positions[-1] == pytest.approx(0.1745, abs=1e-4)
+
+
+def test_servo_delay_is_exact_on_a_ramp() -> None:
+    # A rate-limited ramp, positions measured at the end of each step: over the step ending
+    # at t the plant must see the ramp at the step's midpoint, `delay` earlier, so that the
+    # delay an identification finds is the configured one (not half a step less).
+    dt, delay, rate = 0.001, 0.05, 3.0
+    dynamics = ServoDynamics(delay=delay, rate_limit=rate, minimum=-1.0, maximum=1.0,
+                             natural_frequency=math.inf, damping=1.0)
+    servo = Servo(dynamics, dt=dt)
+    effective = []
+    for _ in range(200):
+        servo.step(1.0)
+        effective.append(servo.effective)
+    t_end = dt * np.arange(1, 201)
+    seen = rate * np.maximum(0.0, t_end - 0.5 * dt - delay)
+    ramping = t_end > delay + dt
+    np.testing.assert_allclose(np.array(effective)[ramping], seen[ramping], atol=1e-12)
 
 
 def test_servo_from_config_overshoot() -> None:
