@@ -6,10 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 from psr_ros.core.continuation import (
     ContinuationOptions,
     ContinuationProblem,
+    ContinuationResult,
     bifurcation_diagram,
     continue_cycles,
     continue_equilibria,
@@ -234,19 +236,16 @@ _upward.direction = 1.0  # type: ignore[attr-defined]
 
 def _section_returns(c: float, x0: np.ndarray, duration: float) -> np.ndarray:
     """States where the orbit from x0 crosses y = 0 upwards (rows x, y, z), in time order."""
-    from scipy.integrate import solve_ivp
-
     sol = solve_ivp(lambda t, x: _rossler(x, c), (0.0, duration), x0, rtol=1e-10,
                     atol=1e-12, events=_upward)
     return sol.y_events[0]
 
 
 @pytest.fixture(scope='module')
-def rossler_cycles():
+def rossler_cycles() -> tuple[ContinuationResult, np.ndarray]:
+    """The cycle branch through the settled orbit at c = 2.5, and a point of that orbit."""
     c0 = 2.5
     settled = _section_returns(c0, np.array([1.0, 1.0, 0.0]), 300.0)[-1]
-    from scipy.integrate import solve_ivp
-
     sol = solve_ivp(lambda t, x: _rossler(x, c0), (0.0, 20.0), settled, rtol=1e-10,
                     atol=1e-12, dense_output=True, events=_upward)
     period = float(next(t for t in sol.t_events[0] if t > 1.0))
@@ -255,7 +254,8 @@ def rossler_cycles():
     return continue_cycles(ROSSLER, profile, period, c0, (2.0, 3.2), opts), settled
 
 
-def test_period_doubling_is_located_where_the_orbit_doubles(rossler_cycles):
+def test_period_doubling_is_located_where_the_orbit_doubles(
+        rossler_cycles: tuple[ContinuationResult, np.ndarray]) -> None:
     res, settled = rossler_cycles
     assert res.success, res.message
     pds = [sp for sp in res.special_points if sp.type == 'period_doubling']
@@ -277,7 +277,8 @@ def test_period_doubling_is_located_where_the_orbit_doubles(rossler_cycles):
     assert not np.any(b.stable[b.parameter > c_pd + 0.01])
 
 
-def test_floquet_multiplier_matches_the_section_map(rossler_cycles):
+def test_floquet_multiplier_matches_the_section_map(
+        rossler_cycles: tuple[ContinuationResult, np.ndarray]) -> None:
     res, settled = rossler_cycles
     b = res.branches[0]
     i = int(np.argmin(np.abs(b.parameter - 2.5)))
