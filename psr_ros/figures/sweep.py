@@ -92,10 +92,11 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
     ax.grid(alpha=0.3)
     ax2.set_xlabel('δe (deg)')
     ax2.set_ylabel('mean squared envelope (deg²)')
+    # Logarithmic, so that the onset fits (tenths of a deg²) show beside cycles of tens.
+    ax2.set_yscale('log')
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=7)
-    for a in (ax, ax2):
-        a.invert_xaxis()  # the sweeps start at 0 and go negative, as in the paper
+    ax.invert_xaxis()  # (shared by both panels) the sweeps start at 0 and go negative
     return fig
 
 

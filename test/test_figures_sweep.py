@@ -1,0 +1,29 @@
+"""The orbit-diagram figure of `psr analyze sweep`: what an engineer reads off it."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
+
+from _sweep_cases import round_trip_analysis  # noqa: E402
+
+from psr_ros.figures.sweep import bifurcation_figure  # noqa: E402
+
+
+def test_orbit_diagram_runs_as_the_sweep_and_shows_the_onset_fits() -> None:
+    analysis = round_trip_analysis()
+    fig = bifurcation_figure(analysis)
+    top, bottom = fig.axes[:2]
+    # δe falls to the right on both panels, as the sweeps leave 0 deg.
+    left, right = top.get_xlim()
+    assert left > right
+    assert bottom.get_xlim() == (left, right)
+    # The onset fits (tenths of a deg²) must stand out beside cycles of tens of deg².
+    assert bottom.get_yscale() == 'log'
+    fits = [line for line in bottom.get_lines() if line.get_linestyle() == '-']
+    assert len(fits) == sum(e.fit is not None for e in analysis.bifurcations) > 0
+    floor = bottom.get_ylim()[0]
+    for line in fits:
+        assert min(line.get_ydata()) > floor
