@@ -9,7 +9,11 @@ from pathlib import Path
 import pytest
 
 from psr_ros.cli import continuation
+from psr_ros.core.continuation import bifurcation_diagram
+from psr_ros.core.continuation_models import estimator_problem
+from psr_ros.core.limit_cycle_table import load_table
 from psr_ros.errors import InputError, PsrError
+from psr_ros.figures.continuation import continuation_figure
 from psr_ros.paths import config_directory
 
 TABLE = str(config_directory() / 'models' / 'hawk_table1.yaml')
@@ -50,6 +54,16 @@ def test_estimator_json_figure_overlay(tmp_path: Path):
     hopf = next(s for s in doc['special_points'] if s['type'] == 'hopf_subcritical')
     assert hopf['delta_e_deg'] == pytest.approx(-19.5, abs=0.05)
     assert (out / 'continuation.png').stat().st_size > 10_000
+
+
+def test_figure_title_names_the_table_and_delta_e_falls_to_the_right() -> None:
+    setup = estimator_problem(load_table(TABLE))
+    assert setup.description == f'tanh-envelope model of {Path(TABLE).name}'
+    result = bifurcation_diagram(setup.problem, setup.equilibrium_guess(-0.1), -0.1, (-0.12, -0.08))
+    ax = continuation_figure(result, title=setup.description).axes[0]
+    left, right = ax.get_xlim()
+    assert left > right
+    assert ax.get_title() == setup.description
 
 
 def test_psr2dof_with_derivatives(tmp_path: Path):

@@ -88,7 +88,7 @@ def estimator_problem(table: LimitCycleTable) -> ModelSetup:
     # scaled arclength as much as a few degrees of delta_e.
     problem = ContinuationProblem(rhs, 2, (0.1, 0.1 * omega), 0.1, (lo, hi), 0,
                                   f'tanh-envelope model {table.source}')
-    return ModelSetup(problem, guess, f'tanh-envelope model of {table.source}')
+    return ModelSetup(problem, guess, f'tanh-envelope model of {Path(table.source).name}')
 
 
 def emulator_problem(plant: Plant1Dof) -> ModelSetup:

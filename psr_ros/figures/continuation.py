@@ -98,6 +98,7 @@ def continuation_figure(result: ContinuationResult,
     ax.plot([], [], '--', color='k', label='unstable')
     ax.set_xlabel('tailplane angle δe (deg)')
     ax.set_ylabel('pitch angle θ (deg); cycles: max and min')
+    ax.invert_xaxis()  # as the sweep figures: δe falls to the right, as the sweeps leave 0
     if title:
         ax.set_title(title)
     ax.grid(True, alpha=0.3)
