@@ -23,7 +23,10 @@ def test_orbit_diagram_runs_as_the_sweep_and_shows_the_onset_fits() -> None:
     # The onset fits (tenths of a deg²) must stand out beside cycles of tens of deg².
     assert bottom.get_yscale() == 'log'
     fits = [line for line in bottom.get_lines() if line.get_linestyle() == '-']
-    assert len(fits) == sum(e.fit is not None for e in analysis.bifurcations) > 0
+    # One curve per fit: a joint fit of both directions is drawn and labelled once.
+    assert len(fits) == len({id(e.fit) for e in analysis.bifurcations if e.fit}) > 0
+    labels = [t.get_text() for t in top.texts if t.get_text().startswith('hopf supercritical')]
+    assert len(labels) == len(set(labels)) == 2
     floor = bottom.get_ylim()[0]
     for line in fits:
         assert min(line.get_ydata()) > floor

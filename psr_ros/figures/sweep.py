@@ -73,10 +73,16 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
         for a in (ax, ax2):
             a.axvspan(math.degrees(h.delta_e_low), math.degrees(h.delta_e_high),
                       color='gold', alpha=0.25, lw=0)
+    drawn: set[int] = set()  # a joint onset fit is one point of both directions
     for e in analysis.bifurcations:
         color = _DIR_STYLE[e.direction][0]
         ax.plot(math.degrees(e.delta_e), math.degrees(e.theta), _EVENT_MARK[e.type], ms=9,
                 mfc='none', mew=1.6, color=color)
+        if e.fit is not None and e.fit.joint:
+            if id(e.fit) in drawn:
+                continue
+            drawn.add(id(e.fit))
+            color = 'k'
         ax.annotate(f'{e.type.replace("_", " ")}\n{math.degrees(e.delta_e):.2f}',
                     (math.degrees(e.delta_e), math.degrees(e.theta)), fontsize=7,
                     xytext=(4, -14 if e.direction < 0 else 8), textcoords='offset points',
