@@ -3,16 +3,26 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import sys
 from pathlib import Path
 
 import pytest
 
-from psr_ros.cli import analyze, model, model_build
-from psr_ros.core.limit_cycle_table import load_table
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag
-from psr_ros.errors import PsrError
+sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
+
+from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
+
+from psr_ros.cli import analyze, model, model_build  # noqa: E402
+from psr_ros.core.limit_cycle_table import load_table  # noqa: E402
+from psr_ros.core.sweep_simulation import (  # noqa: E402
+    SweepProfile,
+    simulate_record,
+    write_bag,
+)
+from psr_ros.errors import AnalysisError, PsrError  # noqa: E402
 
 DEG = math.pi / 180.0
 
@@ -84,3 +94,19 @@ def test_model_build_and_validate(bags: dict[str, Path], tmp_path: Path) -> None
     assert math.isfinite(doc['rms_theta_deg']) and len(doc['dwells']) == 3
     assert {'rms_q_deg_per_s', 'rms_amplitude_error_deg', 'rms_trim_error_deg'} <= set(doc)
     assert (out / 'validation.png').stat().st_size > 10_000
+
+
+def test_model_build_takes_the_sweep_managers_word(tmp_path: Path) -> None:
+    sweep = simulate_record(SweepProfile.round_trip(0.0, -25.0 * DEG, 0.05 * DEG), seed=3)
+    columns = sweep.columns()
+    # The sender stalled and caught up by 3 deg: by its command alone a step record.
+    command = columns.delta_e_cmd.copy()
+    command[command.size // 3: command.size // 3 + 500] += 3.0 * DEG
+    stalled = dataclasses.replace(columns, delta_e_cmd=command)
+    bare = write_bag(stalled, tmp_path / 'bare')
+    told = write_bag_with_sweep_status(stalled, tmp_path / 'told',
+                                       ('settling',) + ('ramping',) * 20 + ('done',))
+    assert run(['model', 'build', str(bare), '--out', str(tmp_path / 'bare.yaml')]) == \
+        AnalysisError.exit_code
+    assert run(['model', 'build', str(told), '--out', str(tmp_path / 'told.yaml')]) == 0
+    assert load_table(tmp_path / 'told.yaml').bifurcations

@@ -18,6 +18,7 @@ __all__ = ['handle_build', 'handle_validate', 'register']
 
 
 def handle_build(args: argparse.Namespace) -> int:
+    from psr_ros.core.bag_columns import reported_ramping
     from psr_ros.core.model_builder import BuildOptions, build_model, write_table
 
     if not args.out.parent.is_dir():
@@ -29,7 +30,8 @@ def handle_build(args: argparse.Namespace) -> int:
     records = [read_bag(b, args.topic) for b in args.bags]
     opts = BuildOptions(row_step=math.radians(args.row_step))
     build = build_model(records, opts, progress=args.progress,  # type: ignore[arg-type]
-                        sources=[str(b) for b in args.bags])
+                        sources=[str(b) for b in args.bags],
+                        ramping=[reported_ramping(b) for b in args.bags])
     write_table(build, args.out)
     print(f'psr model build: {len(build.rows_delta_e)} rows, '
           f'{len(build.table.bifurcations)} bifurcations, {len(build.transients)} transient '

@@ -8,6 +8,9 @@ match its string length) goes through rosbags' generic deserializer instead, so 
 always what rosbags would decode. Crashed recordings are read too: a directory without
 metadata.yaml, a truncated MCAP (every complete chunk is used), an uncommitted sqlite3
 journal (rolled back by opening the database normally).
+
+``read_sweep_states`` reads the few-Hz SweepStatus topic of the sweep manager, if the bag
+has one, through rosbags.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import yaml
 
-from psr_ros.core.bag_types import RIG_SAMPLE, RIG_SAMPLE_VALUES, psr_typestore
+from psr_ros.core.bag_types import RIG_SAMPLE, RIG_SAMPLE_VALUES, SWEEP_STATUS, psr_typestore
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
@@ -958,3 +961,37 @@ def read_columns(
     cols, log_time, n_fixed, n_generic = acc.finish()
     kind = 'fixed-layout' if not n_generic else 'generic' if not n_fixed else 'fixed-layout+generic'
     return _result(cols, log_time, chosen, bag, kind, n_fixed, n_generic, truncated, where)
+
+
+def read_sweep_states(bag_path: str | Path) -> tuple[str, ...] | None:
+    """The states the sweep manager reported in a bag (its SweepStatus topic), in order.
+
+    Args:
+        bag_path: Bag directory, or one .mcap / .db3 file.
+
+    Returns:
+        The ``state`` of every SweepStatus message (``ramping``, ``dwelling``, ...), or None
+        if the bag has no single SweepStatus topic or rosbags cannot open it (a crashed
+        recording without metadata.yaml): the record then carries no word on what it is.
+    """
+    from rosbags.highlevel import AnyReader
+
+    try:
+        reader = AnyReader([Path(bag_path)], default_typestore=psr_typestore())
+        reader.open()
+    except Exception:  # rosbags reader errors: no sweep status to be had
+        return None
+    try:
+        conns = [c for c in reader.connections if c.msgtype == SWEEP_STATUS]
+        if len({c.topic for c in conns}) != 1:
+            return None
+        return tuple(str(reader.deserialize(raw, conn.msgtype).state)
+                     for conn, _, raw in reader.messages(connections=conns))
+    finally:
+        reader.close()
+
+
+def reported_ramping(bag_path: str | Path) -> bool | None:
+    """Whether the sweep manager reported ramping in a bag; None if it has no sweep status."""
+    states = read_sweep_states(bag_path)
+    return None if states is None else 'ramping' in states

@@ -18,6 +18,7 @@ if TYPE_CHECKING:
 
 PACKAGE = 'psr_interfaces'
 RIG_SAMPLE = 'psr_interfaces/msg/RigSample'
+SWEEP_STATUS = 'psr_interfaces/msg/SweepStatus'
 """Type name of one DAQ sample."""
 RIG_SAMPLE_VALUES = ('seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e', 'delta_e_cmd',
                      'airspeed', 'status')

@@ -464,7 +464,8 @@ def _is_sweep(record: SweepColumns, options: SweepAnalysisOptions) -> bool:
 
 def build_model(records: SweepColumns | Sequence[SweepColumns],
                 options: BuildOptions | None = None, *, analysis: SweepAnalysis | None = None,
-                progress: bool = False, sources: Sequence[str] = ()) -> ModelBuild:
+                progress: bool = False, sources: Sequence[str] = (),
+                ramping: Sequence[bool | None] | None = None) -> ModelBuild:
     """Build the model table from sweep records (plus dwell / transient records).
 
     Args:
@@ -473,17 +474,26 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
         analysis: A sweep analysis already made of (some of) the records (else computed).
         progress: Progress bar on the analysis.
         sources: Record names (provenance).
+        ramping: Per record, whether the sweep manager reported ramping in it
+            (``bag_columns.read_sweep_states``), or None where the record has no sweep
+            status; such a record is a sweep if its command moves like one (``_is_sweep``).
+            None: no record has a sweep status.
 
     Returns:
         The built model.
 
     Raises:
         AnalysisError: Nothing to build from, or the table does not validate.
+        ValueError: ``ramping`` does not have one entry per record.
     """
     opts = options or BuildOptions()
     recs = [records] if hasattr(records, 'stamp') else list(records)  # type: ignore[arg-type]
+    said = list(ramping) if ramping is not None else [None] * len(recs)
+    if len(said) != len(recs):
+        raise ValueError(f'build_model: {len(said)} ramping entries for {len(recs)} records')
     if analysis is None:
-        sweeps = [r for r in recs if _is_sweep(r, opts.analysis)]
+        sweeps = [r for r, ramped in zip(recs, said)
+                  if (_is_sweep(r, opts.analysis) if ramped is None else ramped)]
         if not sweeps:
             raise AnalysisError('no sweep among the records: model build needs at least one '
                                 'quasi-static sweep for the bifurcation diagram')

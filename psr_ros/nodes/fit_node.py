@@ -117,7 +117,7 @@ class FitNode(ParameterizedNode):
             self, request: BuildLimitCycleModel.Request,
             response: BuildLimitCycleModel.Response) -> BuildLimitCycleModel.Response:
         """Build the estimator's table from sweep bags (what `psr model build` does)."""
-        from psr_ros.core.bag_columns import BagColumnsError, read_columns
+        from psr_ros.core.bag_columns import BagColumnsError, read_columns, reported_ramping
         from psr_ros.core.model_builder import build_model, write_table
 
         try:
@@ -136,7 +136,8 @@ class FitNode(ParameterizedNode):
                 records = [read_columns(b) for b in request.bag_paths]
             except BagColumnsError as error:
                 raise InputError(str(error)) from error
-            build = build_model(records, sources=list(request.bag_paths))
+            build = build_model(records, sources=list(request.bag_paths),
+                                ramping=[reported_ramping(b) for b in request.bag_paths])
             write_table(build, output)
         except Exception as error:  # a bug must not kill the service either; report it
             return self._failed(response, 'fit/limit_cycle_model', error)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import sqlite3
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,14 +12,20 @@ import pytest
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 
-from psr_ros.core.bag_columns import (
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
+
+from psr_ros.core.bag_columns import (  # noqa: E402
     DEFAULT_TOPIC,
     VALUE_COLUMNS,
     BagFormatError,
     TopicError,
     read_columns,
+    read_sweep_states,
+    reported_ramping,
 )
-from psr_ros.core.bag_types import (
+from psr_ros.core.bag_types import (  # noqa: E402
     RIG_SAMPLE,
     encode_rig_samples,
     find_msg_dir,
@@ -285,3 +292,19 @@ def test_rig_sample_encoders_agree() -> None:
         assert msg.delta_e_cmd == values['delta_e_cmd'][i]
     with pytest.raises(TypeError, match='alpha'):
         rig_sample(alpha=1.0)
+
+
+def test_sweep_states_of_the_sweep_manager(tmp_path: Path) -> None:
+    write_bag(tmp_path / 'plain', make_msgs(50))
+    assert read_sweep_states(tmp_path / 'plain') is None
+    assert reported_ramping(tmp_path / 'plain') is None
+    assert read_sweep_states(tmp_path / 'missing') is None
+    columns = read_columns(tmp_path / 'plain')
+    states = ('settling', 'ramping', 'ramping', 'holding', 'done')
+    write_bag_with_sweep_status(columns, tmp_path / 'sweep', states)
+    assert read_sweep_states(tmp_path / 'sweep') == states
+    assert reported_ramping(tmp_path / 'sweep') is True
+    write_bag_with_sweep_status(columns, tmp_path / 'dwell', ('settling', 'dwelling', 'done'))
+    assert reported_ramping(tmp_path / 'dwell') is False
+    # The samples are still read as before.
+    assert len(read_columns(tmp_path / 'sweep')) == 50

@@ -127,6 +127,23 @@ def test_a_live_sweep_with_arming_and_return_moves_is_still_a_sweep() -> None:
         build_model(dataclasses.replace(columns, delta_e_cmd=middle))
 
 
+def test_the_sweep_managers_word_decides_what_a_record_is() -> None:
+    columns = round_trip().columns()
+    # A long pause of the sender, then a 3-deg catch-up: by its command alone a step record.
+    command = columns.delta_e_cmd.copy()
+    command[command.size // 3: command.size // 3 + 2000] += 3.0 * DEG
+    stalled = dataclasses.replace(columns, delta_e_cmd=command)
+    with pytest.raises(AnalysisError, match='no sweep'):
+        build_model(stalled, ramping=[None])
+    # The sweep manager reported ramping in it: a sweep.
+    assert build_model(stalled, ramping=[True]).table is not None
+    # It reported no ramping in this one (a dwell run): not a sweep, however it moves.
+    with pytest.raises(AnalysisError, match='no sweep'):
+        build_model(columns, ramping=[False])
+    with pytest.raises(ValueError, match='2 ramping entries for 1 records'):
+        build_model(columns, ramping=[True, True])
+
+
 def test_fold_node_lies_between_the_cycles_next_to_it() -> None:
     from psr_ros.core.model_builder import _FC, _fold_node_amplitude, _Region
 
