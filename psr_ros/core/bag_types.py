@@ -18,8 +18,9 @@ if TYPE_CHECKING:
 
 PACKAGE = 'psr_interfaces'
 RIG_SAMPLE = 'psr_interfaces/msg/RigSample'
-SWEEP_STATUS = 'psr_interfaces/msg/SweepStatus'
 """Type name of one DAQ sample."""
+SWEEP_STATUS = 'psr_interfaces/msg/SweepStatus'
+"""Type name of the sweep manager's state reports."""
 RIG_SAMPLE_VALUES = ('seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e', 'delta_e_cmd',
                      'airspeed', 'status')
 """RigSample's fields after its header, in message order."""
