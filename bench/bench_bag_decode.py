@@ -1,8 +1,10 @@
 """Time the columnar RigSample reader against rosbags AnyReader + deserialize on one bag.
 
 Writes a bag of N RigSample messages (default one hour at 1 kHz), reads it both ways, checks
-the columns agree and prints the times and their ratio. Run: python bench/bench_bag_decode.py
-[--n 100000] [--storage mcap|sqlite3|both] [--dir DIR].
+the columns agree and prints the times and their ratio. ``--live`` writes the bag as the
+recorder node does: rclpy's payloads padded to a multiple of 4 bytes, and another topic's
+message after every third sample. Run: python bench/bench_bag_decode.py [--n 100000]
+[--storage mcap|sqlite3|both] [--live] [--dir DIR].
 """
 
 from __future__ import annotations
@@ -36,15 +38,23 @@ def encode_payloads(n: int, seed: int = 0) -> np.ndarray:
     return encode_rig_samples(T0 + np.arange(n, dtype=np.int64) * int(1e9 / RATE), values)
 
 
-def write(path: Path, payloads: np.ndarray, storage: str) -> float:
-    """Write the payloads to a bag; return the time taken, s."""
+def write(path: Path, payloads: np.ndarray, storage: str, live: bool = False) -> float:
+    """Write the payloads to a bag (``live``: as the recorder node does); return the time, s."""
     t0 = time.perf_counter()
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    store = psr_typestore()
+    other_msg = store.serialize_cdr(store.types['std_msgs/msg/String'](data='x'),
+                                    'std_msgs/msg/String')
+    pad = b'\0' * (-payloads.shape[1] % 4) if live else b''
     with Writer(path, version=9, storage_plugin=plugin) as w:
-        conn = w.add_connection(DEFAULT_TOPIC, RIG_SAMPLE, typestore=psr_typestore())
+        conn = w.add_connection(DEFAULT_TOPIC, RIG_SAMPLE, typestore=store)
+        other = w.add_connection('/other', 'std_msgs/msg/String', typestore=store)
         step = int(1e9 / RATE)
         for i, row in enumerate(payloads):
-            w.write(conn, T0 + 300_000 + i * step, row.tobytes())
+            t = T0 + 300_000 + i * step
+            w.write(conn, t, row.tobytes() + pad)
+            if live and i % 3 == 2:
+                w.write(other, t + 1, other_msg)
     return time.perf_counter() - t0
 
 
@@ -53,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--n', type=float, default=3.6e6, help='messages (default 3.6e6 = 1 h)')
     ap.add_argument('--storage', choices=['mcap', 'sqlite3', 'both'], default='both')
+    ap.add_argument('--live', action='store_true',
+                    help='padded payloads between other messages, as the recorder node writes')
     ap.add_argument('--dir', type=Path, default=None, help='where to write (default: temp)')
     args = ap.parse_args(argv)
     n = int(args.n)
@@ -64,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         for storage in storages:
             bag = Path(tmp) / f'bench_{storage}'
-            tw = write(bag, payloads, storage)
+            tw = write(bag, payloads, storage, args.live)
             size = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
             t0 = time.perf_counter()
             fast = read_columns(bag)

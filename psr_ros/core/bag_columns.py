@@ -52,6 +52,7 @@ _FIELD_PATHS = {'sec': 'header.stamp.sec', 'nanosec': 'header.stamp.nanosec'} | 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _MSG_HEAD = 9 + 22  # record opcode + length, then channel, sequence, log and publish time
+_MIN_RUN = 256  # messages: a shorter run of one topic is decoded with the chunk's scattered ones
 _CDR_LE = (0x00, 0x01)
 
 
@@ -289,7 +290,9 @@ class _Acc:
             lengths = np.unique(strlen[le]) if le.any() else ()
             for n in lengths:
                 lay = codec.layout(int(n))
-                if lay.size != payload_size:
+                # rclpy's serializer pads a message to a multiple of 4 bytes (a RigSample
+                # with frame 'psr_rig': 86 bytes, recorded as 88); the padding holds no field.
+                if payload_size not in (lay.size, lay.size + -lay.size % 4):
                     continue
                 rows = le & (strlen == n)
                 fit |= rows
@@ -752,12 +755,17 @@ class _McapFile:
                 head = raw[o : o + 11]
                 if head == prev:
                     # Two identical headers in a row: likely a run of one topic; take it whole.
-                    if scattered:
-                        self._messages(a, scattered)
-                        scattered = []
                     stride = 9 + length
                     k = _run_length(a, o, stride, a[o : o + 11])
-                    self._run(a, o, k, stride)
+                    if k < _MIN_RUN:
+                        # A short run between other topics' messages (a live recording):
+                        # gathered with them, so that the chunk is decoded in one go.
+                        scattered += [(o + j * stride, length) for j in range(k)]
+                    else:
+                        if scattered:
+                            self._messages(a, scattered)
+                            scattered = []
+                        self._run(a, o, k, stride)
                     o += k * stride
                     prev = b''
                     continue

@@ -122,6 +122,20 @@ def test_round_trip_fast_path(tmp_path: Path, storage: str) -> None:
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_recording_of_the_live_graph_takes_the_fast_path(tmp_path: Path, storage: str) -> None:
+    # What the recorder node writes: rclpy's payloads, padded to a multiple of 4 bytes, with
+    # other topics' messages between the samples.
+    ts = psr_typestore()
+    msgs = make_msgs(3000, frame_ids=('psr_rig',))
+    payloads = [bytes(ts.serialize_cdr(m, RIG_SAMPLE)) + b'\0\0' for m in msgs]
+    assert {len(p) for p in payloads} == {88}
+    times = write_bag(tmp_path / 'bag', msgs, storage, other_topic=True, payloads=payloads)
+    cols = read_columns(tmp_path / 'bag')
+    assert_same(cols, msgs, times)
+    assert cols.method == 'fixed-layout' and cols.n_fixed == 3000
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_mixed_frame_id_lengths(tmp_path: Path, storage: str) -> None:
     # '', 'a', 'ab' pad to the same payload size; 'base_link_long' does not.
     msgs = make_msgs(500, frame_ids=('', 'a', 'ab', 'abc', 'base_link_long'))
@@ -139,14 +153,14 @@ def test_payloads_off_the_fixed_layout_fall_back(tmp_path: Path, storage: str) -
     # Big-endian CDR for some messages: same values, another byte layout.
     for i in range(0, 200, 7):
         payloads[i] = bytes(ts.serialize_cdr(msgs[i], RIG_SAMPLE, little_endian=False))
-    # Trailing alignment bytes some middlewares add: size no longer matches the layout.
+    # rclpy pads each message to a multiple of 4 bytes (86 -> 88): still the fixed layout.
     for i in range(3, 200, 11):
         payloads[i] = payloads[i] + b'\0\0'
     times = write_bag(tmp_path / 'bag', msgs, storage, payloads=payloads)
     cols = read_columns(tmp_path / 'bag')
     assert_same(cols, msgs, times)
     assert cols.method == 'fixed-layout+generic'
-    assert cols.n_generic == len(range(0, 200, 7)) + len([i for i in range(3, 200, 11) if i % 7])
+    assert cols.n_generic == len(range(0, 200, 7))
 
 
 def test_truncated_mcap_reads_complete_chunks(tmp_path: Path) -> None:
