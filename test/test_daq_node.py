@@ -162,9 +162,16 @@ def test_estop_disarms_and_latches(ros, emulator: Emulator) -> None:
     last = samples[-1]
     assert last.status & RigSample.STATUS_ESTOP and not last.status & RigSample.STATUS_ARMED
     assert last.delta_e == pytest.approx(rig.servo.safe, abs=math.radians(0.2))
-    assert arm(ros).success, 'arming again clears the latch'
+    refused = arm(ros)
+    assert not refused.success and 'reset_estop' in refused.message, 'arming never clears it'
+    assert samples[-1].status & RigSample.STATUS_ESTOP
+    reset = ros.call(Trigger, 'rig/reset_estop', Trigger.Request())
+    assert reset.success, reset.message
     ros.spin_for(0.5)
-    assert not samples[-1].status & RigSample.STATUS_ESTOP
+    last = samples[-1]
+    assert not last.status & (RigSample.STATUS_ESTOP | RigSample.STATUS_ARMED), \
+        'the reset clears the latch on the rig and leaves it disarmed'
+    assert arm(ros).success
 
 
 def test_gimbal_limit_disarms(ros, tmp_path: Path) -> None:

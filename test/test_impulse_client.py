@@ -6,7 +6,9 @@ import math
 
 import pytest
 from psr_interfaces.msg import RigSample, TailplaneCommand
+from std_srvs.srv import SetBool
 
+from psr_ros.errors import AnalysisError
 from psr_ros.nodes.impulse_client import KEEPALIVE_PERIOD, ImpulseClient, ImpulseRequest
 
 TRIM, AMPLITUDE = math.radians(-1.6), math.radians(10.0)
@@ -49,3 +51,53 @@ def test_edges_on_rig_time_and_keep_alives_at_their_period(ros) -> None:
     for c in received:
         high = 1.5 <= _stamp(c) - start < 1.7 - 1e-9
         assert c.delta_e == pytest.approx(TRIM + AMPLITUDE if high else TRIM), _stamp(c)
+
+
+class FakeDriver:
+    """The driver's side for the client: samples at 1 kHz of rig time and rig/arm."""
+
+    def __init__(self, ros, status_after: int | None = None, after: float = 1.0) -> None:
+        self.arm_requests: list[bool] = []
+        self.armed = False
+        self.t = 100.0
+        self.status_after, self.after = status_after, after
+        self.armed_since: float | None = None
+        self.feed = ros.probe.create_publisher(RigSample, 'rig/sample', 1000)
+        ros.probe.create_service(SetBool, 'rig/arm', self._on_arm)
+        ros.probe.create_timer(0.002, self._tick)
+
+    def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self.arm_requests.append(bool(request.data))
+        self.armed = bool(request.data)
+        self.armed_since = self.t if self.armed else None
+        response.success = True
+        return response
+
+    def _tick(self) -> None:
+        for _ in range(10):   # 10 rig ms per 2 wall ms: a rig 5x faster than real time
+            self.t += 0.001
+            sample = _sample(self.t)
+            sample.status = RigSample.STATUS_ARMED if self.armed else 0
+            if (self.status_after is not None and self.armed_since is not None
+                    and self.t - self.armed_since > self.after):
+                sample.status = self.status_after
+            self.feed.publish(sample)
+
+
+def test_disarms_when_the_test_ends(ros) -> None:
+    driver = FakeDriver(ros)
+    client = ros.add(ImpulseClient(ImpulseRequest(AMPLITUDE, 0.2, lead_time=1.5,
+                                                  record_time=3.0), context=ros.context))
+    assert client.run(ros.executor, timeout=30.0) == pytest.approx(TRIM)
+    assert driver.arm_requests == [True, False]
+
+
+@pytest.mark.parametrize('status, reason', [(RigSample.STATUS_ESTOP, 'emergency stop'),
+                                            (RigSample.STATUS_WATCHDOG, 'disarmed')])
+def test_aborts_on_estop_or_an_unrequested_disarm(ros, status: int, reason: str) -> None:
+    driver = FakeDriver(ros, status_after=status, after=1.0)
+    client = ros.add(ImpulseClient(ImpulseRequest(AMPLITUDE, 0.2, lead_time=1.5,
+                                                  record_time=6.0), context=ros.context))
+    with pytest.raises(AnalysisError, match=reason):
+        client.run(ros.executor, timeout=30.0)
+    assert driver.arm_requests == [True, False], 'never re-armed; disarmed at the end'

@@ -9,7 +9,7 @@ import pytest
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.parameter import Parameter
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 from test_daq_node import Emulator, make_node
 
 from psr_ros.core.rig_config import load_rig_config
@@ -83,45 +83,97 @@ def test_sweep_on_the_emulated_rig(ros, tmp_path: Path) -> None:
     assert all(-9.6 * DEG < p.delta_e < -4.4 * DEG for p in points)
 
 
-def test_abort_returns_to_safe(ros) -> None:
+class ArmRecorder:
+    """A stand-in rig/arm service on the probe node that records what it is asked."""
+
+    def __init__(self, ros) -> None:
+        self.requests: list[bool] = []
+        ros.probe.create_service(SetBool, 'rig/arm', self._on_arm)
+
+    def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self.requests.append(bool(request.data))
+        response.success = True
+        return response
+
+
+def feed_samples(ros, feed, count: int, status: int = RigSample.STATUS_ARMED,
+                 first: int = 0) -> None:
+    for seq in range(first, first + count):
+        sample = stamped(seq, 0.01)
+        sample.status = status
+        feed.publish(sample)
+        ros.spin_for(0.003)
+
+
+def test_abort_stops_commanding_and_disarms(ros) -> None:
     commands = ros.collect(TailplaneCommand, 'tailplane/command')
+    arm_calls = ArmRecorder(ros)
     feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
     sweep_node(ros, arm_rig=False, max_rate=1.0 * DEG)
     assert start(ros, -5.0, -15.0, 0.5).accepted
-    for seq in range(300):
-        feed.publish(stamped(seq, 0.01))
-        ros.spin_for(0.005)
+    feed_samples(ros, feed, 300)
     assert commands and commands[-1].delta_e < -5.5 * DEG
     response = ros.call(Trigger, 'sweep/abort', Trigger.Request())
     assert response.success and 'aborted' in response.message
     ros.spin_for(0.5)
-    assert commands[-1].delta_e == pytest.approx(HAWK.servo.safe)
+    assert arm_calls.requests == [False], 'the sweep disarms when it ends'
+    count = len(commands)
+    ros.spin_for(0.5)
+    assert len(commands) == count, 'no commands after the end'
 
 
-@pytest.mark.parametrize('policy, after', [('resume', 'ramping'), ('abort', 'aborted')])
-def test_holds_when_the_driver_goes_away(ros, policy: str, after: str) -> None:
+@pytest.mark.parametrize('status, reason', [
+    (RigSample.STATUS_ESTOP, 'emergency stop'),
+    (RigSample.STATUS_WATCHDOG, 'never re-arms'),
+    (0, 'never re-arms')])
+def test_estop_or_unrequested_disarm_aborts_and_never_rearms(ros, status: int,
+                                                             reason: str) -> None:
+    statuses = ros.collect(SweepStatus, 'sweep/status')
+    arm_calls = ArmRecorder(ros)
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    node = sweep_node(ros, max_rate=1.0 * DEG, status_rate=20.0)
+    assert start(ros, -5.0, -15.0, 0.5).accepted
+    assert arm_calls.requests == [True]
+    feed_samples(ros, feed, 100)
+    feed_samples(ros, feed, 100, status=status, first=100)
+    ros.spin_for(0.3)
+    assert node.state == 'aborted' and statuses[-1].state == 'aborted'
+    assert arm_calls.requests == [True, False], 'disarmed once, never re-armed'
+
+
+def test_a_request_that_breaks_validation_is_answered(ros) -> None:
+    sweep_node(ros, arm_rig=False)
+    # One bin from the table's Hopf point: the quasi-static rate check cannot be evaluated.
+    response = start(ros, -8.1, -7.9, 0.005)
+    assert not response.accepted and response.message.startswith('refused')
+    assert start(ros, -5.0, -6.0, 0.005).accepted, 'the node is still alive'
+
+
+@pytest.mark.parametrize('policy, back_status, after', [
+    ('resume', RigSample.STATUS_ARMED, 'ramping'),
+    ('resume', 0, 'aborted'),
+    ('abort', RigSample.STATUS_ARMED, 'aborted')])
+def test_holds_when_the_driver_goes_away(ros, policy: str, back_status: int,
+                                         after: str) -> None:
     status = ros.collect(SweepStatus, 'sweep/status')
     commands = ros.collect(TailplaneCommand, 'tailplane/command')
+    arm_calls = ArmRecorder(ros)
     feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
     sweep_node(ros, arm_rig=False, max_rate=1.0 * DEG, link_timeout=0.3,
                on_driver_restart=policy, status_rate=20.0)
     assert start(ros, -5.0, -15.0, 0.5).accepted
-    seq = 0
-    for seq in range(200):
-        feed.publish(stamped(seq, 0.01))
-        ros.spin_for(0.003)
+    feed_samples(ros, feed, 200)
     ros.spin_for(0.15)     # the last samples in the queue are processed
     before_hold = commands[-1].delta_e
     ros.spin_for(1.0)      # the driver died: no samples
     assert status[-1].state == 'holding'
     assert commands[-1].delta_e == pytest.approx(before_hold), 'holds, does not run on'
     # The driver comes back (its rig clock restarted at zero).
-    for seq in range(100):
-        feed.publish(stamped(seq, 0.01))
-        ros.spin_for(0.003)
+    feed_samples(ros, feed, 100, status=back_status)
     ros.spin_for(0.2)
     assert status[-1].state == after
-    if policy == 'abort':
-        assert commands[-1].delta_e == pytest.approx(HAWK.servo.safe)
+    assert True not in arm_calls.requests, 'a sweep never arms after its start'
+    if after == 'aborted':
+        assert arm_calls.requests == [False]
     else:
         assert commands[-1].delta_e < before_hold, 'the sweep went on'

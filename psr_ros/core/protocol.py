@@ -22,8 +22,11 @@ from typing import ClassVar
 
 import numpy as np
 
-PROTOCOL_VERSION = 1
-"""Protocol version carried in every frame header and in HELLO / HELLO_ACK."""
+PROTOCOL_VERSION = 2
+"""Protocol version carried in every frame header and in HELLO / HELLO_ACK.
+
+Version 2: the emergency stop is cleared only by RESET_ESTOP (ARM is refused while it is
+latched), HELLO disarms, and the rig's watchdog is fed by COMMAND frames alone."""
 
 SYNC = b'\xa5\x5a'
 """Two sync bytes that start every frame."""
@@ -68,9 +71,11 @@ class FrameType(enum.IntEnum):
     DISARM = 0x22
     """H: move the tailplane to the safe deflection and ignore commands."""
     ESTOP = 0x23
-    """H: emergency stop; latched until the next ARM."""
+    """H: emergency stop; latched until RESET_ESTOP."""
+    RESET_ESTOP = 0x24
+    """H: clear a latched emergency stop; the rig stays disarmed."""
     HEARTBEAT = 0x30
-    """H/R: link keep-alive; the rig's command watchdog is fed by any valid host frame."""
+    """H/R: link keep-alive and clock exchange; it does not feed the rig's command watchdog."""
     ACK = 0x40
     """R: a host frame was accepted."""
     NACK = 0x41
@@ -85,7 +90,7 @@ class NackCode(enum.IntEnum):
     NOT_ARMED = 1
     """COMMAND while disarmed: send ARM first."""
     ESTOP_LATCHED = 2
-    """COMMAND while the emergency stop is latched: clear the cause, then ARM."""
+    """ARM or COMMAND while the emergency stop is latched: clear the cause, RESET_ESTOP, ARM."""
     LIMIT_LATCHED = 3
     """ARM or COMMAND while a gimbal stop is latched: recentre the model, then ARM."""
     BAD_VALUE = 4
@@ -294,7 +299,7 @@ class Command:
 
 @dataclass(frozen=True)
 class Arm:
-    """ARM (host to rig): let the servo follow commands; clears a latched ESTOP. No payload."""
+    """ARM (host to rig): let the servo follow commands; refused while ESTOP is latched."""
 
     FRAME_TYPE: ClassVar[FrameType] = FrameType.ARM
 
@@ -328,7 +333,7 @@ class Disarm:
 
 @dataclass(frozen=True)
 class Estop:
-    """ESTOP (host to rig): emergency stop, latched until the next ARM. No payload."""
+    """ESTOP (host to rig): emergency stop, latched until RESET_ESTOP. No payload."""
 
     FRAME_TYPE: ClassVar[FrameType] = FrameType.ESTOP
 
@@ -338,6 +343,23 @@ class Estop:
 
     @classmethod
     def unpack(cls, payload: bytes) -> Estop:
+        """Decode an empty payload."""
+        _expect_empty(payload, cls.FRAME_TYPE)
+        return cls()
+
+
+@dataclass(frozen=True)
+class ResetEstop:
+    """RESET_ESTOP (host to rig): clear the emergency-stop latch; stays disarmed. No payload."""
+
+    FRAME_TYPE: ClassVar[FrameType] = FrameType.RESET_ESTOP
+
+    def pack(self) -> bytes:
+        """Return the (empty) payload."""
+        return b''
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> ResetEstop:
         """Decode an empty payload."""
         _expect_empty(payload, cls.FRAME_TYPE)
         return cls()
@@ -454,6 +476,7 @@ Message = (
     | Arm
     | Disarm
     | Estop
+    | ResetEstop
     | Heartbeat
     | Ack
     | Nack
@@ -471,6 +494,7 @@ MESSAGE_CLASSES: dict[FrameType, type[Message]] = {
         Arm,
         Disarm,
         Estop,
+        ResetEstop,
         Heartbeat,
         Ack,
         Nack,

@@ -2,8 +2,12 @@
 
 `RigFirmware` is transport-free and clock-free: the emulator process feeds it host frames and
 asks it for one sample per period, so everything here is deterministic and testable. It
-enforces the rig side of the safety contract (the host's guard is the other side): commands
-only while armed, the safe deflection on DISARM/ESTOP/limit/heartbeat loss, the gimbal stops.
+enforces the rig side of the safety design (docs/safety.md; the host's guard is the other
+side): commands only while armed; DISARM, ESTOP, HELLO (a new host session), a gimbal stop and
+COMMAND silence all disarm and send the tailplane to the safe deflection; the emergency stop
+is a latch that only RESET_ESTOP clears, and ARM is refused while it or a gimbal stop is
+latched. Only COMMAND frames feed the watchdog: a host whose sample path is dead stops
+commanding, so heartbeats from a live executor cannot keep a rig armed.
 """
 
 from __future__ import annotations
@@ -46,9 +50,9 @@ class FirmwareSettings:
         safe_delta_e: Deflection on disarm, rad.
         theta_limit: Pitch gimbal stop, rad.
         gamma_limit: Heave gimbal stop, rad.
-        host_timeout: Rig seconds without any valid host frame before the rig disarms itself
-            (1 s on a real rig; the emulator scales it with its time scale, because the host's
-            heartbeats keep wall time).
+        command_timeout: Rig seconds without a COMMAND frame before an armed rig disarms
+            itself (0.5 s on a real rig; the emulator scales it with its time scale, because
+            the host's commands keep wall time).
     """
 
     rig_name: str
@@ -57,7 +61,7 @@ class FirmwareSettings:
     safe_delta_e: float
     theta_limit: float
     gamma_limit: float
-    host_timeout: float = 1.0
+    command_timeout: float = 0.5
 
 
 class RigFirmware:
@@ -79,7 +83,7 @@ class RigFirmware:
         self.sample_seq = 0
         self.frame_seq = 0
         self.rig_time = 0.0
-        self.last_host_frame_time = -math.inf
+        self.last_command_time = -math.inf
         self.rx_frames_ok = 0
         self.rx_crc_errors = 0
 
@@ -95,8 +99,6 @@ class RigFirmware:
     def handle(self, frame: p.Frame) -> list[bytes]:
         """React to one host frame; returns the encoded reply frames."""
         self.rx_frames_ok += 1
-        self.last_host_frame_time = self.rig_time
-        self.status &= ~p.Status.WATCHDOG
         try:
             message = p.decode_message(frame)
         except p.ProtocolError:
@@ -107,7 +109,9 @@ class RigFirmware:
 
         ack = [self._frame(p.Ack(frame.frame_type, frame.seq))]
         if isinstance(message, p.Hello):
-            if message.protocol_version < p.PROTOCOL_VERSION:
+            # A HELLO starts a host session: whatever the previous host armed is void.
+            self._disarm()
+            if message.protocol_version != p.PROTOCOL_VERSION:
                 return nack(p.NackCode.UNSUPPORTED_VERSION)
             return [self._frame(p.HelloAck(p.PROTOCOL_VERSION, self.plant.dof,
                                            self.settings.sample_rate, self.settings.rig_name,
@@ -115,10 +119,14 @@ class RigFirmware:
         if isinstance(message, p.Heartbeat):
             return [self._frame(p.Heartbeat(int(self.rig_time * 1e6) % (1 << 32)))]
         if isinstance(message, p.Arm):
+            if self.status & p.Status.ESTOP:
+                return nack(p.NackCode.ESTOP_LATCHED)
             if self.status & (p.Status.LIMIT_THETA | p.Status.LIMIT_GAMMA):
                 return nack(p.NackCode.LIMIT_LATCHED)
-            self.status = (self.status | p.Status.ARMED) & ~p.Status.ESTOP
+            self.status = (self.status | p.Status.ARMED) & ~p.Status.WATCHDOG
             self.command = self.servo.position
+            # The first COMMAND is due within the timeout of the ARM, not of an older one.
+            self.last_command_time = self.rig_time
             return ack
         if isinstance(message, p.Disarm):
             self._disarm()
@@ -127,6 +135,10 @@ class RigFirmware:
             self._disarm()
             self.status |= p.Status.ESTOP
             return ack
+        if isinstance(message, p.ResetEstop):
+            self._disarm()
+            self.status &= ~p.Status.ESTOP
+            return ack
         if isinstance(message, p.Command):
             if self.status & p.Status.ESTOP:
                 return nack(p.NackCode.ESTOP_LATCHED)
@@ -134,6 +146,7 @@ class RigFirmware:
                 return nack(p.NackCode.NOT_ARMED)
             if not math.isfinite(message.delta_e_cmd):
                 return nack(p.NackCode.BAD_VALUE)
+            self.last_command_time = self.rig_time
             servo = self.settings.servo
             clamped = min(max(message.delta_e_cmd, servo.minimum), servo.maximum)
             self.status = (self.status | p.Status.CLAMPED if clamped != message.delta_e_cmd
@@ -149,7 +162,7 @@ class RigFirmware:
     def sample(self) -> bytes:
         """Advance one sample period and return the encoded SAMPLE frame."""
         if (self.status & p.Status.ARMED
-                and self.rig_time - self.last_host_frame_time > self.settings.host_timeout):
+                and self.rig_time - self.last_command_time > self.settings.command_timeout):
             self._disarm()
             self.status |= p.Status.WATCHDOG
         delta_e = self.servo.step(self.command)

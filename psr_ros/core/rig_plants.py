@@ -80,12 +80,12 @@ def build_firmware(rig: RigConfig, seed: int = 0, time_scale: float = 1.0) -> Ri
         rig: Rig configuration.
         seed: Seed of noise and turbulence.
         time_scale: Rig seconds per wall second the emulator will run at (scales the
-            host-silence timeout, which must stay one wall second).
+            command watchdog, which must stay half a wall second).
     """
     settings = FirmwareSettings(
         rig_name=rig.name, sample_rate=rig.sample_rate_hz,
         servo=ServoDynamics.from_config(rig.servo), safe_delta_e=rig.servo.safe,
         theta_limit=rig.limits.theta,
         gamma_limit=rig.limits.gamma if rig.dof == 2 else float('inf'),
-        host_timeout=1.0 * time_scale)
+        command_timeout=0.5 * time_scale)
     return RigFirmware(settings, build_plant(rig, seed))

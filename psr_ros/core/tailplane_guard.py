@@ -1,19 +1,27 @@
-"""The tailplane safety envelope the DAQ driver enforces on every command.
+"""The host side of the tailplane safety design (docs/safety.md): envelope, arming, e-stop.
 
 Requests arrive from anywhere (a sweep, an impulse, a user); only the guard decides what the
 servo is told. It clamps to the servo's travel, limits the commanded rate, moves the servo only
-while armed, falls back to the safe deflection when requests stop (the watchdog), and disarms
-on an emergency stop or a gimbal-limit hit.
+while armed and only for the one source that owns the rig, falls back to the safe deflection
+when requests stop (the watchdog), disarms on an emergency stop, a gimbal-limit hit or a link
+loss, and keeps the rig's own state in line with the host's: `reconcile` says which frame to
+(re)send until the rig's samples confirm a disarm, an e-stop or its reset.
 
-Two clocks: `now` is rig time (s), which paces the rate limit and scheduled requests; the
-watchdog watches the senders, so it runs on the host's monotonic clock when the caller gives
-one (`host_time`) — an emulated rig faster than real time must not starve it — and on rig time
-otherwise.
+States and who may change them (the firmware mirrors them):
+
+    DISARMED --arm (identified rig, no latch)--> ARMED --disarm / link loss / limit--> DISARMED
+    any --estop--> ESTOP (disarmed, latched) --reset_estop--> DISARMED
+
+Two clocks: `now` is rig time (s), which paces the rate limit, scheduled requests and the age
+of stamped requests; the watchdog and the confirmations watch the link, so they run on the
+host's monotonic clock when the caller gives one (`host_time`) — an emulated rig faster than
+real time must not starve them — and on rig time otherwise.
 """
 
 from __future__ import annotations
 
 import bisect
+import enum
 import math
 from dataclasses import dataclass
 from enum import IntFlag
@@ -21,6 +29,12 @@ from enum import IntFlag
 # A request may be scheduled at most this far ahead of rig time; a stamp further out (e.g. a
 # wall-clock stamp mistaken for rig time) is applied at once instead of never.
 MAX_LOOKAHEAD = 2.0
+# A stamped request older than this (rig s) is refused: it was meant for a moment long gone.
+MAX_REQUEST_AGE = 0.5
+# Host s between resends of an unconfirmed DISARM/ESTOP/RESET_ESTOP, and the time after which
+# a missing confirmation is an error.
+RESEND_PERIOD = 0.05
+CONFIRM_TIMEOUT = 0.5
 
 
 class GuardFlag(IntFlag):
@@ -32,6 +46,14 @@ class GuardFlag(IntFlag):
     ESTOP = 8
     WATCHDOG = 16
     CLAMPED = 64
+
+
+class RigOrder(enum.StrEnum):
+    """A frame the host must send to bring the rig to the guard's state."""
+
+    DISARM = 'disarm'
+    ESTOP = 'estop'
+    RESET_ESTOP = 'reset_estop'
 
 
 @dataclass(frozen=True)
@@ -66,6 +88,31 @@ class ServoEnvelope:
             raise ValueError('servo envelope: rate_limit and watchdog_timeout must be > 0')
 
 
+@dataclass(frozen=True)
+class RequestOutcome:
+    """What the guard made of a tailplane request.
+
+    Attributes:
+        accepted: The request is in force (or scheduled).
+        value: The request after clamping to the travel, rad.
+        reason: Why it was refused ('' when accepted).
+    """
+
+    accepted: bool
+    value: float
+    reason: str = ''
+
+
+@dataclass
+class RequestCounters:
+    """Requests the guard refused since it was created, by cause."""
+
+    foreign: int = 0
+    stale: int = 0
+    disarmed: int = 0
+    non_finite: int = 0
+
+
 class TailplaneGuard:
     """State machine between tailplane requests and the servo setpoint.
 
@@ -85,34 +132,63 @@ class TailplaneGuard:
         self._last_update: float | None = None
         self.flags = GuardFlag(0)
         self.last_reason = ''
+        self.owner: str | None = None
+        self.refused = RequestCounters()
+        self.arm_pending = False
+        self._reset_pending = False
+        self._unconfirmed: RigOrder | None = None
+        self._unconfirmed_since = math.inf
+        self._last_sent = -math.inf
 
     @property
     def armed(self) -> bool:
         return GuardFlag.ARMED in self.flags
 
     @property
+    def estop_latched(self) -> bool:
+        return GuardFlag.ESTOP in self.flags
+
+    @property
     def setpoint(self) -> float:
         """Deflection most recently commanded to the servo, rad."""
         return self._setpoint
 
+    # ---- requests ---------------------------------------------------------------------------
+
     def request(self, delta_e: float, now: float, effective_at: float = 0.0,
-                host_time: float | None = None) -> float:
-        """Record a requested deflection; returns the value after clamping to the travel.
+                host_time: float | None = None, source: str = '') -> RequestOutcome:
+        """Take a requested deflection, or refuse it with the reason.
 
         Args:
             delta_e: Requested deflection, rad.
-            now: Rig time of arrival, s (feeds the watchdog).
-            effective_at: Rig time from which the request applies, s; 0 or a time not within
-                MAX_LOOKAHEAD ahead: at once. Scheduling ahead lets a sender with a jittery
-                link place a sharp input (an impulse edge) on the exact rig sample; a stamped
-                request that arrives after a later-stamped one took effect is stale and
-                ignored.
+            now: Rig time of arrival, s.
+            effective_at: Rig time from which the request applies, s; 0: at once (an
+                unstamped request); a stamp not within MAX_LOOKAHEAD ahead: at once too. A
+                stamp more than MAX_REQUEST_AGE in the past is refused. Scheduling ahead lets
+                a sender with a jittery link place a sharp input (an impulse edge) on the
+                exact rig sample; a stamped request that arrives after a later-stamped one
+                took effect is stale and ignored.
             host_time: Arrival on the host clock, s (the watchdog's clock), or None.
+            source: Who sends it. The first source to send after arming owns the rig until
+                it is disarmed; requests from any other source are refused.
         """
         if not math.isfinite(delta_e):
-            self.last_reason = f'non-finite request {delta_e} ignored'
-            return self._request
+            self.refused.non_finite += 1
+            return self._refuse(self._request, f'non-finite request {delta_e} refused')
         clamped = min(max(delta_e, self.envelope.minimum), self.envelope.maximum)
+        if not self.armed:
+            self.refused.disarmed += 1
+            return self._refuse(clamped, 'refused: the rig is not armed')
+        if 0 < effective_at < now - MAX_REQUEST_AGE:
+            self.refused.stale += 1
+            return self._refuse(clamped, f'refused: stamped {now - effective_at:.3f} s in the '
+                                         f'past (more than {MAX_REQUEST_AGE:g} s)')
+        if self.owner is None:
+            self.owner = source
+        elif source != self.owner:
+            self.refused.foreign += 1
+            return self._refuse(clamped, f'refused: the rig is commanded by "{self.owner}" '
+                                         'until it is disarmed')
         if clamped != delta_e:
             self.flags |= GuardFlag.CLAMPED
         else:
@@ -127,7 +203,11 @@ class TailplaneGuard:
             self._request = clamped
             if 0 < effective_at <= now:
                 self._applied_at = effective_at
-        return clamped
+        return RequestOutcome(True, clamped)
+
+    @staticmethod
+    def _refuse(value: float, reason: str) -> RequestOutcome:
+        return RequestOutcome(False, value, reason)
 
     def _apply_due(self, now: float) -> None:
         due = bisect.bisect_right(self._scheduled, (now, math.inf))
@@ -135,19 +215,25 @@ class TailplaneGuard:
             self._applied_at, self._request = self._scheduled[due - 1]
             del self._scheduled[:due]
 
+    # ---- arming and stopping ----------------------------------------------------------------
+
     def arm_refusal(self) -> str:
         """Why arming would be refused now ('' if it would not)."""
+        if self.estop_latched:
+            return 'refused: the emergency stop is latched; clear it with rig/reset_estop first'
         if self.flags & (GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
             return 'refused: a gimbal limit is active; bring the model back inside first'
         return ''
 
     def arm(self, now: float, host_time: float | None = None) -> tuple[bool, str]:
-        """Arm the servo. Refused while the rig sits at a gimbal stop."""
+        """Arm the servo (once the rig has confirmed its ARM). Refused while latched."""
+        self.arm_pending = False
         refusal = self.arm_refusal()
         if refusal:
             return False, refusal
-        self.flags &= ~GuardFlag.ESTOP
         self.flags |= GuardFlag.ARMED
+        self.flags &= ~GuardFlag.WATCHDOG
+        self.owner = None
         # Arming never jumps: hold where the servo is until a fresh request arrives.
         self._request = self._setpoint
         self._scheduled.clear()
@@ -156,14 +242,27 @@ class TailplaneGuard:
         return True, 'armed'
 
     def disarm(self, reason: str) -> None:
+        """Disarm on the host; `reconcile` then asks for DISARM until the rig shows it."""
         self.flags &= ~GuardFlag.ARMED
+        self.arm_pending = False
+        self.owner = None
         self._scheduled.clear()
         self.last_reason = reason
 
     def estop(self) -> None:
-        """Latch the emergency stop: disarmed until armed again."""
+        """Latch the emergency stop: disarmed until `reset_estop` and a new arm."""
         self.flags |= GuardFlag.ESTOP
+        self._reset_pending = False
         self.disarm('emergency stop')
+
+    def reset_estop(self) -> str:
+        """Clear the e-stop latch; the rig stays disarmed. Returns what was done."""
+        if not self.estop_latched:
+            return 'no emergency stop was latched; the rig stays disarmed'
+        self.flags &= ~GuardFlag.ESTOP
+        self._reset_pending = True
+        self.disarm('emergency stop reset')
+        return 'emergency stop cleared; the rig stays disarmed until armed again'
 
     def check_limits(self, theta: float, gamma: float) -> GuardFlag:
         """Update the gimbal-limit flags from a sample; a hit disarms. Returns the new hits."""
@@ -177,6 +276,66 @@ class TailplaneGuard:
         if new and self.armed:
             self.disarm(f'gimbal limit hit ({new.name})')
         return new
+
+    # ---- keeping the rig in line -------------------------------------------------------------
+
+    def observe(self, rig_status: int) -> str:
+        """Take the rig's status bits from a fresh sample; returns a reason if it disarmed us.
+
+        A rig that shows disarmed while the host is armed has disarmed itself (its watchdog,
+        a limit, a reboot): the host follows and never re-arms on its own. A rig that shows a
+        latched e-stop the host does not know of (the host restarted) latches the host too.
+        """
+        rig_estop = bool(rig_status & GuardFlag.ESTOP)
+        if self._reset_pending and not rig_estop:
+            self._reset_pending = False
+        if rig_estop and not self.estop_latched and not self._reset_pending:
+            self.estop()
+            return 'the rig reports a latched emergency stop; clear it with rig/reset_estop'
+        if self.armed and not rig_status & GuardFlag.ARMED:
+            reason = (f'the rig disarmed itself (status {GuardFlag(rig_status & 0x5F)!r}); '
+                      'arm again when safe')
+            self.disarm(reason)
+            return reason
+        return ''
+
+    def reconcile(self, rig_status: int, host_time: float) -> RigOrder | None:
+        """The frame to send now so the rig reaches the guard's state, or None.
+
+        Args:
+            rig_status: Status bits of the latest fresh sample.
+            host_time: Host monotonic time, s.
+
+        Returns:
+            An order at most every RESEND_PERIOD while the rig disagrees with the guard.
+        """
+        order = self._needed(rig_status)
+        if order != self._unconfirmed:
+            self._unconfirmed = order
+            self._unconfirmed_since = host_time if order is not None else math.inf
+            self._last_sent = -math.inf
+        if order is None or host_time - self._last_sent < RESEND_PERIOD:
+            return None
+        self._last_sent = host_time
+        return order
+
+    def _needed(self, rig_status: int) -> RigOrder | None:
+        if self.estop_latched and not rig_status & GuardFlag.ESTOP:
+            return RigOrder.ESTOP
+        if self._reset_pending and rig_status & GuardFlag.ESTOP:
+            return RigOrder.RESET_ESTOP
+        if not self.armed and not self.arm_pending and rig_status & GuardFlag.ARMED:
+            return RigOrder.DISARM
+        return None
+
+    def overdue(self, host_time: float) -> str:
+        """What the rig has failed to confirm for longer than CONFIRM_TIMEOUT ('' if nothing)."""
+        if self._unconfirmed is None or host_time - self._unconfirmed_since <= CONFIRM_TIMEOUT:
+            return ''
+        return (f'the rig has not confirmed {self._unconfirmed.value.upper()} for '
+                f'{host_time - self._unconfirmed_since:.1f} s')
+
+    # ---- the setpoint ------------------------------------------------------------------------
 
     def target(self, now: float, host_time: float | None = None) -> float:
         """Deflection the servo should head for now."""

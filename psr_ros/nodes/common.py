@@ -5,12 +5,14 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -22,6 +24,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 # Topic and service names, relative to the node's namespace (default /psr).
 RIG_SAMPLE = 'rig/sample'
@@ -32,6 +35,7 @@ SWEEP_STATUS = 'sweep/status'
 SWEEP_POINTS = 'sweep/points'
 RIG_ARM = 'rig/arm'
 RIG_ESTOP = 'rig/estop'
+RIG_RESET_ESTOP = 'rig/reset_estop'
 SWEEP_START = 'sweep/start'
 SWEEP_ABORT = 'sweep/abort'
 FIT_DERIVATIVES = 'fit/derivatives'
@@ -140,6 +144,33 @@ class ParameterizedNode(Node):
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         """Apply accepted parameter changes (called after validation succeeded)."""
+
+
+async def sleep_async(node: Node, seconds: float) -> None:
+    """Yield to the executor for `seconds` (a coroutine callback waiting without blocking it).
+
+    The waiting coroutine holds its own callback group, so the timer that wakes it gets a group
+    of its own; the coroutine's callback must not be in the node's default group either, or
+    every other default-group callback waits with it.
+    """
+    done: Future = Future()
+    timer = node.create_timer(seconds, lambda: done.done() or done.set_result(None),
+                              callback_group=ReentrantCallbackGroup())
+    try:
+        await done
+    finally:
+        node.destroy_timer(timer)
+
+
+async def wait_until_async(node: Node, predicate: Callable[[], bool], timeout: float,
+                           poll: float = 0.01) -> bool:
+    """Poll `predicate` without blocking the executor; returns it after at most `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return predicate()
+        await sleep_async(node, poll)
+    return True
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,

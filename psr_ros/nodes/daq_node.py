@@ -3,8 +3,11 @@
 A reader thread owns the port (any pyserial URL: a device, the emulator's pty link, or
 `socket://host:port`), decodes frames, and publishes every sample as it arrives, so executor
 load never delays or drops samples. It reconnects with backoff when the link drops. Every
-tailplane request passes the TailplaneGuard (travel, rate, arming, watchdog, e-stop, gimbal
-stops), which runs on rig time from the samples; the rig's firmware enforces its side too.
+tailplane request passes the TailplaneGuard (travel, rate, ownership, arming, watchdog,
+e-stop, gimbal stops), which runs on rig time from the samples; the rig's firmware enforces
+its side too. A guard thread, independent of the executor and of the reader, supervises the
+reader, disarms on a stale link in every state, keeps commands flowing while armed and resends
+DISARM/ESTOP/RESET_ESTOP until the samples confirm them (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import collections
 import math
 import threading
 import time
+import traceback
 from typing import Any
 
 import numpy as np
@@ -20,6 +24,7 @@ import serial
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from psr_interfaces.msg import RigSample, TailplaneCommand
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -27,27 +32,46 @@ from std_srvs.srv import SetBool, Trigger
 from psr_ros.core import protocol as p
 from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.rig_link import LinkSample, RigLink
-from psr_ros.core.tailplane_guard import GuardFlag, ServoEnvelope, TailplaneGuard
+from psr_ros.core.tailplane_guard import (
+    CONFIRM_TIMEOUT,
+    GuardFlag,
+    RigOrder,
+    ServoEnvelope,
+    TailplaneGuard,
+)
 from psr_ros.nodes.common import (
     DIAGNOSTICS,
     MIRROR_QOS,
     RIG_ARM,
     RIG_ESTOP,
     RIG_JOINT_STATES,
+    RIG_RESET_ESTOP,
     RIG_SAMPLE,
     SAMPLE_QOS,
     TAILPLANE_COMMAND,
     ParameterizedNode,
     ParameterSpec,
     run_node,
+    wait_until_async,
 )
 from psr_ros.paths import config_directory
 
 READ_TIMEOUT = 0.02      # s; bounds how long the reader blocks before checking for shutdown
-REPLY_TIMEOUT = 1.0      # s to wait for the rig's ACK/NACK of arm/disarm/e-stop
+REPLY_TIMEOUT = 0.5      # wall s to wait for the rig's ACK/NACK of ARM
 LATENCY_WINDOW = 20000   # publish latencies kept for the diagnostics percentiles
 COMMAND_QUANTUM = 1e-5   # rad; a setpoint change below this waits for the keep-alive
 COMMAND_KEEPALIVE = 0.02  # rig s between COMMAND frames when the setpoint holds still
+GUARD_PERIOD = 0.01      # wall s between guard-loop passes
+COMMAND_KEEPALIVE_WALL = 0.05  # wall s between COMMAND frames from the guard loop (rig: 0.5 s)
+HELLO_RETRY = 1.0        # wall s between HELLOs while the rig has not identified itself
+MAX_READER_RESTARTS = 5  # reader failures after which the node stays disarmed for good
+SAMPLE_RATE_TOLERANCE = 1e-3  # relative; HELLO_ACK's rate against the rig config
+# Changing these while armed would move the rig's safety envelope under a running test.
+SAFETY_PARAMETERS = ('port', 'baudrate', 'watchdog_timeout', 'stale_timeout')
+# Counters whose rise between two reports is a WARN on /diagnostics.
+WARN_COUNTERS = ('crc_errors', 'sequence_gaps_samples', 'duplicate_samples',
+                 'reordered_samples', 'bad_version', 'unknown_type', 'bad_length', 'oversize',
+                 'rig_rx_crc_errors', 'commands_refused_foreign', 'commands_refused_stale')
 
 
 def _stamp(seconds: float) -> Time:
@@ -69,22 +93,24 @@ class DaqNode(ParameterizedNode):
     PARAMETERS = (
         ParameterSpec('port', '/dev/ttyACM0',
                       'pyserial URL of the rig: device path, emulator pty link, or '
-                      'socket://host:port'),
-        ParameterSpec('baudrate', 921600, 'serial baud rate (ignored by pty and socket links)',
-                      minimum=1200),
+                      'socket://host:port (read-only while armed)'),
+        ParameterSpec('baudrate', 921600, 'serial baud rate (ignored by pty and socket links; '
+                      'read-only while armed)', minimum=1200),
         ParameterSpec('rig_config', str(config_directory() / 'rigs' / 'hawk_1dof.yaml'),
                       'rig YAML: servo envelope, gimbal limits, sample rate',
                       read_only=True, check=_check_rig_config),
         ParameterSpec('frame_id', 'psr_rig', 'frame_id of every RigSample header'),
         ParameterSpec('watchdog_timeout', 0.5,
                       'seconds (host clock) without a tailplane command before the tailplane '
-                      'returns to the safe deflection', minimum=0.01, maximum=10.0),
+                      'returns to the safe deflection (read-only while armed)',
+                      minimum=0.01, maximum=10.0),
         ParameterSpec('heartbeat_period', 0.25, 'wall seconds between host heartbeats',
                       minimum=0.01, maximum=0.9),
         ParameterSpec('reconnect_min', 0.2, 'first reconnect delay, s', minimum=0.01),
         ParameterSpec('reconnect_max', 5.0, 'longest reconnect delay, s', minimum=0.1),
         ParameterSpec('stale_timeout', 0.5, 'wall seconds without samples before the link '
-                      'counts as stale and is reopened', minimum=0.05),
+                      'counts as lost: the rig is disarmed and the port reopened (read-only '
+                      'while armed)', minimum=0.05, maximum=5.0),
         ParameterSpec('publish_joint_states', True, 'mirror θ, γ, δe as sensor_msgs/JointState'),
         ParameterSpec('joint_states_max_rate', 100.0, 'mirror rate cap, Hz', minimum=1.0),
         ParameterSpec('publish_clock', False, 'publish rig time on /clock (for use_sim_time)'),
@@ -101,17 +127,28 @@ class DaqNode(ParameterizedNode):
             watchdog_timeout=self.param('watchdog_timeout'), theta_limit=self.rig.limits.theta,
             gamma_limit=self.rig.limits.gamma if self.rig.dof == 2 else math.inf))
         self.link = RigLink()
-        self._lock = threading.Lock()          # guard, link encoder, pending replies
+        # One lock for the guard, the link encoder/decoder and the reply table: the reader,
+        # the guard loop and the executor all touch them.
+        self._lock = threading.Lock()
         self._port: serial.SerialBase | None = None
         self._write_lock = threading.Lock()
-        self._replies: dict[int, tuple[threading.Event, list[p.Message]]] = {}
+        self._replies: dict[int, list[p.Message]] = {}
+        self._arm_seq: int | None = None
         self._rig_time = 0.0
+        self._rig_status = 0
         self._sent_setpoint = math.nan
         self._sent_time = -math.inf
+        self._sent_wall = -math.inf
         self._write_timeouts = 0
         self._last_sample_wall = 0.0
+        self._last_hello_wall = -math.inf
         self._link_state = 'connecting'
         self._last_error = ''
+        self._identity_problem = 'the rig has not identified itself yet'
+        self._reader_failures = 0
+        self._fatal = ''
+        self._overdue_logged = ''
+        self._reported_counters: dict[str, int] = {}
         self._stop = threading.Event()
         self._latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self._window_samples = 0
@@ -126,16 +163,26 @@ class DaqNode(ParameterizedNode):
         # Deep queue: a sender scheduling ahead may deliver a burst of requests at once.
         self.create_subscription(TailplaneCommand, TAILPLANE_COMMAND, self._on_command,
                                  SAMPLE_QOS)
-        self.create_service(SetBool, RIG_ARM, self._on_arm)
+        # Its own group: the coroutine waits for the rig without holding up anything else.
+        self.create_service(SetBool, RIG_ARM, self._on_arm,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, RIG_ESTOP, self._on_estop)
+        self.create_service(Trigger, RIG_RESET_ESTOP, self._on_reset_estop)
         self.create_timer(self.param('heartbeat_period'), self._send_heartbeat)
         self.create_timer(self.param('diagnostics_period'), self._publish_diagnostics)
-        self._reader = threading.Thread(target=self._read_loop, name='rig-reader', daemon=True)
-        self._reader.start()
+        self._reader = self._start_reader()
+        self._guard_thread = threading.Thread(target=self._guard_loop, name='rig-guard',
+                                              daemon=True)
+        self._guard_thread.start()
         self.get_logger().info(
             f'rig {self.rig.name} ({self.rig.dof}-DOF, {self.rig.sample_rate_hz:g} Hz) on '
             f'{self.param("port")}; servo envelope [{math.degrees(servo.min):.1f}, '
             f'{math.degrees(servo.max):.1f}] deg, {math.degrees(servo.rate_limit):.0f} deg/s')
+
+    def check_parameter(self, name: str, value: Any) -> str | None:
+        if name in SAFETY_PARAMETERS and (self.guard.armed or self.guard.arm_pending):
+            return f'{name} cannot change while the rig is armed: disarm it first (rig/arm false)'
+        return None
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         if 'watchdog_timeout' in changed:
@@ -151,7 +198,20 @@ class DaqNode(ParameterizedNode):
 
     # ---- serial side (reader thread) ---------------------------------------------------------
 
+    def _start_reader(self) -> threading.Thread:
+        reader = threading.Thread(target=self._read_loop, name='rig-reader', daemon=True)
+        reader.start()
+        return reader
+
     def _read_loop(self) -> None:
+        try:
+            self._read_until_stopped()
+        except Exception as error:  # the guard loop restarts the reader; say why it died
+            self._disarm_host(f'the rig reader failed: {type(error).__name__}: {error}')
+            self.get_logger().error(f'rig reader failed; disarmed:\n{traceback.format_exc()}')
+            self._close_port('rig reader failed')
+
+    def _read_until_stopped(self) -> None:
         delay = self.param('reconnect_min')
         while not self._stop.is_set():
             if self._port is None:
@@ -172,10 +232,6 @@ class DaqNode(ParameterizedNode):
                 continue
             if data:
                 self._handle_bytes(data, arrival)
-            elif (self._link_state == 'streaming'
-                  and time.monotonic() - self._last_sample_wall > self.param('stale_timeout')):
-                self._close_port('no samples for '
-                                 f'{self.param("stale_timeout"):g} s; reopening the port')
 
     def _open_port(self) -> bool:
         url = self.param('port')
@@ -191,14 +247,28 @@ class DaqNode(ParameterizedNode):
             return False
         with self._lock:
             self.link.reset_stream()
+            self._identity_problem = 'the rig has not identified itself on this connection'
+            self._rig_status = 0
         self._port = port
         self._link_state = 'connected'
         self._last_sample_wall = time.monotonic()
         self.get_logger().info(f'opened {url}; asking the rig to identify itself')
-        self._write(self._encode(p.Hello()))
+        # HELLO starts a new session on the rig (it disarms); DISARM says so explicitly for
+        # a rig that kept its state while the link was down.
+        self._send_hello()
+        self._write(self._encode(p.Disarm()))
         return True
 
+    def _disarm_host(self, reason: str) -> None:
+        with self._lock:
+            was_armed = self.guard.armed or self.guard.arm_pending
+            self.guard.disarm(reason)
+            self._arm_seq = None
+        if was_armed:
+            self.get_logger().warning(f'disarmed: {reason}')
+
     def _close_port(self, reason: str) -> None:
+        self._disarm_host(reason)
         port, self._port = self._port, None
         if port is not None:
             try:
@@ -212,6 +282,10 @@ class DaqNode(ParameterizedNode):
     def _encode(self, message: p.Message) -> bytes:
         with self._lock:
             return self.link.encode(message)
+
+    def _send_hello(self) -> None:
+        self._last_hello_wall = time.monotonic()
+        self._write(self._encode(p.Hello()))
 
     def _write(self, frame: bytes) -> bool:
         port = self._port
@@ -227,7 +301,7 @@ class DaqNode(ParameterizedNode):
             self.get_logger().warning('write timeout: a host frame was dropped',
                                       throttle_duration_sec=1.0)
             return False
-        except (serial.SerialException, OSError) as error:
+        except (serial.SerialException, OSError, TypeError, AttributeError) as error:
             self._close_port(f'write failed: {error}')
             return False
 
@@ -240,53 +314,90 @@ class DaqNode(ParameterizedNode):
             else:
                 self._handle_reply(event)
 
+    def _identity_mismatch(self, hello: p.HelloAck) -> str:
+        expected = self.rig
+        problems = []
+        if hello.protocol_version != p.PROTOCOL_VERSION:
+            problems.append(f'protocol {hello.protocol_version} (host speaks '
+                            f'{p.PROTOCOL_VERSION})')
+        if hello.rig_name != expected.name:
+            problems.append(f'name {hello.rig_name!r} (rig_config: {expected.name!r})')
+        if hello.dof != expected.dof:
+            problems.append(f'{hello.dof}-DOF (rig_config: {expected.dof}-DOF)')
+        if not math.isclose(hello.sample_rate, expected.sample_rate_hz,
+                            rel_tol=SAMPLE_RATE_TOLERANCE):
+            problems.append(f'{hello.sample_rate:g} Hz (rig_config: '
+                            f'{expected.sample_rate_hz:g} Hz)')
+        if not problems:
+            return ''
+        return ('the rig on this port is not the configured one: ' + ', '.join(problems)
+                + '; check the port and rig_config. Arming is refused')
+
     def _handle_reply(self, message: p.Message) -> None:
         if isinstance(message, p.HelloAck):
-            self.get_logger().info(
-                f'rig says: {message.rig_name}, {message.dof}-DOF, {message.sample_rate:g} Hz, '
-                f'firmware {message.firmware}, protocol {message.protocol_version}')
-            if message.dof != self.rig.dof or message.rig_name != self.rig.name:
-                self.get_logger().error(
-                    f'rig identifies as {message.rig_name} ({message.dof}-DOF) but rig_config '
-                    f'is {self.rig.name} ({self.rig.dof}-DOF): check the port and rig_config')
-        elif isinstance(message, (p.Ack, p.Nack)):
+            problem = self._identity_mismatch(message)
             with self._lock:
-                waiter = self._replies.pop(message.acked_seq, None)
-            if waiter is not None:
-                waiter[1].append(message)
-                waiter[0].set()
+                self._identity_problem = problem
+            if problem:
+                self.get_logger().error(problem)
+            else:
+                self.get_logger().info(
+                    f'rig says: {message.rig_name}, {message.dof}-DOF, '
+                    f'{message.sample_rate:g} Hz, firmware {message.firmware}, protocol '
+                    f'{message.protocol_version}')
+        elif isinstance(message, (p.Ack, p.Nack)):
+            refused_arm = ''
+            with self._lock:
+                box = self._replies.pop(message.acked_seq, None)
+                if box is not None:
+                    box.append(message)
+                if (message.acked_seq == self._arm_seq
+                        and message.acked_type == p.FrameType.ARM):
+                    self._arm_seq = None
+                    if isinstance(message, p.Ack):
+                        # Armed on the host in stream order: the samples after this ACK say
+                        # armed, those before it do not.
+                        ok, reason = self.guard.arm(self._rig_time, host_time=time.monotonic())
+                        refused_arm = '' if ok else reason
+                    else:
+                        self.guard.arm_pending = False
+            if refused_arm:
+                self.get_logger().warning(f'rig armed but the host refuses: {refused_arm}')
             if isinstance(message, p.Nack):
                 self.get_logger().warning(self.link.stats.last_nack,
                                           throttle_duration_sec=1.0)
 
     def _publish_sample(self, linked: LinkSample, arrival: float) -> None:
         sample = linked.sample
-        self._last_sample_wall = time.monotonic()
+        now = time.monotonic()
+        self._last_sample_wall = now
         self._link_state = 'streaming'
         with self._lock:
             self._rig_time = linked.rig_time
-            rig_status = p.Status(sample.status)
-            if self.guard.armed and not rig_status & p.Status.ARMED:
-                self.guard.disarm('the rig disarmed itself '
-                                  f'(status {rig_status!r}); arm again when safe')
-                self.get_logger().warning(self.guard.last_reason)
+            self._rig_status = sample.status
+            disarmed_by_rig = self.guard.observe(sample.status)
             hits = self.guard.check_limits(sample.theta, sample.gamma)
-            setpoint = self.guard.update(linked.rig_time, host_time=time.monotonic())
-            command = None
+            setpoint = self.guard.update(linked.rig_time, host_time=now)
+            frames = []
             # Send on a real change or as a keep-alive, not on every sample: at 1 kHz and
             # faster-than-real-time rigs a frame per sample would only fill the link.
             if self.guard.armed and (
                     not abs(setpoint - self._sent_setpoint) < COMMAND_QUANTUM
                     or linked.rig_time - self._sent_time >= COMMAND_KEEPALIVE):
-                command = self.link.encode(p.Command(setpoint))
-                self._sent_setpoint, self._sent_time = setpoint, linked.rig_time
+                frames.append(self.link.encode(p.Command(setpoint)))
+                self._sent_setpoint, self._sent_time, self._sent_wall = \
+                    setpoint, linked.rig_time, now
+            order = self.guard.reconcile(sample.status, now)
+            if order is not None:
+                frames.append(self._order_frame(order))
             host_flags = int(self.guard.flags & (GuardFlag.WATCHDOG | GuardFlag.CLAMPED))
+        if disarmed_by_rig:
+            self.get_logger().warning(disarmed_by_rig)
         if hits:
-            self._write(self._encode(p.Disarm()))
             self.get_logger().error(f'gimbal limit {hits!r} at θ = '
                                     f'{math.degrees(sample.theta):.1f} deg: disarmed')
-        if command is not None:
-            self._write(command)
+        for frame in frames:
+            self._write(frame)
         msg = RigSample()
         msg.header.stamp = _stamp(linked.rig_time)
         msg.header.frame_id = self.param('frame_id')
@@ -312,101 +423,228 @@ class DaqNode(ParameterizedNode):
         if self.param('publish_clock'):
             self.clock_pub.publish(Clock(clock=msg.header.stamp))
 
+    def _order_frame(self, order: RigOrder) -> bytes:
+        """Encode (lock held) the frame that carries a guard order to the rig."""
+        message = {RigOrder.DISARM: p.Disarm(), RigOrder.ESTOP: p.Estop(),
+                   RigOrder.RESET_ESTOP: p.ResetEstop()}[order]
+        return self.link.encode(message)
+
+    # ---- the guard loop (its own thread) -----------------------------------------------------
+
+    def _guard_loop(self) -> None:
+        while not self._stop.wait(GUARD_PERIOD):
+            try:
+                self._guard_pass(time.monotonic())
+            except Exception:  # the loop itself must outlive any bug in one pass
+                self._disarm_host('guard loop error')
+                self.get_logger().error(f'guard loop error; disarmed:\n{traceback.format_exc()}',
+                                        throttle_duration_sec=1.0)
+
+    def _guard_pass(self, now: float) -> None:
+        if not self._reader.is_alive() and not self._stop.is_set():
+            self._supervise_reader()
+            return
+        if self._port is None:
+            return
+        stale = self.param('stale_timeout')
+        if now - self._last_sample_wall > stale:
+            # Told to the rig first: on a half-dead link the host-to-rig side may still work.
+            self._write(self._encode(p.Disarm()))
+            self._close_port(f'no samples for {stale:g} s: disarmed; reopening the port')
+            return
+        frames = []
+        with self._lock:
+            if self.link.identity is None and now - self._last_hello_wall >= HELLO_RETRY:
+                frames.append(self.link.encode(p.Hello()))
+                self._last_hello_wall = now
+            if self.guard.armed and now - self._sent_wall >= COMMAND_KEEPALIVE_WALL:
+                frames.append(self.link.encode(p.Command(self.guard.setpoint)))
+                self._sent_wall = now
+            order = self.guard.reconcile(self._rig_status, now)
+            if order is not None:
+                frames.append(self._order_frame(order))
+            overdue = self.guard.overdue(now)
+        for frame in frames:
+            self._write(frame)
+        if overdue and not self._overdue_logged:
+            self.get_logger().error(f'{overdue}: check the link and the rig; the tailplane may '
+                                    'not be at the safe deflection')
+        self._overdue_logged = overdue
+
+    def _supervise_reader(self) -> None:
+        self._reader_failures += 1
+        self._disarm_host('the rig reader stopped')
+        if self._reader_failures > MAX_READER_RESTARTS:
+            if not self._fatal:
+                self._fatal = (f'the rig reader failed {self._reader_failures} times; the node '
+                               'stays disarmed: restart it')
+                self.get_logger().fatal(self._fatal)
+            return
+        self.get_logger().error(f'rig reader stopped (failure {self._reader_failures}); '
+                                'restarting it, the rig stays disarmed until armed again')
+        self._reader = self._start_reader()
+
     # ---- ROS side (executor) -----------------------------------------------------------------
 
     def _on_command(self, command: TailplaneCommand) -> None:
         stamp = command.header.stamp.sec + command.header.stamp.nanosec * 1e-9
         with self._lock:
-            clamped = self.guard.request(command.delta_e, self._rig_time, effective_at=stamp,
-                                         host_time=time.monotonic())
-        if clamped != command.delta_e:
+            outcome = self.guard.request(command.delta_e, self._rig_time, effective_at=stamp,
+                                         host_time=time.monotonic(), source=command.source)
+        if not outcome.accepted:
+            if self.guard.armed:
+                self.get_logger().warning(
+                    f'tailplane request from "{command.source}" {outcome.reason}',
+                    throttle_duration_sec=1.0)
+        elif outcome.value != command.delta_e:
             self.get_logger().warning(
                 f'tailplane request {math.degrees(command.delta_e):.2f} deg from '
-                f'"{command.source}" clamped to {math.degrees(clamped):.2f} deg',
+                f'"{command.source}" clamped to {math.degrees(outcome.value):.2f} deg',
                 throttle_duration_sec=1.0)
 
-    def _request_reply(self, message: p.Message) -> p.Message | None:
-        """Send a frame and wait (off the reader thread) for the rig's ACK or NACK."""
-        event, box = threading.Event(), []
+    def _arm_refusal(self) -> str:
+        if self._fatal:
+            return f'refused: {self._fatal}'
+        if self._link_state != 'streaming':
+            return f'refused: the rig link is {self._link_state} ({self._last_error})'
         with self._lock:
-            frame = self.link.encode(message)
-            seq = int.from_bytes(frame[4:6], 'little')
-            self._replies[seq] = (event, box)
-        if not self._write(frame) or not event.wait(REPLY_TIMEOUT):
-            with self._lock:
-                self._replies.pop(seq, None)
-            return None
-        return box[0]
+            if self._identity_problem:
+                return f'refused: {self._identity_problem}'
+            return self.guard.arm_refusal()
 
-    def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+    def _rig_shows_disarmed(self) -> bool:
+        return self._link_state == 'streaming' and not self._rig_status & p.Status.ARMED
+
+    async def _on_arm(self, request: SetBool.Request,
+                      response: SetBool.Response) -> SetBool.Response:
+        # A coroutine: waiting for the rig never blocks the executor (an e-stop stays live).
         if not request.data:
-            with self._lock:
-                self.guard.disarm('disarm requested')
-            reply = self._request_reply(p.Disarm())
-            response.success = isinstance(reply, p.Ack)
-            response.message = 'disarmed' if response.success else \
-                'disarmed on the host; the rig did not confirm (link down?)'
+            self._disarm_host('disarm requested')
+            self._write(self._encode(p.Disarm()))
+            confirmed = await wait_until_async(self, self._rig_shows_disarmed, CONFIRM_TIMEOUT)
+            response.success = confirmed
+            response.message = 'disarmed' if confirmed else \
+                'disarmed on the host; the rig has not confirmed yet (DISARM is resent)'
             return response
-        refusal = self.guard.arm_refusal()
+        refusal = self._arm_refusal()
         if refusal:
             response.success, response.message = False, refusal
             return response
-        reply = self._request_reply(p.Arm())
-        if isinstance(reply, p.Ack):
-            # Armed on the host only once the rig is: samples sent before its ACK still say
-            # disarmed and must not read as the rig disarming itself.
-            with self._lock:
-                ok, reason = self.guard.arm(self._rig_time, host_time=time.monotonic())
-            response.success, response.message = ok, reason
-            if ok:
-                self.get_logger().info('armed: the tailplane follows commands')
-            else:
-                self._request_reply(p.Disarm())
+        with self._lock:
+            frame = self.link.encode(p.Arm())
+            seq = int.from_bytes(frame[4:6], 'little')
+            box: list[p.Message] = []
+            self._replies[seq] = box
+            self._arm_seq = seq
+            self.guard.arm_pending = True
+        self._write(frame)
+        await wait_until_async(self, lambda: bool(box), REPLY_TIMEOUT)
+        with self._lock:
+            self._replies.pop(seq, None)
+            if self._arm_seq == seq:
+                # No answer: the rig may have armed and lost its ACK. The guard now asks it
+                # to disarm until the samples say so.
+                self._arm_seq = None
+                self.guard.arm_pending = False
+            armed, reason = self.guard.armed, self.guard.last_reason
+        if armed:
+            self.get_logger().info('armed: the tailplane follows commands')
+            response.success, response.message = True, 'armed'
+        elif box and isinstance(box[0], p.Nack):
+            response.success, response.message = False, self.link.stats.last_nack
+        elif box:
+            response.success, response.message = False, f'refused: {reason}'
         else:
+            self._write(self._encode(p.Disarm()))
             response.success = False
-            response.message = (self.link.stats.last_nack if isinstance(reply, p.Nack)
-                                else 'the rig did not answer the ARM frame; is it connected?')
+            response.message = 'the rig did not confirm ARM; it is told to disarm'
         return response
 
     def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             self.guard.estop()
+            self._arm_seq = None
+            frame = self.link.encode(p.Estop())
+        self._write(frame)
         self.get_logger().error('EMERGENCY STOP requested: disarmed, tailplane to safe')
-        reply = self._request_reply(p.Estop())
-        response.success = isinstance(reply, p.Ack)
-        response.message = 'emergency stop latched; arm again to clear' if response.success \
-            else 'e-stop latched on the host; the rig did not confirm it (link down?)'
+        response.success = True
+        response.message = ('emergency stop latched; ESTOP is resent until the rig confirms it; '
+                            'clear it with rig/reset_estop')
+        return response
+
+    def _on_reset_estop(self, request: Trigger.Request,
+                        response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            message = self.guard.reset_estop()
+            frame = self.link.encode(p.ResetEstop())
+        self._write(frame)
+        self.get_logger().warning(message)
+        response.success, response.message = True, message
         return response
 
     def _send_heartbeat(self) -> None:
         if self._port is not None:
             self._write(self._encode(p.Heartbeat(int(time.monotonic() * 1e6) % (1 << 32))))
 
+    def _link_counters(self) -> dict[str, int]:
+        stats, refused = self.link.stats, self.guard.refused
+        return {
+            'samples': stats.samples, 'sequence_gaps_samples': stats.lost_samples,
+            'duplicate_samples': stats.duplicates, 'reordered_samples': stats.reordered,
+            'crc_errors': stats.crc_errors, 'bad_version': stats.bad_version,
+            'unknown_type': stats.unknown_type, 'bad_length': stats.bad_length,
+            'oversize': stats.oversize, 'resyncs': stats.resyncs,
+            'discarded_bytes': stats.discarded_bytes, 'nacks': stats.nacks,
+            'reconnects': stats.reconnects, 'rig_restarts': stats.rig_restarts,
+            'rig_rx_frames_ok': stats.rig_rx_frames_ok,
+            'rig_rx_crc_errors': stats.rig_rx_crc_errors,
+            'write_timeouts': self._write_timeouts, 'reader_failures': self._reader_failures,
+            'commands_refused_foreign': refused.foreign, 'commands_refused_stale': refused.stale,
+            'commands_refused_disarmed': refused.disarmed,
+            'commands_refused_non_finite': refused.non_finite,
+        }
+
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
         elapsed, self._window_start = now - self._window_start, now
-        rate, self._window_samples = self._window_samples / max(elapsed, 1e-9), 0
+        window_samples, self._window_samples = self._window_samples, 0
+        rate = window_samples / max(elapsed, 1e-9)
         latencies = np.array(self._latencies) * 1e3
         self._latencies.clear()
-        stats = self.link.stats
         with self._lock:
             flags, armed, reason = self.guard.flags, self.guard.armed, self.guard.last_reason
-        level = DiagnosticStatus.OK
-        message = f'{self._link_state}, {rate:.0f} Hz'
+            owner = self.guard.owner
+            overdue = self.guard.overdue(now)
+            identity_problem = self._identity_problem
+            counters = self._link_counters()
+            rig_status = self.link.stats.rig_status
+        risen = [k for k in WARN_COUNTERS
+                 if counters[k] > self._reported_counters.get(k, counters[k])]
+        self._reported_counters = counters
+        level, message = DiagnosticStatus.OK, f'{self._link_state}, {rate:.0f} Hz'
+        errors = [self._fatal, overdue,
+                  identity_problem if identity_problem.startswith('the rig on this port') else '']
         if self._link_state != 'streaming':
-            level, message = DiagnosticStatus.ERROR, f'link {self._link_state}: {self._last_error}'
-        elif flags & (GuardFlag.ESTOP | GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
+            errors.append(f'link {self._link_state}: {self._last_error}')
+        elif window_samples == 0:
+            errors.append('no samples in the last report period')
+        errors = [e for e in errors if e]
+        if errors:
+            level, message = DiagnosticStatus.ERROR, '; '.join(errors)
+        elif risen or flags & (GuardFlag.ESTOP | GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
             level = DiagnosticStatus.WARN
-            message += f', {flags!r}'
-        values = {
+            if risen:
+                message += ', rising: ' + ', '.join(risen)
+            if flags & (GuardFlag.ESTOP | GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
+                message += f', {flags!r}'
+        values: dict[str, object] = {
             'link_state': self._link_state, 'port': self.param('port'),
-            'sample_rate_hz': f'{rate:.1f}', 'samples': stats.samples,
-            'sequence_gaps_samples': stats.lost_samples, 'crc_errors': stats.crc_errors,
-            'resyncs': stats.resyncs, 'discarded_bytes': stats.discarded_bytes,
-            'nacks': stats.nacks, 'reconnects': stats.reconnects,
-            'write_timeouts': self._write_timeouts,
-            'rig_restarts': stats.rig_restarts, 'armed': armed, 'guard_flags': int(flags),
-            'guard_reason': reason, 'last_error': self._last_error or stats.last_nack,
+            'sample_rate_hz': f'{rate:.1f}', **counters,
+            'armed': armed, 'owner': owner or '', 'guard_flags': int(flags),
+            'guard_reason': reason, 'unconfirmed': overdue,
+            'identity': identity_problem or 'matches rig_config',
+            'rig_status': '' if rig_status is None else int(rig_status),
+            'last_error': self._last_error or self.link.stats.last_nack,
             'publish_latency_p50_ms': f'{np.percentile(latencies, 50):.3f}'
             if latencies.size else 'n/a',
             'publish_latency_p99_ms': f'{np.percentile(latencies, 99):.3f}'
@@ -421,10 +659,12 @@ class DaqNode(ParameterizedNode):
         self.diagnostics_pub.publish(array)
 
     def close(self) -> None:
-        """Stop the reader and leave the rig disarmed."""
+        """Stop the reader and the guard loop and leave the rig disarmed."""
         self._stop.set()
+        self._disarm_host('node shutting down')
         if self._port is not None:
             self._write(self._encode(p.Disarm()))
+        self._guard_thread.join(timeout=2.0)
         self._reader.join(timeout=2.0)
         self._close_port('node shutting down')
 

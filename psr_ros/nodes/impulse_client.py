@@ -6,7 +6,8 @@ KEEPALIVE_PERIOD of rig time the client sends the command for LOOKAHEAD seconds 
 with that rig time, and it sends the two edges EDGE_NOTICE ahead: the driver applies each on
 its own sample, so the impulse keeps its exact length in rig time however bursty the delivery
 is. (A command per sample, 1000 a second, doubled the driver's work and made its own frames to
-the rig leave in bursts, which delayed the edges by up to 10 ms under load.)
+the rig leave in bursts, which delayed the edges by up to 10 ms under load.) The test aborts on
+an e-stop or on any disarm it did not ask for, never re-arms, and disarms the rig when it ends.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 from dataclasses import dataclass
 
 from psr_interfaces.msg import RigSample, TailplaneCommand
+from rclpy.executors import Executor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
 
@@ -61,6 +63,9 @@ class ImpulseClient(Node):
         self.elapsed = 0.0
         self.started = False
         self.samples_seen = 0
+        self.armed_seen = False
+        self.abort_reason = ''
+        self.arm_reply = ''
         self._edges_sent: set[float] = set()
         self._last_keepalive = -math.inf
 
@@ -68,13 +73,30 @@ class ImpulseClient(Node):
         """Start commanding from the next sample (after arming)."""
         self.started = True
 
+    def run(self, executor: Executor, timeout: float = 120.0) -> float:
+        """Arm, run the test spinning `executor`, disarm; returns the trim used (rad).
+
+        Raises:
+            AnalysisError: As :func:`run_impulse`.
+        """
+        return _run(self, executor, timeout)
+
     @property
     def finished(self) -> bool:
         return self.elapsed >= self.request.record_time
 
     def _on_sample(self, sample: RigSample) -> None:
         self.samples_seen += 1
-        if not self.started or self.finished:
+        if not self.started or self.finished or self.abort_reason:
+            return
+        if sample.status & RigSample.STATUS_ESTOP:
+            self.abort_reason = 'emergency stop'
+            return
+        if sample.status & RigSample.STATUS_ARMED:
+            self.armed_seen = True
+        elif self.armed_seen:
+            self.abort_reason = (f'the rig was disarmed (status {sample.status:#x}); the test '
+                                 'does not re-arm it')
             return
         stamp = sample.header.stamp.sec + sample.header.stamp.nanosec * 1e-9
         if self.start_stamp is None:
@@ -108,7 +130,8 @@ def run_impulse(request: ImpulseRequest, namespace: str = 'psr', timeout: float 
     """Run the test on a live graph; returns the trim deflection used (rad).
 
     Raises:
-        AnalysisError: If the rig cannot be armed or samples stop.
+        AnalysisError: If the rig cannot be armed, samples stop, or the rig is e-stopped or
+            disarmed during the test.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -118,31 +141,52 @@ def run_impulse(request: ImpulseRequest, namespace: str = 'psr', timeout: float 
     executor = SingleThreadedExecutor()
     executor.add_node(client)
     try:
-        deadline = time.monotonic() + 30
-        # The driver is ready when its service is up and the rig's samples flow through it.
-        while not (client.arm_client.service_is_ready() and client.samples_seen):
-            if time.monotonic() > deadline:
-                raise AnalysisError(f'no rig samples or /{namespace}/{RIG_ARM} service after '
-                                    '30 s: is daq_node running and connected to the rig?')
-            executor.spin_once(timeout_sec=0.1)
-        future = client.arm_client.call_async(SetBool.Request(data=True))
-        while not future.done():
-            executor.spin_once(timeout_sec=0.1)
-        if not future.result().success:
-            raise AnalysisError(f'cannot arm the rig: {future.result().message}')
+        return client.run(executor, timeout)
+    finally:
+        executor.shutdown()
+        client.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _run(client: ImpulseClient, executor: Executor, timeout: float) -> float:
+    deadline = time.monotonic() + 30
+    # The driver is ready when its service is up and the rig's samples flow through it.
+    while not (client.arm_client.service_is_ready() and client.samples_seen):
+        if time.monotonic() > deadline:
+            raise AnalysisError(f'no rig samples or {client.arm_client.srv_name} service after '
+                                '30 s: is daq_node running and connected to the rig?')
+        executor.spin_once(timeout_sec=0.1)
+    if not _call_arm(executor, client, True).success:
+        raise AnalysisError(f'cannot arm the rig: {client.arm_reply}')
+    try:
         client.begin()
         deadline = time.monotonic() + timeout
         last_progress = time.monotonic()
         last_elapsed = -1.0
         while not client.finished:
             executor.spin_once(timeout_sec=0.1)
+            if client.abort_reason:
+                raise AnalysisError(f'impulse test aborted: {client.abort_reason}')
             if client.elapsed != last_elapsed:
                 last_elapsed, last_progress = client.elapsed, time.monotonic()
             if time.monotonic() - last_progress > 5.0 or time.monotonic() > deadline:
                 raise AnalysisError('rig samples stopped during the impulse test')
-        assert client.trim is not None
-        return client.trim
     finally:
-        executor.shutdown()
-        client.destroy_node()
-        rclpy.try_shutdown()
+        # The test owns the rig until here; a rig left armed would follow the next sender.
+        _call_arm(executor, client, False)
+    assert client.trim is not None
+    return client.trim
+
+
+def _call_arm(executor: Executor, client: ImpulseClient, arm: bool,
+              timeout: float = 5.0) -> SetBool.Response:
+    """Call rig/arm, spinning `executor`; a missing answer counts as a failure."""
+    future = client.arm_client.call_async(SetBool.Request(data=arm))
+    deadline = time.monotonic() + timeout
+    while not future.done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.1)
+    result = future.result() if future.done() else None
+    if result is None:
+        result = SetBool.Response(success=False, message='rig/arm did not answer')
+    client.arm_reply = result.message
+    return result

@@ -5,7 +5,9 @@ exact under any time scale and simply pauses when samples stop. Commands go out 
 rate of rig time from the sample callback, and a wall-clock timer repeats the latest one when
 samples are sparse, so the driver's watchdog stays fed; every command is inside the servo
 envelope of the rig config. If the driver goes away mid-sweep the node holds, then resumes
-(re-arming the rig) or aborts, as the `on_driver_restart` parameter says.
+(only if the rig stayed armed) or aborts, as the `on_driver_restart` parameter says. The sweep
+never re-arms the rig: an e-stop, or a disarm it did not ask for (a link loss, the rig's
+watchdog, a gimbal stop, an operator), aborts it; when it ends, it disarms the rig.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ from typing import Any
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.task import Future
 from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.limit_cycle_table import load_table
@@ -30,6 +31,7 @@ from psr_ros.core.sweep_analysis import (
     max_quasi_static_rate,
 )
 from psr_ros.core.sweep_plan import DONE, SweepPlan, SweepRequest
+from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
     RIG_ARM,
@@ -43,6 +45,7 @@ from psr_ros.nodes.common import (
     ParameterizedNode,
     ParameterSpec,
     run_node,
+    sleep_async,
 )
 from psr_ros.paths import config_directory
 
@@ -50,8 +53,8 @@ IDLE, HOLDING, ABORTED = 'idle', 'holding', 'aborted'
 POINT_KINDS = {'fixed_point': BifurcationPoint.FIXED_POINT,
                'cycle_max': BifurcationPoint.CYCLE_MAX, 'cycle_min': BifurcationPoint.CYCLE_MIN}
 RESTART_POLICIES = ('resume', 'abort')
-RETURN_TIME = 3.0   # wall s of safe-deflection commands after an abort or the end of a sweep
 ARM_SERVICE_WAIT = 10.0  # wall s a sweep start waits for the driver's rig/arm service
+ARMED_WAIT = 2.0         # wall s after the start within which a sample must show the rig armed
 
 
 def _policy_problem(value: str) -> str | None:
@@ -83,8 +86,8 @@ class SweepNode(ParameterizedNode):
                       minimum=0.0),
         ParameterSpec('link_timeout', 1.0, 'wall s without rig samples before the sweep holds',
                       minimum=0.1),
-        ParameterSpec('on_driver_restart', 'resume', 'after a hold: resume (re-arm) or abort',
-                      check=_policy_problem),
+        ParameterSpec('on_driver_restart', 'resume', 'after a hold: resume (only if the rig '
+                      'stayed armed; it is never re-armed) or abort', check=_policy_problem),
         ParameterSpec('arm_rig', True, 'arm the rig (rig/arm) when a sweep starts'),
     )
 
@@ -101,7 +104,8 @@ class SweepNode(ParameterizedNode):
         self._last_sample_wall = 0.0
         self._command = self.rig.servo.safe
         self._point = None
-        self._return_until = 0.0
+        self._started_wall = 0.0
+        self._armed_seen = False
         self._last_command_stamp = -math.inf
         self._last_command_wall = -math.inf
         self.diagram: OnlineOrbitDiagram | None = None
@@ -136,6 +140,12 @@ class SweepNode(ParameterizedNode):
 
     def validate(self, request: SweepRequest) -> str:
         """Why a request is refused ('' if it is acceptable)."""
+        try:
+            return self._refusal(request)
+        except (PsrError, ValueError) as error:   # no request may take the node down
+            return f'refused: {error}'
+
+    def _refusal(self, request: SweepRequest) -> str:
         servo = self.rig.servo
         try:
             plan = SweepPlan(request)
@@ -178,6 +188,8 @@ class SweepNode(ParameterizedNode):
             self._last_stamp = None
             self._point = self.plan.at(0.0)
             self._command = self._point.delta_e
+            self._started_wall = time.monotonic()
+            self._armed_seen = False
             self.diagram = OnlineOrbitDiagram(SweepAnalysisOptions(
                 q_tol=self.param('q_tolerance'), bin_width=self.param('bin_width')))
             self.state = self._point.state
@@ -202,33 +214,51 @@ class SweepNode(ParameterizedNode):
 
     async def _pause(self, seconds: float) -> None:
         """Yield to the executor for `seconds` (discovery of a just-started driver)."""
-        done = Future()
-        timer = self.create_timer(seconds, lambda: done.done() or done.set_result(None))
-        try:
-            await done
-        finally:
-            self.destroy_timer(timer)
+        await sleep_async(self, seconds)
+
+    async def _disarm(self, reason: str) -> None:
+        """Disarm the rig at the end of a sweep; the driver and the rig agree it is safe."""
+        deadline = time.monotonic() + ARM_SERVICE_WAIT
+        while not self.arm_client.service_is_ready():
+            if time.monotonic() > deadline:
+                self.get_logger().error(f'cannot disarm the rig after {reason}: no rig/arm '
+                                        'service (the rig disarms itself without commands)')
+                return
+            await self._pause(0.1)
+        result = await self.arm_client.call_async(SetBool.Request(data=False))
+        if not result.success:
+            self.get_logger().error(f'disarm after {reason}: {result.message}')
 
     def _on_abort(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             running = self.state not in (IDLE, ABORTED, DONE)
             if running:
-                self._finish(ABORTED)
+                self._finish(ABORTED, 'abort requested')
         response.success = True
-        response.message = f'sweep {self.run_id} aborted; tailplane to the safe deflection' \
-            if running else 'no sweep running; tailplane commanded to the safe deflection'
-        if not running:
-            with self._lock:
-                self._command = self.rig.servo.safe
-                self._return_until = time.monotonic() + RETURN_TIME
+        response.message = f'sweep {self.run_id} aborted; the rig is disarmed' \
+            if running else 'no sweep running'
         self.get_logger().warning(response.message)
         return response
 
-    def _finish(self, state: str) -> None:
-        """End the sweep (lock held): the tailplane goes back to the safe deflection."""
+    def _finish(self, state: str, reason: str) -> None:
+        """End the sweep (lock held): commands stop and the rig is disarmed."""
         self.state = state
         self._command = self.rig.servo.safe
-        self._return_until = time.monotonic() + RETURN_TIME
+        self.executor.create_task(self._disarm(f'sweep {self.run_id} {state}: {reason}'))
+
+    def _abort_reason(self, status: int) -> str:
+        """Why the rig's status ends a running sweep ('' if it does not; lock held)."""
+        if status & RigSample.STATUS_ESTOP:
+            return 'emergency stop'
+        if status & RigSample.STATUS_ARMED:
+            self._armed_seen = True
+            return ''
+        if self._armed_seen:
+            return (f'the rig was disarmed (status {status:#x}) and a sweep never re-arms it; '
+                    'start a new sweep when safe')
+        if time.monotonic() - self._started_wall > ARMED_WAIT:
+            return f'the rig did not show armed within {ARMED_WAIT:g} s of the start'
+        return ''
 
     # ---- rig time -----------------------------------------------------------------------
 
@@ -238,17 +268,21 @@ class SweepNode(ParameterizedNode):
             self._last_sample_wall = time.monotonic()
             if self.plan is None or self.state in (IDLE, ABORTED, DONE):
                 return
+            reason = self._abort_reason(sample.status)
+            if reason:
+                self._finish(ABORTED, reason)
+                self.get_logger().error(f'sweep {self.run_id} aborted: {reason}')
+                return
             if self.state == HOLDING:
                 if self.param('on_driver_restart') == 'abort':
-                    self._finish(ABORTED)
+                    self._finish(ABORTED, 'the rig link came back after a hold')
                     self.get_logger().error(f'sweep {self.run_id} aborted: the rig link came '
                                             'back after a hold (on_driver_restart = abort)')
                     return
                 self.state = self._point.state if self._point else IDLE
                 self._last_stamp = None
-                self.get_logger().warning(f'sweep {self.run_id} resumes after a hold')
-                if self.param('arm_rig') and not sample.status & RigSample.STATUS_ARMED:
-                    self.executor.create_task(self._arm())
+                self.get_logger().warning(f'sweep {self.run_id} resumes after a hold; the rig '
+                                          'stayed armed')
             if self._last_stamp is not None and stamp > self._last_stamp:
                 # A jump in rig time (lost link, rebooted rig) does not advance the plan.
                 self._plan_time += min(stamp - self._last_stamp, 0.1)
@@ -257,7 +291,7 @@ class SweepNode(ParameterizedNode):
             self._command = self._point.delta_e
             points = []
             if self._point.state == DONE:
-                self._finish(DONE)
+                self._finish(DONE, 'the plan is complete')
                 self.get_logger().info(f'sweep {self.run_id} done')
                 if self.diagram is not None:
                     points = self.diagram.flush()
@@ -289,7 +323,7 @@ class SweepNode(ParameterizedNode):
                 self.state = HOLDING
                 self.get_logger().warning(f'sweep {self.run_id} holds: no rig samples for '
                                           f'{self.param("link_timeout"):g} s')
-            if not running and now > self._return_until:
+            if not running:
                 return
             servo = self.rig.servo
             delta_e = min(max(self._command, servo.min), servo.max)

@@ -48,15 +48,54 @@ def test_hello_arm_command(rig: str) -> None:
     assert np.isfinite([last.theta, last.q, last.gamma, last.gamma_dot]).all()
 
 
-def test_host_silence_disarms_and_safe() -> None:
+def test_command_silence_disarms_and_safe() -> None:
     config = load_rig_config(CONFIG / 'hawk_1dof.yaml')
     firmware = build_firmware(config)
     firmware.handle(host(p.Arm()))
     firmware.handle(host(p.Command(math.radians(-10))))
-    out = samples(firmware, 250)  # 2.5 s without a host frame
-    assert out[50].status & p.Status.ARMED
-    assert not out[-1].status & p.Status.ARMED and out[-1].status & p.Status.WATCHDOG
+    out = samples(firmware, 250)  # 2.5 s without a command
+    assert out[40].status & p.Status.ARMED
+    assert not out[60].status & p.Status.ARMED and out[60].status & p.Status.WATCHDOG
     assert out[-1].delta_e == pytest.approx(config.servo.safe, abs=1e-3)
+
+
+def test_heartbeats_do_not_keep_the_rig_armed() -> None:
+    firmware = build_firmware(load_rig_config(CONFIG / 'hawk_1dof.yaml'))
+    firmware.handle(host(p.Arm()))
+    firmware.handle(host(p.Command(math.radians(-10))))
+    for _ in range(100):   # 1 s of heartbeats at 100 Hz, no command
+        firmware.handle(host(p.Heartbeat(0)))
+        last = samples(firmware, 1)[-1]
+    assert not last.status & p.Status.ARMED
+
+
+def test_hello_disarms() -> None:
+    firmware = build_firmware(load_rig_config(CONFIG / 'hawk_1dof.yaml'))
+    firmware.handle(host(p.Arm()))
+    assert samples(firmware, 1)[0].status & p.Status.ARMED
+    (hello_ack,) = replies(firmware.handle(host(p.Hello(), 1)))
+    assert isinstance(hello_ack, p.HelloAck)
+    assert not samples(firmware, 1)[0].status & p.Status.ARMED
+
+
+def test_hello_of_another_version_is_refused() -> None:
+    firmware = build_firmware(load_rig_config(CONFIG / 'hawk_1dof.yaml'))
+    (nack,) = replies(firmware.handle(host(p.Hello(p.PROTOCOL_VERSION + 1))))
+    assert isinstance(nack, p.Nack) and nack.code == p.NackCode.UNSUPPORTED_VERSION
+
+
+def test_estop_is_cleared_only_by_reset_and_reset_leaves_disarmed() -> None:
+    firmware = build_firmware(load_rig_config(CONFIG / 'hawk_1dof.yaml'))
+    firmware.handle(host(p.Arm()))
+    firmware.handle(host(p.Estop(), 1))
+    (nack,) = replies(firmware.handle(host(p.Arm(), 2)))
+    assert isinstance(nack, p.Nack) and nack.code == p.NackCode.ESTOP_LATCHED
+    assert samples(firmware, 1)[0].status & p.Status.ESTOP
+    (ack,) = replies(firmware.handle(host(p.ResetEstop(), 3)))
+    assert isinstance(ack, p.Ack) and ack.acked_type == p.FrameType.RESET_ESTOP
+    status = samples(firmware, 1)[0].status
+    assert not status & (p.Status.ESTOP | p.Status.ARMED)
+    assert isinstance(replies(firmware.handle(host(p.Arm(), 4)))[0], p.Ack)
 
 
 def test_estop_latches_commands_rejected() -> None:

@@ -78,3 +78,44 @@ def test_events_keep_stream_order() -> None:
     ack = p.encode_message(p.Ack(p.FrameType.ARM, 3), 9)
     events = link.receive(sample_frame(0, 0, 0) + ack + sample_frame(10_000, 1, 1))
     assert [type(e).__name__ for e in events] == ['LinkSample', 'Ack', 'LinkSample']
+
+
+def test_duplicated_and_reordered_samples_are_dropped_not_renumbered() -> None:
+    link = RigLink()
+    wire = [0, 1, 2, 2, 3, 1, 4]
+    stream = b''.join(sample_frame(10_000 * seq, seq, k) for k, seq in enumerate(wire))
+    samples, _ = receive(link, stream)
+    assert [s.seq for s in samples] == [0, 1, 2, 3, 4]
+    assert [s.lost_before for s in samples] == [0] * 5
+    assert link.stats.duplicates == 1 and link.stats.reordered == 1
+    assert link.stats.rig_restarts == 0 and link.stats.lost_samples == 0
+
+
+def test_a_rig_restart_within_a_stream_is_recognised() -> None:
+    link = RigLink()
+    receive(link, b''.join(sample_frame(10_000 * i, i, i) for i in range(500, 505)))
+    samples, _ = receive(link, b''.join(sample_frame(10_000 * i, i, i) for i in range(6)))
+    assert link.stats.rig_restarts == 1
+    assert [s.seq for s in samples] == [505, 506, 507, 508]   # the run's first two are lost
+    assert link.stats.lost_samples == 2 and link.stats.reordered == 0
+    assert samples[0].rig_time > 5.04
+
+
+def test_status_frames_and_every_decoder_counter_are_kept() -> None:
+    link = RigLink()
+    status = p.encode_message(p.StatusReport(int(p.Status.ARMED), 120, 3), 0)
+    other_version = bytearray(sample_frame(0, 0, 1))
+    other_version[2] = p.PROTOCOL_VERSION + 1
+    receive(link, status + bytes(other_version) + sample_frame(10_000, 1, 2))
+    assert link.stats.rig_status == int(p.Status.ARMED)
+    assert (link.stats.rig_rx_frames_ok, link.stats.rig_rx_crc_errors) == (120, 3)
+    assert link.stats.bad_version == 1
+
+
+def test_identity_is_forgotten_on_reconnect() -> None:
+    link = RigLink()
+    receive(link, p.encode_message(p.HelloAck(p.PROTOCOL_VERSION, 1, 100.0, 'hawk_1dof', 'fw'),
+                                   0))
+    assert link.identity is not None
+    link.reset_stream()
+    assert link.identity is None
