@@ -13,6 +13,18 @@ metadata version 9, or 8 for Humble) and adds what a long wind-tunnel run needs:
 * **Definitions and QoS embedded.** Every topic's full message definition and RIHS01 hash come
   from the typestore (psr_interfaces + ROS 2 Jazzy by default), so readers decode the bag without
   ``.msg`` files; the offered QoS given to :meth:`BagRecorder.add_topic` is recorded.
+* **Checksummed MCAP.** rosbags writes every CRC of an MCAP file as 0 ("not computed"), so a
+  flipped bit reads back as a plausible-looking number. The recorder fills in each chunk's
+  ``uncompressed_crc``, the data section CRC (DataEnd) and the summary CRC (Footer), so readers
+  that check them (the mcap library, :func:`psr_ros.core.bag_tools.bag_info`, the columnar
+  reader) refuse a damaged chunk instead of returning garbage.
+* **Survives a failing disk.** An ``OSError`` (``ENOSPC``, ``EIO``, ...) or a sqlite3 disk error
+  while writing or checkpointing stops the recording instead of leaving a half-written bag
+  that claims to be complete: the storage is closed as a crash would leave it (no
+  ``metadata.yaml``), :class:`BagStorageError` is raised with the errno and path, and every
+  later :meth:`BagRecorder.write` raises it again and counts its message in
+  ``RecorderStats.dropped_messages``. Everything up to the last checkpoint stays on disk;
+  :func:`~psr_ros.core.bag_tools.recover_bag` makes it readable.
 * **Optional splitting** by message-time duration or payload bytes: the output path is then a
   folder holding complete bags ``<path>/<name>_000/``, ``<path>/<name>_001/``, ... (``<name>``
   is the folder's own name). Without splitting the output path is the bag itself.
@@ -32,14 +44,17 @@ Not thread-safe: call it from one thread (a ROS single-threaded executor, say).
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
 import sqlite3
 import time
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import version as _dist_version
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, BinaryIO, Literal
 
 from rosbags.interfaces import (
     Qos,
@@ -53,7 +68,7 @@ from rosbags.rosbag2 import Writer, WriterError
 from rosbags.rosbag2.enums import StoragePlugin
 
 from psr_ros.core.bag_types import psr_typestore
-from psr_ros.errors import InputError
+from psr_ros.errors import InputError, PsrError
 
 if TYPE_CHECKING:
     from types import TracebackType
@@ -92,6 +107,44 @@ class BagRecorderError(InputError):
 
 class BagBackendError(RuntimeError):
     """The installed rosbags lacks the storage internals the checkpoints rely on."""
+
+
+# sqlite3 result codes (the primary code is the low byte of an extended one).
+_SQLITE_ERRNO = {13: errno.ENOSPC, 10: errno.EIO}  # SQLITE_FULL, SQLITE_IOERR
+
+
+class BagStorageError(PsrError, OSError):
+    """The storage under a recording failed (disk full, I/O error): the recorder stopped.
+
+    An ``OSError`` with ``errno`` (``ENOSPC``, ``EIO``, ...), ``strerror`` and ``filename``
+    (the storage file) set; ``bag`` is the bag directory. Everything up to the recorder's last
+    checkpoint is on disk; ``psr bag recover`` (``recover_bag``) makes it a readable bag.
+    """
+
+    def __init__(self, code: int, strerror: str, filename: str | Path, bag: Path) -> None:
+        super().__init__(code, strerror, str(filename))
+        self.bag = bag
+
+    @property
+    def errno_name(self) -> str:
+        """The symbolic errno, e.g. ``'ENOSPC'``."""
+        return errno.errorcode.get(self.errno or 0, f'errno {self.errno}')
+
+    def __str__(self) -> str:
+        return (
+            f'{self.errno_name} ({self.strerror}) writing {self.filename}: the recording '
+            f'stopped; data up to the last checkpoint is on disk. Free space or fix the disk, '
+            f'then run: psr bag recover {self.bag}'
+        )
+
+    @classmethod
+    def from_error(cls, err: BaseException, filename: str | Path, bag: Path) -> BagStorageError:
+        """Wrap an ``OSError`` or a sqlite3 disk error, keeping its errno."""
+        if isinstance(err, OSError) and err.errno is not None:
+            return cls(err.errno, err.strerror or str(err), err.filename or filename, bag)
+        code = getattr(err, 'sqlite_errorcode', None)
+        mapped = _SQLITE_ERRNO.get(code & 0xFF, errno.EIO) if isinstance(code, int) else errno.EIO
+        return cls(mapped, str(err) or type(err).__name__, filename, bag)
 
 
 @dataclass(frozen=True)
@@ -196,6 +249,12 @@ class RecorderStats:
         first_ns: Smallest message timestamp written, ns (None before the first message).
         last_ns: Largest message timestamp written, ns (None before the first message).
         unsaved_messages: Messages written since the last checkpoint (lost if it crashed now).
+        saved_messages: Messages made crash-safe: written before the last checkpoint (all
+            of ``total_messages`` once the bag is closed).
+        dropped_messages: Messages lost to a storage failure: those written since the last
+            checkpoint when it struck, the one being written, and every later one
+            :meth:`BagRecorder.write` refused. Only the first are also in ``messages``.
+        error: The storage failure that stopped the recording (None while it is healthy).
     """
 
     messages: dict[str, int] = field(default_factory=dict)
@@ -207,6 +266,160 @@ class RecorderStats:
     first_ns: int | None = None
     last_ns: int | None = None
     unsaved_messages: int = 0
+    saved_messages: int = 0
+    dropped_messages: int = 0
+    error: BagStorageError | None = None
+
+
+class _CrcFile:
+    """The MCAP output file as rosbags' McapWriter sees it: it keeps the CRC-32 of every byte
+    written (the data section CRC) and can hold writes back in memory, so a record is patched
+    with its CRC before any of it reaches the disk (no window in which a crash leaves a chunk
+    whose CRC field is 0 or wrong)."""
+
+    def __init__(self, raw: BinaryIO, written: bytes) -> None:
+        self.raw = raw
+        self.crc = zlib.crc32(written)
+        self._held: bytearray | None = None
+        self._marks: list[int] = []
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        if self._held is not None:
+            self._held += data
+            return len(data)
+        n = self.raw.write(data)
+        self.crc = zlib.crc32(data, self.crc)
+        return n if n is not None else len(data)
+
+    def tell(self) -> int:
+        return self.raw.tell() + (len(self._held) if self._held is not None else 0)
+
+    def hold(self) -> int:
+        """Keep later writes in memory; return the file position where they will start.
+
+        Holds nest (McapWriter.close() closes the last chunk): an inner release returns only
+        what was written since its own hold, and what it writes next joins the outer hold.
+        """
+        if self._held is None:
+            self._held = bytearray()
+        self._marks.append(len(self._held))
+        return self.raw.tell() + len(self._held)
+
+    def release(self) -> bytearray:
+        """The writes held since the matching :meth:`hold`."""
+        assert self._held is not None
+        start = self._marks.pop()
+        part = self._held[start:]
+        del self._held[start:]
+        if not self._marks:
+            self._held = None
+        return part
+
+    def flush(self) -> None:
+        self.raw.flush()
+
+    def fileno(self) -> int:
+        return self.raw.fileno()
+
+    def close(self) -> None:
+        # McapWriter.close() ends with this while its tail is still held: _McapCrcs.close()
+        # closes the file once the tail, CRCs filled in, is written.
+        if self._held is None:
+            self.raw.close()
+
+
+def _u64(buf: bytes | bytearray, at: int) -> int:
+    return int.from_bytes(buf[at : at + 8], 'little')
+
+
+class _McapCrcs:
+    """Makes rosbags' McapWriter write real CRCs, by wrapping two of its methods.
+
+    rosbags 0.11.9 writes ``uncompressed_crc`` 0 in every Chunk, ``data_section_crc`` 0 in
+    DataEnd and ``summary_crc`` 0 in the Footer. ``close_chunk()`` and ``close()`` are run with
+    the output held in memory; the CRC fields, at the offsets the MCAP specification fixes,
+    are filled in, then the bytes are written. Anything unexpected in what rosbags wrote
+    raises :class:`BagBackendError` rather than writing a wrong CRC.
+    """
+
+    def __init__(self, backend: Any, fsync: bool) -> None:
+        bio = backend.bio
+        bio.flush()
+        written = Path(backend.path).read_bytes()  # magic and header, written on opening
+        if len(written) != bio.tell():
+            _CheckpointAdapter._unsupported('an McapWriter that writes only the header on opening')
+        self.backend = backend
+        self.fsync = fsync
+        self.out = _CrcFile(bio, written)
+        self._close_chunk = backend.close_chunk
+        self._close = backend.close
+        backend.bio = self.out
+        # Instance attributes shadow the methods, also for rosbags' own calls (self.close_chunk).
+        backend.close_chunk = self.close_chunk
+        backend.close = self.close
+
+    def _unexpected(self, what: str) -> BagBackendError:
+        try:
+            have = _dist_version('rosbags')
+        except Exception:  # metadata missing in odd installs: still give the advice
+            have = 'unknown'
+        return BagBackendError(
+            f'rosbags {have} wrote {what} in {self.backend.path}; BagRecorder fills in MCAP CRCs '
+            f'for rosbags 0.11.9: install rosbags==0.11.9 or update psr_ros/core/bag_writer.py '
+            f'(_McapCrcs)'
+        )
+
+    def close_chunk(self) -> None:
+        pending = self.backend.chunk.bio.getbuffer()
+        crc, size = zlib.crc32(pending), len(pending)
+        pending.release()  # an exported buffer would keep the BytesIO from being replaced
+        self.out.hold()
+        try:
+            self._close_chunk()
+        finally:
+            held = self.out.release()
+        # Chunk record: opcode, length (8), start, end, uncompressed_size (8 each), crc (4).
+        if held[:1] != b'\x06' or _u64(held, 25) != size:
+            raise self._unexpected('a chunk record of an unknown layout')
+        held[33:37] = crc.to_bytes(4, 'little')
+        self.out.write(held)
+
+    def close(self, version: int, metadata: str) -> None:
+        base = self.out.hold()
+        try:
+            self._close(version, metadata)
+        finally:
+            tail = self.out.release()
+        try:
+            self._fill_tail(tail, base)
+            self.out.write(tail)
+            self.out.flush()
+            if self.fsync:
+                os.fsync(self.out.fileno())
+        except BaseException:
+            with contextlib.suppress(OSError):  # the first error is the one to report
+                self.out.close()
+            raise
+        self.out.close()
+
+    def _fill_tail(self, tail: bytearray, base: int) -> None:
+        """Fill in DataEnd's data section CRC and the Footer's summary CRC of the file's tail."""
+        o = 0
+        while o + 9 <= len(tail) and tail[o] != 0x0F:
+            o += 9 + _u64(tail, o + 1)
+        if o + 13 > len(tail) or _u64(tail, o + 1) != 4:
+            raise self._unexpected('no DataEnd record at its close')
+        tail[o + 9 : o + 13] = zlib.crc32(tail[:o], self.out.crc).to_bytes(4, 'little')
+        footer = len(tail) - 8 - 29  # Footer: opcode, length, summary start, offset start, crc
+        if footer < 0 or tail[footer] != 0x02 or _u64(tail, footer + 1) != 20:
+            raise self._unexpected('no Footer record at its close')
+        summary_start = _u64(tail, footer + 9)
+        if summary_start:
+            if not base <= summary_start < base + footer:
+                raise self._unexpected('a Footer whose summary start is outside the summary')
+            # From the summary's first byte through the Footer's summary_offset_start field.
+            crc = zlib.crc32(tail[summary_start - base : footer + 25])
+            tail[footer + 25 : footer + 29] = crc.to_bytes(4, 'little')
 
 
 class _CheckpointAdapter:
@@ -221,6 +434,7 @@ class _CheckpointAdapter:
         self.storage_kind = storage
         self.fsync = fsync
         backend = writer.storage
+        self._backend = backend
         if storage == 'sqlite3':
             conn = getattr(backend, 'conn', None)
             if not isinstance(conn, sqlite3.Connection):
@@ -239,6 +453,12 @@ class _CheckpointAdapter:
             ):
                 self._unsupported('McapWriter.close_chunk(), .chunk.msgs and .bio')
             self._mcap = backend
+            self._crcs = _McapCrcs(backend, fsync)
+
+    @property
+    def storage_file(self) -> Path:
+        """The storage file being written (.mcap or .db3)."""
+        return Path(self._backend.path)
 
     @staticmethod
     def _unsupported(what: str) -> None:
@@ -412,10 +632,22 @@ class BagRecorder:
         )
 
     def close(self) -> RecorderStats:
-        """Finish the bag (index, metadata.yaml) and return the statistics. Idempotent."""
-        writer, self._writer = self._writer, None
+        """Finish the bag (index, metadata.yaml) and return the statistics. Idempotent.
+
+        After a storage failure there is nothing left to finish: the bag stays as the failure
+        left it (no metadata.yaml, recover it) and the statistics say what was dropped.
+
+        Raises:
+            BagStorageError: If finishing the bag fails (the bag is then left unfinished).
+        """
+        writer = self._writer
         if writer is not None:
-            writer.close()
+            try:
+                writer.close()
+            except (OSError, sqlite3.OperationalError) as err:
+                raise self._fail(err, 0) from err
+            self._writer = None
+            self._stats.saved_messages += self._stats.unsaved_messages
             self._stats.unsaved_messages = 0
         self._closed = True
         return self.stats
@@ -426,6 +658,36 @@ class BagRecorder:
         if writer is not None:
             writer.abort()
         self._closed = True
+
+    @property
+    def error(self) -> BagStorageError | None:
+        """The storage failure that stopped the recording, or None."""
+        return self._stats.error
+
+    def _fail(self, err: BaseException, lost_now: int) -> BagStorageError:
+        """Stop on a storage failure: close the files as a crash would, count what is lost."""
+        st = self._stats
+        bag = st.bags[-1] if st.bags else self.path
+        where = self._adapter.storage_file if self._adapter is not None else bag
+        error = BagStorageError.from_error(err, where, bag)
+        st.error = error
+        st.dropped_messages += st.unsaved_messages + lost_now
+        st.unsaved_messages = 0
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            # rosbags' abort closes without writing index or metadata.yaml, which would claim
+            # messages the disk never got; closing a file on a failed disk may fail again.
+            with contextlib.suppress(Exception):
+                writer.abort()
+        self._closed = True
+        return error
+
+    def _refuse(self) -> BagStorageError:
+        """After a storage failure: one more message dropped."""
+        error = self._stats.error
+        assert error is not None
+        self._stats.dropped_messages += 1
+        return error
 
     def __enter__(self) -> BagRecorder:
         self.open()
@@ -464,8 +726,11 @@ class BagRecorder:
         Raises:
             BagRecorderError: If the recorder is not open, the topic exists, the type is
                 unknown, or the QoS is invalid.
+            BagStorageError: If the storage failed, now or earlier.
         """
         if self._writer is None:
+            if self._stats.error is not None:
+                raise self._stats.error
             raise BagRecorderError(
                 f'add_topic({topic!r}): the recorder for {self.path} is not '
                 f'open; use it in a with block or call open() first'
@@ -485,12 +750,15 @@ class BagRecorder:
             rihs01 = store.hash_rihs01(msgtype)
         assert rihs01 is not None
         entry = _Topic(topic, msgtype, msgdef, rihs01, _to_qos_list(qos, self.version))
-        self._conns.append(self._connect(entry))
+        assert self._adapter is not None
+        try:
+            self._conns.append(self._connect(entry))
+            self._adapter.checkpoint()  # sqlite3: commit the new topic row right away
+        except (OSError, sqlite3.OperationalError) as err:
+            raise self._fail(err, 0) from err
         self._topics.append(entry)
         self._stats.messages[topic] = 0
         self._stats.bytes[topic] = 0
-        assert self._adapter is not None
-        self._adapter.checkpoint()  # sqlite3: commit the new topic row right away
         return len(self._topics) - 1
 
     def write(self, handle: int, timestamp_ns: int, cdr_bytes: bytes | memoryview) -> None:
@@ -503,9 +771,13 @@ class BagRecorder:
 
         Raises:
             BagRecorderError: If the recorder is not open or the handle is unknown.
+            BagStorageError: If the storage failed, now or earlier (see the module doc); the
+                message is counted in ``stats.dropped_messages``.
         """
         writer = self._writer
         if writer is None:
+            if self._stats.error is not None:
+                raise self._refuse()
             raise BagRecorderError(f'write(): the recorder for {self.path} is not open')
         if not 0 <= handle < len(self._conns):
             raise BagRecorderError(
@@ -513,11 +785,14 @@ class BagRecorder:
                 f'add_topic() returned'
             )
         size = len(cdr_bytes)
-        if self.splitting and self._split_due(timestamp_ns):
-            self._rollover()
-            writer = self._writer
-            assert writer is not None
-        writer.write(self._conns[handle], timestamp_ns, cdr_bytes)
+        try:
+            if self.splitting and self._split_due(timestamp_ns):
+                self._rollover()
+                writer = self._writer
+                assert writer is not None
+            writer.write(self._conns[handle], timestamp_ns, cdr_bytes)
+        except (OSError, sqlite3.OperationalError) as err:
+            raise self._fail(err, 1) from err
         st = self._stats
         name = self._topics[handle].name
         st.messages[name] += 1
@@ -544,6 +819,9 @@ class BagRecorder:
 
         Returns:
             True if a checkpoint was made.
+
+        Raises:
+            BagStorageError: If the checkpoint fails (the recording stops; see the module doc).
         """
         if (
             self._writer is None
@@ -561,11 +839,18 @@ class BagRecorder:
 
         Raises:
             BagRecorderError: If the recorder is not open.
+            BagStorageError: If the storage fails (the recording stops; see the module doc).
         """
         if self._writer is None or self._adapter is None:
+            if self._stats.error is not None:
+                raise self._stats.error
             raise BagRecorderError(f'checkpoint(): the recorder for {self.path} is not open')
-        self._adapter.checkpoint()
+        try:
+            self._adapter.checkpoint()
+        except (OSError, sqlite3.OperationalError) as err:
+            raise self._fail(err, 0) from err
         self._stats.checkpoints += 1
+        self._stats.saved_messages += self._stats.unsaved_messages
         self._stats.unsaved_messages = 0
         self._last_checkpoint = time.monotonic()
 
@@ -580,9 +865,11 @@ class BagRecorder:
         )
 
     def _rollover(self) -> None:
-        writer, self._writer = self._writer, None
+        writer = self._writer
         assert writer is not None
         writer.close()  # a complete bag: index and metadata.yaml
+        self._writer = None
+        self._stats.saved_messages += self._stats.unsaved_messages
         self._stats.unsaved_messages = 0
         self._open_bag()
 
@@ -600,4 +887,7 @@ class BagRecorder:
             first_ns=st.first_ns,
             last_ns=st.last_ns,
             unsaved_messages=st.unsaved_messages,
+            saved_messages=st.saved_messages,
+            dropped_messages=st.dropped_messages,
+            error=st.error,
         )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import shutil
 import time
 from pathlib import Path
@@ -20,6 +22,7 @@ from psr_ros.core.bag_writer import (
     BagBackendError,
     BagRecorder,
     BagRecorderError,
+    BagStorageError,
     TopicQos,
 )
 from psr_ros.errors import InputError
@@ -306,3 +309,126 @@ def test_context_manager_finishes_the_bag_on_error(tmp_path: Path) -> None:
         raise RuntimeError('boom')
     with Reader(tmp_path / 'bag') as reader:
         assert reader.message_count == 1
+
+
+def test_mcap_crcs_are_written_and_correct(tmp_path: Path) -> None:
+    """rosbags alone writes every MCAP CRC as 0; the recorder's must all be real."""
+    import struct
+    import zlib
+
+    from mcap.records import Chunk, DataEnd, Footer
+    from mcap.stream_reader import StreamReader
+
+    record(tmp_path / 'bag', 2500, checkpoint_messages=300)
+    (path,) = (tmp_path / 'bag').glob('*.mcap')
+    chunks, data_end, footer = [], None, None
+    # validate_crcs: the mcap library checks each chunk and the data section CRC (it raises).
+    for rec in StreamReader(str(path), validate_crcs=True, emit_chunks=True).records:
+        if isinstance(rec, Chunk):
+            chunks.append(rec)
+        elif isinstance(rec, DataEnd):
+            data_end = rec
+        elif isinstance(rec, Footer):
+            footer = rec
+    assert len(chunks) >= 9
+    assert all(c.uncompressed_crc != 0 for c in chunks)
+    assert all(c.uncompressed_crc == zlib.crc32(c.data) for c in chunks)
+    data = path.read_bytes()
+    assert data_end is not None and footer is not None
+    data_end_at = footer.summary_start - 13
+    assert data[data_end_at] == 0x0F
+    assert data_end.data_section_crc == zlib.crc32(data[:data_end_at]) != 0
+    footer_at = len(data) - 8 - 29
+    assert struct.unpack_from('<Q', data, footer_at + 9)[0] == footer.summary_start
+    assert footer.summary_crc == zlib.crc32(data[footer.summary_start : footer_at + 25]) != 0
+    # Every message still decodes with validation on (no record was shifted by the patching).
+    assert sum(1 for _ in StreamReader(str(path), validate_crcs=True).records) > 2775
+
+
+class _FullDisk:
+    """A file on a disk with ``free`` bytes left: a write that does not fit writes what fits,
+    then fails with ENOSPC, as write(2) does on a full file system."""
+
+    def __init__(self, raw: object, free: int | None) -> None:
+        self._raw = raw
+        self.free = free
+
+    def write(self, data: bytes | memoryview) -> int:
+        if self.free is not None and len(data) > self.free:
+            self._raw.write(bytes(data[: self.free]))  # type: ignore[attr-defined]
+            self._raw.flush()  # type: ignore[attr-defined]
+            self.free = 0
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        if self.free is not None:
+            self.free -= len(data)
+        return self._raw.write(data)  # type: ignore[attr-defined,no-any-return]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._raw, name)
+
+
+@pytest.fixture
+def full_disk(monkeypatch: pytest.MonkeyPatch) -> list[_FullDisk]:
+    """MCAP files opened while active go through a _FullDisk (free space unlimited at first)."""
+    opened: list[_FullDisk] = []
+    real_open = Path.open
+
+    def open_(self: Path, mode: str = 'r', *args: object, **kwargs: object) -> object:
+        f = real_open(self, mode, *args, **kwargs)  # type: ignore[arg-type]
+        if self.suffix == '.mcap' and 'x' in mode:
+            f = _FullDisk(f, None)
+            opened.append(f)
+        return f
+
+    monkeypatch.setattr(Path, 'open', open_)
+    return opened
+
+
+def test_mcap_disk_full_stops_the_recording_keeping_the_checkpoints(
+    tmp_path: Path, full_disk: list[_FullDisk]
+) -> None:
+    bag = tmp_path / 'bag'
+    rec = BagRecorder(bag, checkpoint_messages=100, checkpoint_seconds=None)
+    rec.open()
+    h = rec.add_topic(RIG, RIG_SAMPLE)
+    for i in range(250):
+        rec.write(h, T0 + i * 1_000_000, rig_payload(i, T0))
+    full_disk[0].free = 500  # the next checkpoint's chunk does not fit
+    with pytest.raises(BagStorageError) as caught:
+        for i in range(250, 300):
+            rec.write(h, T0 + i * 1_000_000, rig_payload(i, T0))
+    err = caught.value
+    assert err.errno == errno.ENOSPC and err.errno_name == 'ENOSPC'
+    assert err.filename == str(bag / 'bag.mcap') and err.bag == bag
+    assert f'psr bag recover {bag}' in str(err) and 'ENOSPC' in str(err)
+    # Messages 200..299 were pending; later writes are refused and counted, never crash.
+    for i in range(300, 310):
+        with pytest.raises(BagStorageError):
+            rec.write(h, T0 + i * 1_000_000, rig_payload(i, T0))
+    st = rec.close()
+    assert st.saved_messages == 200 and st.dropped_messages == 110 and st.error is err
+    assert not (bag / 'metadata.yaml').exists()  # it would claim what the disk never got
+    result = recover_bag(bag)
+    assert result.messages == {RIG: 200}
+    np.testing.assert_array_equal(read_columns(bag).seq, np.arange(200))
+
+
+def test_sqlite3_disk_full_stops_the_recording_keeping_the_checkpoints(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    rec = BagRecorder(bag, storage='sqlite3', checkpoint_messages=100, checkpoint_seconds=None)
+    rec.open()
+    h = rec.add_topic(RIG, RIG_SAMPLE)
+    for i in range(200):
+        rec.write(h, T0 + i * 1_000_000, rig_payload(i, T0))
+    conn = rec._adapter._conn  # type: ignore[union-attr]
+    # A database that cannot grow any more: sqlite fails with SQLITE_FULL as on a full disk.
+    pages = conn.execute('PRAGMA page_count').fetchone()[0]
+    conn.execute(f'PRAGMA max_page_count={pages}')
+    with pytest.raises(BagStorageError) as caught:
+        for i in range(200, 2000):
+            rec.write(h, T0 + i * 1_000_000, rig_payload(i, T0))
+    assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(bag / 'bag.db3')
+    st = rec.close()
+    assert st.saved_messages == 200 and st.dropped_messages > 0
+    assert not (bag / 'metadata.yaml').exists()
+    assert recover_bag(bag).messages == {RIG: 200}
