@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -111,3 +112,37 @@ def test_split_folder_is_shown_bag_by_bag(
     assert [i['message_count'] for i in infos] == [100, 50]
     assert psr('bag', 'recover', str(tmp_path / 'run')) == 0
     assert capsys.readouterr().out.count('nothing to do') == 2
+
+
+def test_info_exits_1_naming_a_damaged_chunk_and_recover_drops_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import struct
+
+    bag = tmp_path / 'bag'
+    with BagRecorder(bag, checkpoint_messages=100, checkpoint_seconds=None) as rec:
+        h = rec.add_topic(RIG, RIG_SAMPLE)
+        for i in range(300):
+            rec.write(h, T0 + i * 1_000_000, rig_sample_cdr(T0 + i * 1_000_000, seq=i,
+                                                             theta=0.002 * i))
+    mcap = bag / 'bag.mcap'
+    data = bytearray(mcap.read_bytes())
+    at = data.find(struct.pack('<d', 0.002 * 150))  # in chunk 1
+    data[at + 7] ^= 0x40
+    mcap.write_bytes(bytes(data))
+
+    assert psr('bag', 'info', '--no-seq', str(bag)) == 1
+    out = capsys.readouterr().out
+    assert re.search(rf'Damage: +{re.escape(str(mcap))}: chunk 1 at byte \d+: CRC mismatch', out)
+    assert 'it holds 100 message(s) (/psr/rig/sample: 100)' in out
+    assert f'run psr bag recover {bag}' in out
+    assert psr('bag', 'info', '--json', '--no-seq', str(bag)) == 1
+    (damage,) = json.loads(capsys.readouterr().out)['damage']
+    assert damage['chunk'] == 1 and damage['file'] == str(mcap)
+
+    assert psr('bag', 'recover', str(bag)) == 0
+    out = capsys.readouterr().out
+    assert 'recovered 200 messages' in out and 'lost /psr/rig/sample: 100 messages' in out
+    assert 'dropped ' in out and 'chunk 1 at byte' in out
+    assert psr('bag', 'info', '--no-seq', str(bag)) == 0
+    assert 'Damage:' not in capsys.readouterr().out

@@ -24,7 +24,8 @@ def handle_info(args: argparse.Namespace) -> int:
         print(json.dumps(data[0] if len(data) == 1 else data, indent=2))
     else:
         print('\n\n'.join(format_info(i) for i in infos))
-    return 0
+    # Damage is a failed check, not bad input: exit 1 so scripts stop before analysing it.
+    return 1 if any(i.has_damage for i in infos) else 0
 
 
 def handle_recover(args: argparse.Namespace) -> int:
@@ -43,6 +44,12 @@ def handle_recover(args: argparse.Namespace) -> int:
             print(f'  {topic}: {n} messages')
         if r.last_message_ns is not None:
             print(f'  last message at {r.last_message_ns / 1e9:.6f} s')
+        for d in r.dropped:
+            print(f'  dropped {d.describe()}')
+        for topic, n in r.lost.items():
+            print(f'  lost {topic}: {n} messages')
+        for m in r.metadata_corrected:
+            print(f'  metadata corrected: {m}')
         for old in r.damaged:
             print(f'  damaged original kept as {old}')
         for w in r.warnings:
@@ -68,16 +75,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'bag',
         help='inspect, recover and export rosbag2 recordings',
         description='Work on rosbag2 bags (MCAP or sqlite3) without ROS. Exit codes: 0 ok, '
-        '1 the operation failed, 2 bad input (missing or unreadable bag, ...).',
+        '1 the operation failed or info found damage, 2 bad input (missing or unreadable bag, '
+        '...).',
     )
     sub = parser.add_subparsers(dest='bag_command', metavar='ACTION', required=True)
 
     info = sub.add_parser(
         'info',
-        help='topics, counts, rates, spans and seq gaps of a bag',
+        help='topics, counts, rates, spans and seq gaps of a bag; checks its integrity',
         description='Describe a bag from its storage files, so crashed recordings (no '
-        'metadata.yaml, truncated MCAP) are shown too. A folder of split bags is '
-        'shown bag by bag.',
+        'metadata.yaml, truncated MCAP) are shown too. Every MCAP CRC is checked (chunks, '
+        'data section, summary) and metadata.yaml\'s counts are compared with the storage; '
+        'damage is reported naming the file and chunk, with exit code 1. A folder of split '
+        'bags is shown bag by bag.',
     )
     info.add_argument(
         'bag',
@@ -96,10 +106,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     recover = sub.add_parser(
         'recover',
         help='make a crashed recording a valid bag again',
-        description='Rebuild a bag left by a crash: sqlite3 is rolled back to its last commit, a '
-        'truncated MCAP is rebuilt from its complete chunks (the original is kept as '
-        '<file>.mcap.damaged), and metadata.yaml is written. A healthy bag is left '
-        'alone.',
+        description='Rebuild a bag left by a crash or damaged: sqlite3 is rolled back to its last '
+        'commit, a truncated or damaged MCAP is rebuilt from its sound chunks (chunks failing '
+        'their CRC are dropped and the messages lost with them counted per topic; the '
+        'original is kept as <file>.mcap.damaged), and metadata.yaml is written from what the '
+        'storage holds (also when its counts disagree with the storage). A healthy bag is '
+        'left alone.',
     )
     recover.add_argument('bag', nargs='+', type=Path, help='bag directory, or folder of split bags')
     recover.add_argument(

@@ -585,8 +585,9 @@ class _Truncated(Exception):
     pass
 
 
-def _mcap_records(f: io.BufferedReader, size: int) -> Iterator[tuple[int, bytes]]:
-    """Top-level (opcode, body) records; raises _Truncated where the file ends mid-record."""
+def _mcap_records(f: io.BufferedReader, size: int) -> Iterator[tuple[int, int, bytes]]:
+    """Top-level (offset, opcode, body) records; raises _Truncated where the file ends
+    mid-record."""
     magic = f.read(8)
     if len(magic) < 8:
         raise _Truncated(0)
@@ -601,8 +602,8 @@ def _mcap_records(f: io.BufferedReader, size: int) -> Iterator[tuple[int, bytes]
         if pos + 9 + length > size:
             raise _Truncated(pos)
         body = f.read(length)
+        yield pos, op, body
         pos += 9 + length
-        yield op, body
         if op == 0x02:  # footer: the closing magic follows
             return
 
@@ -693,10 +694,12 @@ class _McapFile:
                 f.seek(0)
             else:
                 closed = False
+            chunk_index = 0
             try:
-                for op, body in _mcap_records(f, size):  # type: ignore[arg-type]
+                for offset, op, body in _mcap_records(f, size):  # type: ignore[arg-type]
                     if op == _OP_CHUNK:
-                        self._chunk(body)
+                        self._chunk(body, chunk_index, offset)
+                        chunk_index += 1
                     elif op == _OP_SCHEMA:
                         self._schema(body)
                     elif op == _OP_CHANNEL:
@@ -718,7 +721,7 @@ class _McapFile:
             except (struct.error, UnicodeDecodeError, KeyError) as err:
                 raise BagFormatError(f'{self.path} is corrupted: {err}') from err
 
-    def _chunk(self, body: bytes) -> None:
+    def _chunk(self, body: bytes, index: int, offset: int) -> None:
         from mcap.data_stream import ReadDataStream
         from mcap.records import Chunk
 
@@ -734,8 +737,16 @@ class _McapFile:
                 f'{self.path}: a chunk decompressed to {len(raw)} bytes instead of '
                 f'{chunk.uncompressed_size}: the file is corrupted'
             )
-        if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
-            raise BagFormatError(f'{self.path}: a chunk fails its CRC: the file is corrupted')
+        # One zlib.crc32 pass per chunk (about 1 GB/s) is what stops a flipped bit from
+        # being read back as a plausible number; a CRC of 0 means none was written.
+        if chunk.uncompressed_crc:
+            crc = zlib.crc32(raw)
+            if crc != chunk.uncompressed_crc:
+                raise BagFormatError(
+                    f'{self.path}: chunk {index} at byte {offset} fails its CRC (stored '
+                    f'0x{chunk.uncompressed_crc:08x}, computed 0x{crc:08x}): the file is '
+                    f'damaged; run psr bag recover on the bag, which drops the damaged chunk'
+                )
         a = np.frombuffer(raw, dtype=np.uint8)
         n = len(raw)
         o = 0

@@ -26,6 +26,8 @@ import operator
 import os
 import re
 import sqlite3
+import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,6 +99,49 @@ class SeqGaps:
 
 
 @dataclass
+class Damage:
+    """A part of a storage file that fails its integrity check.
+
+    Attributes:
+        file: The storage file.
+        what: ``'chunk'`` (an MCAP chunk failed its CRC, decompression or parsing),
+            ``'data section'`` / ``'summary'`` (an MCAP CRC over that section failed) or
+            ``'record'`` (a record's length runs past the end of a complete file).
+        offset: Byte offset in the file of the damaged record (or section).
+        problem: What failed, e.g. ``CRC mismatch (stored 0x..., computed 0x...)``.
+        chunk: Index of the chunk in its file, from 0 (None if not a chunk).
+        lost: Messages per topic in a damaged chunk, from the message index written after it:
+            what :func:`recover_bag` drops with it.
+    """
+
+    file: Path
+    what: str
+    offset: int
+    problem: str
+    chunk: int | None = None
+    lost: dict[str, int] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        """One line naming the file, the place and what failed."""
+        where = f'chunk {self.chunk} at byte {self.offset}' if self.chunk is not None else (
+            f'{self.what} at byte {self.offset}'
+        )
+        text = f'{self.file}: {where}: {self.problem}'
+        if self.what == 'chunk':
+            held = sum(self.lost.values())
+            text += (
+                f'; it holds {held} message(s) ({_counts_text(self.lost)})'
+                if self.lost
+                else '; its message count is unknown (no message index after it)'
+            )
+        return text
+
+
+def _counts_text(counts: dict[str, int]) -> str:
+    return ', '.join(f'{topic}: {n}' for topic, n in sorted(counts.items()))
+
+
+@dataclass
 class TopicInfo:
     """One topic of a bag.
 
@@ -137,13 +182,17 @@ class BagInfo:
         metadata_present: True if ``metadata.yaml`` exists.
         truncated: Files that end mid-record (a crashed MCAP recording).
         rolled_back: sqlite3 files whose uncommitted transaction was rolled back on opening.
-        needs_recovery: True if rosbags / ``ros2 bag`` cannot open the bag as it is; run
-            :func:`recover_bag`.
+        needs_recovery: True if rosbags / ``ros2 bag`` cannot open the bag as it is, a file
+            is damaged or the metadata disagrees with the storage; run :func:`recover_bag`.
         message_count: Messages over all topics.
         start_ns: Log time of the first message, ns (None if empty).
         end_ns: Log time of the last message, ns (None if empty).
         duration_s: ``end_ns - start_ns``, s.
         topics: Per topic, sorted by name.
+        damage: Damaged parts of the storage files (MCAP CRC failures, ...), whose messages
+            are not counted. A bag with damage is not to be trusted until recovered.
+        metadata_mismatch: Where ``metadata.yaml`` disagrees with what the storage holds (its
+            message counts), one sentence each.
         warnings: Anything unusual found.
     """
 
@@ -160,7 +209,14 @@ class BagInfo:
     end_ns: int | None
     duration_s: float
     topics: list[TopicInfo]
+    damage: list[Damage] = field(default_factory=list)
+    metadata_mismatch: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+
+    @property
+    def has_damage(self) -> bool:
+        """True if a file is damaged or the metadata disagrees with the storage."""
+        return bool(self.damage or self.metadata_mismatch)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (paths as strings)."""
@@ -183,6 +239,11 @@ class RecoverResult:
         damaged: Where the damaged originals of ``rewritten`` were kept.
         rolled_back: sqlite3 files whose uncommitted transaction was rolled back.
         metadata_written: The ``metadata.yaml`` written (None if untouched).
+        dropped: Damaged chunks left out of the rebuilt files (see :class:`Damage`).
+        lost: Messages per topic dropped with them (and messages of channels whose
+            definition was lost).
+        metadata_corrected: Where the old ``metadata.yaml`` disagreed with the storage; it was
+            rewritten from the storage.
         warnings: Anything unusual found.
     """
 
@@ -197,6 +258,9 @@ class RecoverResult:
     damaged: list[Path] = field(default_factory=list)
     rolled_back: list[Path] = field(default_factory=list)
     metadata_written: Path | None = None
+    dropped: list[Damage] = field(default_factory=list)
+    lost: dict[str, int] = field(default_factory=dict)
+    metadata_corrected: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -359,6 +423,12 @@ class _FileScan:
     rolled_back: bool = False
     library: str = ''
     compression: str = ''
+    damage: list[Damage] = field(default_factory=list)
+    # MCAP: messages per channel id of each damaged chunk (by offset), from its message index
+    lost_by_channel: dict[int, dict[int, int]] = field(default_factory=dict)
+    orphans: dict[int, int] = field(default_factory=dict)  # messages of undefined channels
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
 
     @property
     def count(self) -> int:
@@ -425,34 +495,38 @@ def _scan_sqlite(path: Path) -> _FileScan:
 
 
 class _Truncated(Exception):
-    """The file ended inside a record."""
+    """The file ended inside a record (args: the record's byte offset)."""
 
 
-class _StrictReader:
-    """A file wrapper whose short reads raise, so the mcap stream reader never sees a partial
-    record (its own stream returns short data silently and would yield a cut-off chunk)."""
-
-    def __init__(self, f: io.BufferedReader) -> None:
-        self._f = f
-
-    def read(self, n: int = -1) -> bytes:
-        data = self._f.read(n)
-        if n is not None and n > 0 and len(data) < n:
-            raise _Truncated()
-        return data
+_OP_FOOTER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_DATA_END = 0x02, 0x06, 0x07, 0x0F
+_FOOTER_SIZE = 9 + 20
 
 
-def _mcap_records(path: Path, emit_chunks: bool) -> Iterator[Any]:
-    """Records of an MCAP file in order; raises _Truncated where a crash cut it off."""
-    from mcap.exceptions import McapError
-    from mcap.stream_reader import StreamReader
+def _walk_mcap(f: io.BufferedReader, path: Path) -> Iterator[tuple[int, int, bytes, bytes]]:
+    """Top-level records of an MCAP file: (offset, opcode, 9-byte head, body).
 
-    with path.open('rb') as f:
-        reader = StreamReader(_StrictReader(f), emit_chunks=emit_chunks)  # type: ignore[arg-type]
-        try:
-            yield from reader.records
-        except (McapError, ValueError, UnicodeDecodeError) as err:
-            raise InputError(f'{path} is not a readable MCAP file: {err}') from err
+    Stops after the Footer; raises _Truncated where the file ends inside a record.
+    """
+    size = os.fstat(f.fileno()).st_size
+    magic = f.read(8)
+    if len(magic) < 8:
+        raise _Truncated(0)
+    if magic != _MCAP_MAGIC:
+        raise InputError(f'{path} is not an MCAP file (it does not start with the MCAP magic)')
+    pos = 8
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            raise _Truncated(pos)
+        op = head[0]
+        length = int.from_bytes(head[1:], 'little')
+        if pos + 9 + length > size:
+            raise _Truncated(pos)
+        body = f.read(length)
+        yield pos, op, head, body
+        pos += 9 + length
+        if op == _OP_FOOTER:
+            return
 
 
 def _decompress(chunk: Any, path: Path) -> bytes:
@@ -474,34 +548,86 @@ def _decompress(chunk: Any, path: Path) -> bytes:
     raise InputError(f'{path}: MCAP chunk compression {chunk.compression!r} is not supported')
 
 
+def _open_chunk(body: bytes, path: Path) -> tuple[Any, bytes | None, str]:
+    """(Chunk, its records, '') for a sound chunk, else (Chunk or None, None, what failed)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    try:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    except Exception as err:  # mcap raises struct / EndOfFile errors on a cut record
+        return None, None, f'chunk header unreadable ({type(err).__name__})'
+    try:
+        raw = _decompress(chunk, path)
+    except InputError as err:
+        return chunk, None, str(err).removeprefix(f'{path}: ')
+    if len(raw) != chunk.uncompressed_size:
+        return chunk, None, (
+            f'decompresses to {len(raw)} bytes, its header says {chunk.uncompressed_size}'
+        )
+    if chunk.uncompressed_crc:  # 0: written without a CRC (rosbags alone), nothing to check
+        crc = zlib.crc32(raw)
+        if crc != chunk.uncompressed_crc:
+            return chunk, None, (
+                f'CRC mismatch (stored 0x{chunk.uncompressed_crc:08x}, computed 0x{crc:08x})'
+            )
+    return chunk, raw, ''
+
+
 class _McapTopics:
-    """Schemas and channels seen so far in an MCAP file, as topics of a _FileScan."""
+    """Schemas and channels of an MCAP file, and its messages counted per channel.
+
+    Counts are kept by channel id and given to topics at :meth:`finish`: a complete file repeats
+    its schemas and channels in the summary, so a damaged chunk that held the only definition
+    of a channel does not make later chunks unreadable.
+    """
 
     def __init__(self, scan: _FileScan) -> None:
         self.scan = scan
         self.schemas: dict[int, Schema] = {}
-        self.by_channel: dict[int, _TopicScan] = {}
+        self.channels: dict[int, Channel] = {}
+        self.counts: dict[int, _TopicScan] = {}  # per channel id; name unused
 
     def schema(self, s: Schema) -> None:
         self.schemas.setdefault(s.id, s)
 
     def channel(self, c: Channel) -> None:
-        if c.id in self.by_channel:
-            return
-        s = self.schemas.get(c.schema_id)
-        msgtype = s.name if s is not None else ''
-        t = self.scan.topics.get(c.topic)
+        self.channels.setdefault(c.id, c)
+
+    def add(self, channel_id: int, count: int, first: int, last: int) -> None:
+        t = self.counts.get(channel_id)
         if t is None:
-            t = _TopicScan(
-                c.topic,
-                msgtype,
-                c.message_encoding,
-                c.metadata.get('offered_qos_profiles', ''),
-                c.metadata.get('topic_type_hash', ''),
-                s.data.decode('utf-8', 'replace') if s is not None else '',
-            )
-            self.scan.topics[c.topic] = t
-        self.by_channel[c.id] = t
+            t = self.counts[channel_id] = _TopicScan('', '')
+        t.add(count, first, last)
+
+    def topic_of(self, channel_id: int) -> str:
+        c = self.channels.get(channel_id)
+        return c.topic if c is not None else f'(channel {channel_id}, definition lost)'
+
+    def finish(self) -> None:
+        """Topics of the scan from the channels, with their message counts."""
+        for cid, c in sorted(self.channels.items()):
+            t = self.scan.topics.get(c.topic)
+            if t is None:
+                s = self.schemas.get(c.schema_id)
+                t = _TopicScan(
+                    c.topic,
+                    s.name if s is not None else '',
+                    c.message_encoding,
+                    c.metadata.get('offered_qos_profiles', ''),
+                    c.metadata.get('topic_type_hash', ''),
+                    s.data.decode('utf-8', 'replace') if s is not None else '',
+                )
+                self.scan.topics[c.topic] = t
+            n = self.counts.get(cid)
+            if n is not None and n.first is not None and n.last is not None:
+                t.add(n.count, n.first, n.last)
+        orphans = sorted(set(self.counts) - set(self.channels))
+        for cid in orphans:
+            self.scan.orphans[cid] = self.counts[cid].count
+        for d in self.scan.damage:
+            by_channel = self.scan.lost_by_channel.get(d.offset, {})
+            d.lost = {self.topic_of(cid): n for cid, n in sorted(by_channel.items())}
 
 
 def _chunk_messages(raw: bytes, topics: _McapTopics, path: Path) -> None:
@@ -535,39 +661,118 @@ def _chunk_messages(raw: bytes, topics: _McapTopics, path: Path) -> None:
     cid = a[idx + 9].astype(np.int64) | (a[idx + 10].astype(np.int64) << 8)
     log = a[idx[:, None] + np.arange(15, 23)].copy().view('<i8').ravel()
     for c in np.unique(cid):
-        t = topics.by_channel.get(int(c))
-        if t is None:
-            raise InputError(f'{path}: a message uses channel {int(c)}, never defined')
         sel = log[cid == c]
-        t.add(len(sel), int(sel.min()), int(sel.max()))
+        topics.add(int(c), len(sel), int(sel.min()), int(sel.max()))
 
 
 def _scan_mcap(path: Path) -> _FileScan:
-    """Topics and per-topic counts of an MCAP file, stopping at a crash's truncation."""
-    from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
+    """Topics and per-topic counts of an MCAP file, checking every CRC it carries.
+
+    A chunk that fails its CRC (or cannot be decompressed or parsed) is not counted: it is
+    listed in ``damage`` with the messages its message index says it held. The data section
+    and summary CRCs are checked too. Stops at a crash's truncation.
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, DataEnd, Header, Message, MessageIndex, Schema
 
     scan = _FileScan(path, complete=False)
     topics = _McapTopics(scan)
-    try:
-        for rec in _mcap_records(path, emit_chunks=True):
-            if isinstance(rec, Chunk):
-                scan.compression = scan.compression or rec.compression
-                _chunk_messages(_decompress(rec, path), topics, path)
-            elif isinstance(rec, Schema):
-                topics.schema(rec)
-            elif isinstance(rec, Channel):
-                topics.channel(rec)
-            elif isinstance(rec, Message):
-                t = topics.by_channel.get(rec.channel_id)
-                if t is not None:
-                    t.add(1, rec.log_time, rec.log_time)
-            elif isinstance(rec, Header):
-                scan.library = rec.library
-            elif isinstance(rec, Footer):
-                scan.complete = True
-    except _Truncated:
-        scan.complete = False
+    lost: dict[int, int] | None = None  # per channel, of the damaged chunk just read
+    chunk_index = 0
+    data_crc = zlib.crc32(_MCAP_MAGIC)
+    data_end: tuple[int, int] | None = None  # (offset, stored CRC)
+    summary = bytearray()
+    summary_at = 0
+
+    def read(cls: Any, body: bytes) -> Any:
+        return cls.read(ReadDataStream(io.BytesIO(body)))
+
+    with path.open('rb') as f:
+        try:
+            for offset, op, head, body in _walk_mcap(f, path):
+                if data_end is None and op != _OP_DATA_END:
+                    data_crc = zlib.crc32(body, zlib.crc32(head, data_crc))
+                elif op != _OP_DATA_END:
+                    if not summary:
+                        summary_at = offset
+                    summary += head + body
+                if op == _OP_CHUNK:
+                    chunk, raw, problem = _open_chunk(body, path)
+                    if raw is not None:
+                        try:
+                            _chunk_messages(raw, topics, path)
+                        except (InputError, ValueError, UnicodeDecodeError) as err:
+                            problem = f'its records do not parse ({err})'
+                    if chunk is not None:
+                        scan.compression = scan.compression or chunk.compression
+                    lost = None
+                    if problem:
+                        scan.damage.append(Damage(path, 'chunk', offset, problem, chunk_index))
+                        lost = scan.lost_by_channel.setdefault(offset, {})
+                    chunk_index += 1
+                elif op == _OP_MESSAGE_INDEX and lost is not None:
+                    # The message indexes after a chunk say what a damaged chunk held.
+                    index = read(MessageIndex, body)
+                    lost[index.channel_id] = lost.get(index.channel_id, 0) + len(index.records)
+                elif op == _OP_SCHEMA:
+                    topics.schema(read(Schema, body))
+                elif op == _OP_CHANNEL:
+                    topics.channel(read(Channel, body))
+                elif op == _OP_MESSAGE:
+                    m = Message.read(ReadDataStream(io.BytesIO(body)), len(body))
+                    topics.add(m.channel_id, 1, m.log_time, m.log_time)
+                elif op == _OP_DATA_END:
+                    data_end = (offset, read(DataEnd, body).data_section_crc)
+                elif op == 0x01:
+                    scan.library = read(Header, body).library
+                elif op == _OP_FOOTER:
+                    scan.complete = True
+                    _check_summary(scan, body, bytes(summary[: -len(head) - len(body)]),
+                                   summary_at, head)
+        except _Truncated as cut:
+            if _ends_with_magic(path):
+                # A complete file that overruns: a corrupted length field, not a crash.
+                scan.damage.append(Damage(
+                    path, 'record', cut.args[0],
+                    'a record claims more bytes than the file holds (corrupted length); '
+                    'everything after it is unreadable',
+                ))
+        except (ValueError, UnicodeDecodeError, struct.error) as err:
+            raise InputError(f'{path} is not a readable MCAP file: {err}') from err
+    if data_end is not None and data_end[1] and data_end[1] != data_crc:
+        if not any(d.what == 'chunk' for d in scan.damage):  # a chunk's damage implies this
+            scan.damage.append(Damage(
+                path, 'data section', data_end[0],
+                f'data section CRC mismatch (stored 0x{data_end[1]:08x}, computed '
+                f'0x{data_crc:08x}): damage outside the chunks\' contents (a record header '
+                f'or message index)',
+            ))
+    topics.finish()
+    scan.schemas, scan.channels = topics.schemas, topics.channels
     return scan
+
+
+def _check_summary(scan: _FileScan, footer: bytes, summary: bytes, at: int, head: bytes) -> None:
+    """Check the Footer's summary CRC over the summary records and the Footer's fields."""
+    if len(footer) < 20:
+        return
+    start = int.from_bytes(footer[:8], 'little')
+    stored = int.from_bytes(footer[16:20], 'little')
+    if not stored or not start:
+        return
+    if start != at:
+        scan.damage.append(Damage(
+            scan.path, 'summary', at,
+            f'the Footer says the summary starts at byte {start}, it starts at byte {at}',
+        ))
+        return
+    crc = zlib.crc32(head + footer[:16], zlib.crc32(summary))
+    if crc != stored:
+        scan.damage.append(Damage(
+            scan.path, 'summary', at,
+            f'summary CRC mismatch (stored 0x{stored:08x}, computed 0x{crc:08x}): the index '
+            f'is damaged',
+        ))
 
 
 def _scan(loc: _Located) -> list[_FileScan]:
@@ -613,6 +818,45 @@ def _reader_opens(path: Path) -> str | None:
     return None
 
 
+def _metadata_mismatch(loc: _Located, topics: dict[str, _TopicScan]) -> list[str]:
+    """Where metadata.yaml's message counts disagree with the storage, one sentence each."""
+    if loc.metadata is None:
+        return []
+    try:
+        info = yaml.safe_load(loc.metadata.read_text(encoding='utf-8'))
+        info = info['rosbag2_bagfile_information']
+        total = info.get('message_count')
+        claimed = {
+            t['topic_metadata']['name']: int(t['message_count'])
+            for t in info.get('topics_with_message_count') or []
+        }
+    except Exception:  # unreadable metadata: _reader_opens reports that
+        return []
+    meta = loc.metadata
+    held = {name: t.count for name, t in topics.items()}
+    out = []
+    if total is not None and int(total) != sum(held.values()):
+        out.append(f'{meta} claims {int(total)} messages; the storage holds {sum(held.values())}')
+    for name in sorted(set(claimed) | set(held)):
+        n, have = claimed.get(name), held.get(name, 0)
+        if n is None:
+            if have:
+                out.append(f'{meta} does not list {name}; the storage holds {have} of its messages')
+        elif n != have:
+            out.append(f'{meta} claims {n} messages of {name}; the storage holds {have}')
+    return out
+
+
+def _orphan_warnings(scans: Iterable[_FileScan]) -> list[str]:
+    return [
+        f'{s.path}: {sum(s.orphans.values())} message(s) of channel(s) '
+        f'{", ".join(str(c) for c in sorted(s.orphans))}, whose definition was in a damaged '
+        f'chunk: they cannot be decoded and are not counted'
+        for s in scans
+        if s.orphans
+    ]
+
+
 # --- bag_info -----------------------------------------------------------------------------------
 
 
@@ -644,8 +888,12 @@ def bag_info(path: str | Path, *, seq_gaps: bool = True) -> BagInfo:
         path: Bag directory (with or without metadata.yaml) or one .mcap / .db3 file.
         seq_gaps: Read RigSample topics to count ``seq`` gaps (a full read of those topics).
 
+    Every CRC an MCAP file carries is checked (each chunk's, the data section's, the
+    summary's); a damaged chunk's messages are not counted but listed in ``damage``. The counts
+    in ``metadata.yaml`` are compared with the storage (``metadata_mismatch``).
+
     Returns:
-        Per-topic counts, rates, spans and gaps, and whether the bag needs recovering.
+        Per-topic counts, rates, spans and gaps, damage, and whether the bag needs recovering.
 
     Raises:
         InputError: If the path is missing, not a bag, or corrupted beyond a crash's damage.
@@ -663,6 +911,9 @@ def bag_info(path: str | Path, *, seq_gaps: bool = True) -> BagInfo:
     rolled = [s.path for s in scans if s.rolled_back]
     for p in rolled:
         warnings.append(f'{p}: an uncommitted transaction (crashed recording) was rolled back')
+    damage = [d for s in scans for d in s.damage]
+    warnings += _orphan_warnings(scans)
+    mismatch = _metadata_mismatch(loc, topics)
     if loc.path.is_dir():
         why = _reader_opens(loc.path) if loc.metadata is not None else 'no metadata.yaml'
         if why is not None:
@@ -710,12 +961,14 @@ def bag_info(path: str | Path, *, seq_gaps: bool = True) -> BagInfo:
         metadata_present=loc.metadata is not None,
         truncated=truncated,
         rolled_back=rolled,
-        needs_recovery=loc.path.is_dir() and why is not None,
+        needs_recovery=loc.path.is_dir() and (why is not None or bool(damage or mismatch)),
         message_count=sum(t.count for t in topics.values()),
         start_ns=start,
         end_ns=end,
         duration_s=(end - start) * 1e-9 if start is not None and end is not None else 0.0,
         topics=infos,
+        damage=damage,
+        metadata_mismatch=mismatch,
         warnings=warnings,
     )
 
@@ -748,71 +1001,71 @@ def _unique(path: Path) -> Path:
     raise AnalysisError(f'too many earlier {path.name} files in {path.parent}; remove some')
 
 
-def _rewrite_mcap(source: Path, target: Path) -> _FileScan:
-    """Copy every complete record of ``source`` into a new, indexed MCAP file ``target``."""
-    from mcap.records import Channel, Header, Message, Schema
+def _rewrite_mcap(source: Path, target: Path, scan: _FileScan) -> _FileScan:
+    """Copy the sound records of ``source`` into a new, indexed MCAP file ``target``.
+
+    ``scan`` is ``source``'s scan: its damaged chunks are left out, and every schema and
+    channel it found (the summary's too) is registered first, so the messages of sound chunks
+    keep their topics even when the chunk that first defined them is the damaged one.
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Message
     from mcap.writer import CompressionType
     from mcap.writer import Writer as McapWriter
 
+    skip = {d.offset for d in scan.damage if d.what == 'chunk'}
     tmp = target.with_name(f'{target.name}.recovering')
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    compression = CompressionType.NONE
-    try:
-        # Same chunk compression as the original, if that can be seen without a full pass.
-        if _scan_first_chunk_compression(source) == 'zstd':
-            compression = CompressionType.ZSTD
-    except _Truncated:
-        pass
     with tmp.open('wb') as out:
+        # Same chunk compression as the original; chunk CRCs on (the mcap writer's default).
+        compression = CompressionType.ZSTD if scan.compression == 'zstd' else CompressionType.NONE
         writer = McapWriter(out, compression=compression)
-        started = False
-        try:
-            for rec in _mcap_records(source, emit_chunks=False):
-                if isinstance(rec, Header):
-                    writer.start(
-                        profile=rec.profile or 'ros2',
-                        library=f'{rec.library} (recovered by psr_ros)',
-                    )
-                    started = True
-                    continue
-                if not started:
-                    writer.start(profile='ros2', library='psr_ros recover_bag')
-                    started = True
-                if isinstance(rec, Schema) and rec.id not in schema_ids:
-                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
-                elif isinstance(rec, Channel) and rec.id not in channel_ids:
-                    channel_ids[rec.id] = writer.register_channel(
-                        rec.topic,
-                        rec.message_encoding,
-                        schema_ids.get(rec.schema_id, 0),
-                        dict(rec.metadata),
-                    )
-                elif isinstance(rec, Message):
-                    cid = channel_ids.get(rec.channel_id)
-                    if cid is None:
-                        raise InputError(
-                            f'{source}: a message uses channel {rec.channel_id}, never defined'
+        writer.start(
+            profile='ros2',
+            library=f'{scan.library} (recovered by psr_ros)' if scan.library else 'psr_ros',
+        )
+        schema_ids = {
+            sid: writer.register_schema(sc.name, sc.encoding, sc.data)
+            for sid, sc in sorted(scan.schemas.items())
+        }
+        channel_ids = {
+            cid: writer.register_channel(
+                c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
+            )
+            for cid, c in sorted(scan.channels.items())
+        }
+
+        def copy(m: Message) -> None:
+            cid = channel_ids.get(m.channel_id)
+            if cid is not None:  # else counted in scan.orphans: its definition is lost
+                writer.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
+
+        with source.open('rb') as f:
+            try:
+                for offset, op, _, body in _walk_mcap(f, source):
+                    if op == _OP_MESSAGE:
+                        copy(Message.read(ReadDataStream(io.BytesIO(body)), len(body)))
+                    if op != _OP_CHUNK or offset in skip:
+                        continue
+                    _, raw, problem = _open_chunk(body, source)
+                    if raw is None:
+                        raise AnalysisError(
+                            f'{source}: chunk at byte {offset} read differently from the '
+                            f'scan ({problem}): is the file still being written?'
                         )
-                    writer.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
-        except _Truncated:
-            pass  # the crash point: everything before it is copied
-        if not started:
-            writer.start(profile='ros2', library='psr_ros recover_bag')
+                    o = 0
+                    while o + 9 <= len(raw):
+                        length = int.from_bytes(raw[o + 1 : o + 9], 'little')
+                        if raw[o] == _OP_MESSAGE:
+                            rec = raw[o + 9 : o + 9 + length]
+                            copy(Message.read(ReadDataStream(io.BytesIO(rec)), length))
+                        o += 9 + length
+            except _Truncated:
+                pass  # the crash point: everything before it is copied
         writer.finish()
         out.flush()
         os.fsync(out.fileno())
     os.replace(tmp, target)
     return _scan_mcap(target)
-
-
-def _scan_first_chunk_compression(path: Path) -> str:
-    from mcap.records import Chunk
-
-    for rec in _mcap_records(path, emit_chunks=True):
-        if isinstance(rec, Chunk):
-            return rec.compression
-    return ''
 
 
 def _metadata(loc: _Located, scans: list[_FileScan], version: int) -> dict[str, Any]:
@@ -894,10 +1147,12 @@ def _store_sqlite_metadata(path: Path, meta: dict[str, Any], version: int) -> No
     con = sqlite3.connect(f'file:{path}?mode=rw', uri=True)
     try:
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        if 'metadata' in tables and not con.execute('SELECT 1 FROM metadata').fetchone():
+        if 'metadata' in tables:
             text = yaml.safe_dump(
                 meta['rosbag2_bagfile_information'], default_flow_style=False, sort_keys=False
             )
+            # Replaces what rosbags stored at close: after a failed write it claims too much.
+            con.execute('DELETE FROM metadata')
             con.execute(
                 'INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)',
                 (version, text.strip()),
@@ -908,14 +1163,16 @@ def _store_sqlite_metadata(path: Path, meta: dict[str, Any], version: int) -> No
 
 
 def recover_bag(path: str | Path, *, humble_compatible: bool = False) -> RecoverResult:
-    """Make a crashed recording a valid bag again (idempotent: a healthy bag is left alone).
+    """Make a crashed or damaged recording a valid bag again (a healthy bag is left alone).
 
-    sqlite3: opening the database rolls back the transaction open at the crash; the
-    ``metadata.yaml`` (version 9, or 8) is generated from its tables. MCAP: a truncated file is
-    rebuilt from its complete chunks (records copied unchanged, index and summary added) and the
-    original kept as ``<file>.mcap.damaged``; complete files are kept as they are. A missing or
-    unreadable ``metadata.yaml`` is (re)generated; an unreadable one is kept as
-    ``metadata.yaml.damaged``.
+    sqlite3: opening the database rolls back the transaction open at the crash. MCAP: a
+    truncated or damaged file (a chunk failing its CRC, decompression or parsing, or a data
+    section / summary CRC failing) is rebuilt from its sound chunks (records copied unchanged,
+    index, summary and CRCs added; damaged chunks dropped and their messages counted in
+    ``lost``) and the original kept as ``<file>.mcap.damaged``; sound files are kept as they
+    are. ``metadata.yaml`` (version 9, or 8) is (re)generated from what the storage holds when
+    it is missing, does not open, or its message counts disagree with the storage; the old one
+    is kept as ``metadata.yaml.damaged``.
 
     Args:
         path: The bag directory.
@@ -934,29 +1191,37 @@ def recover_bag(path: str | Path, *, humble_compatible: bool = False) -> Recover
     _restore_interrupted(p)
     loc = _locate(p)
     version = 8 if humble_compatible else 9
-    if (
-        loc.metadata is not None
-        and _reader_opens(p) is None
-        and all(_ends_with_magic(f) for f in loc.files if loc.storage == 'mcap')
-    ):
+    scans = _scan(loc)
+    mismatch = _metadata_mismatch(loc, _merge(scans))
+    why_not = _reader_opens(p) if loc.metadata is not None else 'no metadata.yaml'
+    rebuild = {s.path for s in scans if loc.storage == 'mcap' and (not s.complete or s.damage)}
+    if why_not is None and not rebuild and not mismatch:
         return _healthy_result(loc)
-    warnings: list[str] = []
+    warnings: list[str] = _orphan_warnings(scans)
     rewritten: list[Path] = []
     damaged: list[Path] = []
-    scans: list[_FileScan] = []
-    for f in loc.files:
-        if loc.storage == 'sqlite3':
-            scans.append(_scan_sqlite(f))
+    dropped: list[Damage] = []
+    lost: dict[str, int] = {}
+    for i, scan in enumerate(scans):
+        f = scan.path
+        if f not in rebuild:
             continue
-        scan = _scan_mcap(f)
-        if not scan.complete:
-            source = _unique(f.with_name(f'{f.name}.damaged'))
-            os.replace(f, source)
-            scan = _rewrite_mcap(source, f)
-            rewritten.append(f)
-            damaged.append(source)
-        scans.append(scan)
-        if not scan.topics:
+        source = _unique(f.with_name(f'{f.name}.damaged'))
+        os.replace(f, source)
+        scans[i] = _rewrite_mcap(source, f, scan)
+        rewritten.append(f)
+        damaged.append(source)
+        for d in scan.damage:
+            if d.what == 'chunk':
+                dropped.append(d)
+                for topic, n in d.lost.items():
+                    lost[topic] = lost.get(topic, 0) + n
+            else:
+                warnings.append(f'{d.describe()}; rebuilt from the chunks, which are sound')
+        for cid, n in scan.orphans.items():
+            name = f'(channel {cid}, definition lost)'
+            lost[name] = lost.get(name, 0) + n
+        if not scans[i].topics and not scan.complete:
             warnings.append(
                 f'{f} held no complete chunk (crash before the first checkpoint): '
                 f'no messages could be recovered from it'
@@ -965,7 +1230,12 @@ def recover_bag(path: str | Path, *, humble_compatible: bool = False) -> Recover
     if loc.metadata is not None:
         kept = _unique(loc.metadata.with_name('metadata.yaml.damaged'))
         os.replace(loc.metadata, kept)
-        warnings.append(f'the old metadata.yaml did not open; kept as {kept.name}')
+        reason = (
+            'disagreed with the storage' if mismatch
+            else 'did not open' if why_not is not None
+            else 'described the files before they were rebuilt'
+        )
+        warnings.append(f'the old metadata.yaml {reason}; kept as {kept.name}')
     meta = _metadata(loc, scans, version)
     written = _write_metadata(loc.directory, meta)
     if loc.storage == 'sqlite3':
@@ -981,9 +1251,12 @@ def recover_bag(path: str | Path, *, humble_compatible: bool = False) -> Recover
     what = ', '.join(
         x
         for x in (
-            f'rebuilt {len(rewritten)} truncated MCAP file(s)' if rewritten else '',
+            f'rebuilt {len(rewritten)} truncated or damaged MCAP file(s)' if rewritten else '',
+            f'dropped {len(dropped)} damaged chunk(s) holding {sum(lost.values())} message(s) '
+            f'({_counts_text(lost)})' if dropped or lost else '',
             f'rolled back the uncommitted transaction of {len(rolled)} file(s)' if rolled else '',
-            'wrote metadata.yaml',
+            f'rewrote metadata.yaml from the storage ({"; ".join(mismatch)})' if mismatch
+            else 'wrote metadata.yaml',
         )
         if x
     )
@@ -999,6 +1272,9 @@ def recover_bag(path: str | Path, *, humble_compatible: bool = False) -> Recover
         damaged=damaged,
         rolled_back=rolled,
         metadata_written=written,
+        dropped=dropped,
+        lost=dict(sorted(lost.items())),
+        metadata_corrected=mismatch,
         warnings=warnings,
     )
 
@@ -1194,8 +1470,9 @@ def export_bag(
         overwrite: Replace existing files instead of refusing.
 
     Raises:
-        InputError: If the bag or a topic is missing, a format unknown, a file exists, or a
-            non-RigSample topic is asked of a bag rosbags cannot open (recover it first).
+        InputError: If the bag or a topic is missing, a format unknown, a file exists, the bag
+            is damaged, or a non-RigSample topic is asked of a bag rosbags cannot open (recover
+            it first).
     """
     bad = [f for f in formats if f not in ('csv', 'npz')]
     if bad or not formats:
@@ -1216,6 +1493,11 @@ def export_bag(
         raise InputError(
             f'{existing[0]} exists already ({len(existing)} file(s) would be '
             f'overwritten); choose another folder or pass overwrite'
+        )
+    if info.damage:
+        raise InputError(
+            f'{info.path} is damaged ({info.damage[0].describe()}); run psr bag recover '
+            f'{info.path} first: it drops damaged chunks and says what was lost'
         )
     generic = [t for t in chosen if present[t].msgtype != RIG_SAMPLE]
     if generic and info.needs_recovery:
@@ -1295,5 +1577,12 @@ def format_info(info: BagInfo) -> str:
                 f'missing (largest {t.seq.largest}), {t.seq.backwards} backwards'
             )
         lines.append(line)
+    lines += [f'Damage:       {d.describe()}' for d in info.damage]
+    lines += [f'Mismatch:     {m}' for m in info.metadata_mismatch]
+    if info.has_damage:
+        lines.append(
+            f'Damaged:      do not trust this bag as it is; run psr bag recover {info.path} '
+            f'(drops damaged chunks, rewrites metadata.yaml from the storage)'
+        )
     lines += [f'Warning:      {w}' for w in info.warnings]
     return '\n'.join(lines)

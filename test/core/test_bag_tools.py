@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
-from psr_ros.core.bag_columns import read_columns
+from psr_ros.core.bag_columns import BagColumnsError, read_columns
 from psr_ros.core.bag_tools import (
     RIG_SAMPLE_UNITS,
     bag_info,
@@ -409,3 +409,145 @@ def test_split_folder(tmp_path: Path) -> None:
     with pytest.raises(InputError, match='folder of 3 bags'):
         bag_info(tmp_path / 'run')
     assert [bag_info(b).message_count for b in bags] == [100, 100, 50]
+
+
+# --- integrity: CRCs and metadata counts --------------------------------------------------------
+
+
+def _recorded(bag: Path, n: int = 1000, storage: str = 'mcap') -> Path:
+    """n RigSamples (theta = 0.002 * seq rad), a checkpoint (one MCAP chunk) every 100."""
+    with BagRecorder(bag, storage=storage, checkpoint_messages=100,  # type: ignore[arg-type]
+                     checkpoint_seconds=None) as rec:
+        h = rec.add_topic(RIG, RIG_SAMPLE)
+        for i in range(n):
+            t = T0 + i * 1_000_000
+            rec.write(h, t, rig_sample_cdr(t, seq=i, theta=0.002 * i, airspeed=12.0))
+    return bag
+
+
+def _chunk_offsets(path: Path) -> list[int]:
+    data = path.read_bytes()
+    out, o = [], 8
+    while o + 9 <= len(data) and data[o] != 0x02:  # up to the Footer
+        if data[o] == 0x06:
+            out.append(o)
+        o += 9 + int.from_bytes(data[o + 1 : o + 9], 'little')
+    return out
+
+
+def flip_theta_bit(path: Path, seq: int) -> int:
+    """Flip the top exponent bit of message ``seq``'s theta (as a bad disk sector might);
+    return the byte offset of the chunk that holds it."""
+    import struct
+
+    data = bytearray(path.read_bytes())
+    value = struct.pack('<d', 0.002 * seq)
+    at = data.find(value)
+    assert at > 0 and data.find(value, at + 1) < 0
+    data[at + 7] ^= 0x40
+    assert 1e307 < struct.unpack_from('<d', data, at)[0] < 1e309  # what a reader would see
+
+    path.write_bytes(bytes(data))
+    return max(o for o in _chunk_offsets(path) if o < at)
+
+
+# Chunk 0 also holds the only in-data definition of the topic (the summary repeats it).
+@pytest.mark.parametrize('seq', [315, 75])
+def test_flipped_bit_in_a_chunk_is_reported_and_recover_drops_that_chunk(
+    tmp_path: Path, seq: int
+) -> None:
+    bag = _recorded(tmp_path / 'bag')
+    mcap = bag / 'bag.mcap'
+    offsets = _chunk_offsets(mcap)
+    assert len(offsets) == 10
+    offset = flip_theta_bit(mcap, seq)
+    k = seq // 100
+    assert offset == offsets[k]
+
+    info = bag_info(bag)
+    (damage,) = info.damage
+    assert (damage.file, damage.what, damage.chunk, damage.offset) == (mcap, 'chunk', k, offset)
+    assert damage.problem.startswith('CRC mismatch (stored 0x')
+    assert damage.lost == {RIG: 100}
+    assert f'{mcap}: chunk {k} at byte {offset}: CRC mismatch' in damage.describe()
+    assert info.has_damage and info.needs_recovery and info.message_count == 900
+    assert info.metadata_mismatch == [
+        f'{bag / "metadata.yaml"} claims 1000 messages; the storage holds 900',
+        f'{bag / "metadata.yaml"} claims 1000 messages of {RIG}; the storage holds 900',
+    ]
+    assert f'Damage:       {damage.describe()}' in format_info(info)
+    with pytest.raises(BagColumnsError, match=rf'chunk {k} at byte {offset} fails its CRC.*recov'):
+        read_columns(bag)
+    with pytest.raises(InputError, match='damaged.*psr bag recover'):
+        export_bag(bag, tmp_path / 'out')
+
+    result = recover_bag(bag)
+    assert result.recovered and result.messages == {RIG: 900} and result.lost == {RIG: 100}
+    assert [d.offset for d in result.dropped] == [offset]
+    assert 'dropped 1 damaged chunk(s) holding 100 message(s) (/psr/rig/sample: 100)' in (
+        result.message
+    )
+    assert (bag / 'bag.mcap.damaged').is_file() and (bag / 'metadata.yaml.damaged').is_file()
+    cols = read_columns(bag)
+    expected = np.r_[0 : k * 100, (k + 1) * 100 : 1000]
+    np.testing.assert_array_equal(cols.seq, expected)
+    np.testing.assert_allclose(cols.theta, 0.002 * expected)
+    assert np.abs(cols.theta).max() < 10.0
+    with Reader(bag) as reader:
+        assert reader.message_count == 900
+    with mcap.open('rb') as f:  # the rebuilt file carries CRCs again, and they hold
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == 900
+    again = bag_info(bag)
+    assert not again.has_damage and not again.needs_recovery and again.message_count == 900
+    assert recover_bag(bag).recovered is False
+
+
+def test_damage_outside_chunk_contents_is_reported_and_rebuilt(tmp_path: Path) -> None:
+    bag = _recorded(tmp_path / 'bag', 300)
+    mcap = bag / 'bag.mcap'
+    data = bytearray(mcap.read_bytes())
+    # The message_start_time of chunk 1: in the data section, outside what its CRC covers.
+    data[_chunk_offsets(mcap)[1] + 9] ^= 0x01
+    mcap.write_bytes(bytes(data))
+    info = bag_info(bag)
+    (damage,) = info.damage
+    assert damage.what == 'data section' and 'data section CRC mismatch' in damage.problem
+    assert info.message_count == 300 and not info.metadata_mismatch
+    result = recover_bag(bag)
+    assert result.messages == {RIG: 300} and not result.dropped and result.rewritten == [mcap]
+    assert not bag_info(bag).damage
+
+
+def test_sqlite3_metadata_claiming_more_than_stored_is_rewritten(tmp_path: Path) -> None:
+    import sqlite3
+
+    bag = _recorded(tmp_path / 'bag', 3000, 'sqlite3')
+    # What a full disk left: metadata.yaml written with the writer's counts, rows missing.
+    con = sqlite3.connect(bag / 'bag.db3')
+    con.execute('DELETE FROM messages WHERE id > 2000')
+    con.commit()
+    con.close()
+    meta = bag / 'metadata.yaml'
+    info = bag_info(bag)
+    assert info.message_count == 2000 and info.has_damage and info.needs_recovery
+    assert f'{meta} claims 3000 messages; the storage holds 2000' in info.metadata_mismatch
+    assert f'{meta} claims 3000 messages of {RIG}; the storage holds 2000' in (
+        info.metadata_mismatch
+    )
+    assert 'Mismatch:     ' in format_info(info)
+
+    result = recover_bag(bag)
+    assert result.recovered and result.messages == {RIG: 2000}
+    assert result.metadata_corrected == info.metadata_mismatch
+    assert 'rewrote metadata.yaml from the storage' in result.message
+    written = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+    assert written['message_count'] == 2000
+    assert written['topics_with_message_count'][0]['message_count'] == 2000
+    assert (bag / 'metadata.yaml.damaged').is_file()
+    with Reader(bag) as reader:
+        assert reader.message_count == 2000
+    con = sqlite3.connect(bag / 'bag.db3')
+    (stored,) = con.execute('SELECT metadata FROM metadata').fetchall()
+    con.close()
+    assert 'message_count: 2000' in stored[0] and 'message_count: 3000' not in stored[0]
+    assert not bag_info(bag).has_damage and recover_bag(bag).recovered is False
