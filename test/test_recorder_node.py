@@ -10,7 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+import full_disk
 import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.parameter import Parameter
 
@@ -110,3 +113,57 @@ def test_killed_recorder_loses_at_most_a_second(ros_env: dict[str, str], tmp_pat
     assert math.isfinite(float(columns.theta[-1]))
     assert result is not None
     os.sync()
+
+
+def test_disk_full_keeps_the_node_up_reporting_enospc_and_dropped_messages(
+        ros, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str],
+) -> None:
+    disks = full_disk.install(monkeypatch)
+    out = tmp_path / 'bag'
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('discovery_period', value=0.1),
+        Parameter('topics', value=['/psr/rig/sample']),
+        Parameter('checkpoint_messages', value=100), Parameter('checkpoint_seconds', value=60.0),
+        Parameter('diagnostics_period', value=0.2)]))
+    diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
+    samples = ros.probe.create_publisher(RigSample, '/psr/rig/sample', SAMPLE_QOS)
+    assert ros.spin_until(lambda: '/psr/rig/sample' in recorder._recorded, 10.0)
+    ros.spin_for(0.3)
+
+    def publish(first: int, count: int) -> None:
+        for i in range(first, first + count):
+            samples.publish(RigSample(seq=i, theta=0.001 * i))
+            ros.executor.spin_once(timeout_sec=0)
+
+    publish(0, 250)
+    assert ros.spin_until(lambda: recorder.recorder.stats.total_messages == 250, 5.0)
+    assert recorder.recorder.stats.saved_messages == 200
+    (disk,) = disks
+    disk.free = 0  # the disk is full from here on
+    publish(250, 250)  # 200..299 are pending when the checkpoint at 300 fails: all 300 lost
+    assert ros.spin_until(lambda: recorder.recorder.stats.total_messages == 300
+                          and recorder.recorder.stats.dropped_messages == 300, 5.0)
+
+    def errors() -> list[object]:
+        return [s for a in diagnostics for s in a.status
+                if s.name == 'recorder_node: bag' and s.level == DiagnosticStatus.ERROR]
+
+    def values(status: DiagnosticStatus) -> dict[str, str]:
+        return {v.key: v.value for v in status.values}
+
+    # The first report comes at the failure (100 pending messages lost), later ones count on.
+    assert ros.spin_until(lambda: any(values(s)['dropped_messages'] == '300'
+                                      for s in errors()), 5.0), 'no ERROR on /diagnostics'
+    assert values(errors()[0])['dropped_messages'] == '100'
+    status = errors()[-1]
+    assert 'ENOSPC' in status.message and str(out / 'bag.mcap') in status.message
+    assert values(status)['errno'] == 'ENOSPC' and values(status)['file'] == str(out / 'bag.mcap')
+    assert values(status)['saved_messages'] == '200'
+    # Still spinning, still counting: later messages are dropped, not fatal.
+    publish(500, 10)
+    assert ros.spin_until(lambda: recorder.recorder.stats.dropped_messages == 310, 5.0)
+    recorder.close()
+    assert '200 messages saved, 310 dropped' in capfd.readouterr().err
+    assert not (out / 'metadata.yaml').exists()
+    assert recover_bag(out).messages == {'/psr/rig/sample': 200}
+    np.testing.assert_array_equal(read_columns(out).seq, np.arange(200))

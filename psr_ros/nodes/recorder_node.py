@@ -3,6 +3,11 @@
 Subscriptions are raw (serialized CDR straight into the bag, no Python message objects), so
 1 kHz rig samples cost little. The bag is checkpointed every ~1000 messages or 0.5 s, so a
 `kill -9` loses at most about a second and `psr bag recover` makes the rest readable.
+
+A failing disk (ENOSPC, EIO) does not take the node down: the recording stops at the failure,
+the node reports ERROR on /diagnostics naming the errno and file, and keeps counting the
+messages it can no longer store (`dropped_messages`). Everything up to the last checkpoint
+stays on disk; `psr bag recover` makes it a readable bag.
 """
 
 from __future__ import annotations
@@ -11,11 +16,19 @@ import time
 from pathlib import Path
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from psr_ros.core.bag_types import psr_typestore
-from psr_ros.core.bag_writer import BagRecorder, TopicQos
-from psr_ros.nodes.common import SAMPLE_QOS, ParameterizedNode, ParameterSpec, run_node
+from psr_ros.core.bag_writer import BagRecorder, BagStorageError, TopicQos
+from psr_ros.nodes.common import (
+    COMMAND_QOS,
+    DIAGNOSTICS,
+    SAMPLE_QOS,
+    ParameterizedNode,
+    ParameterSpec,
+    run_node,
+)
 
 STORAGES = ('mcap', 'sqlite3')
 
@@ -48,6 +61,8 @@ class RecorderNode(ParameterizedNode):
                       minimum=0.0, read_only=True),
         ParameterSpec('split_megabytes', 0.0, 'start a new bag after this many MB (0: off)',
                       minimum=0.0, read_only=True),
+        ParameterSpec('diagnostics_period', 1.0, 'wall s between /diagnostics reports',
+                      minimum=0.05, read_only=True),
     )
 
     def __init__(self, **kwargs: Any) -> None:
@@ -65,8 +80,11 @@ class RecorderNode(ParameterizedNode):
         self.recorder.open()
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
+        self._failure_reported = False
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, COMMAND_QOS)
         self.create_timer(self.param('discovery_period'), self._discover)
-        self.create_timer(0.1, self.recorder.poll)
+        self.create_timer(0.1, self._poll)
+        self.create_timer(self.param('diagnostics_period'), self.publish_diagnostics)
         self.get_logger().info(f'recording to {self.recorder.path} ({self.param("storage")}); '
                                f'topics: {", ".join(self._wanted) or "all under namespace"}')
 
@@ -77,7 +95,55 @@ class RecorderNode(ParameterizedNode):
         namespace = self.get_namespace().rstrip('/') + '/'
         return topic.startswith(namespace) or topic == '/diagnostics'
 
+    def _storage_failed(self, error: BagStorageError) -> None:
+        """Called on every refused write: the first one reports, the rest only count."""
+        if not self._failure_reported:
+            self._failure_reported = True
+            self.get_logger().error(str(error))
+            self.publish_diagnostics()
+
+    def _poll(self) -> None:
+        try:
+            self.recorder.poll()
+        except BagStorageError as error:
+            self._storage_failed(error)
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The recorder's state: ERROR naming errno and file once the storage has failed."""
+        st = self.recorder.stats
+        status = DiagnosticStatus(name=f'{self.get_name()}: bag',
+                                  hardware_id=str(self.recorder.path))
+        values: list[tuple[str, object]] = [
+            ('bag', st.bags[-1] if st.bags else self.recorder.path),
+            ('storage', self.recorder.storage),
+            ('messages', st.total_messages),
+            ('saved_messages', st.saved_messages),
+            ('unsaved_messages', st.unsaved_messages),
+            ('dropped_messages', st.dropped_messages),
+            ('checkpoints', st.checkpoints),
+            ('topics', len(self._recorded)),
+        ]
+        error = st.error
+        if error is None:
+            status.level, status.message = DiagnosticStatus.OK, 'recording'
+        else:
+            status.level = DiagnosticStatus.ERROR
+            status.message = (f'{error.errno_name} writing {error.filename}: recording stopped, '
+                              f'{st.dropped_messages} messages dropped; run psr bag recover '
+                              f'{error.bag}')
+            values += [('errno', error.errno_name), ('file', error.filename),
+                       ('error', error.strerror)]
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in values]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        return array
+
+    def publish_diagnostics(self) -> None:
+        self.diagnostics_pub.publish(self.diagnostics())
+
     def _discover(self) -> None:
+        if self.recorder.error is not None:
+            return  # nothing more can be stored
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self._skipped or not self._wants(topic):
                 continue
@@ -99,22 +165,39 @@ class RecorderNode(ParameterizedNode):
         offered = [TopicQos(depth=info.qos_profile.depth, reliability='reliable'
                             if info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                             else 'best_effort') for info in publishers]
-        handle = self.recorder.add_topic(topic, msgtype, offered or None)
+        try:
+            handle = self.recorder.add_topic(topic, msgtype, offered or None)
+        except BagStorageError as error:
+            self._storage_failed(error)
+            return
         module, _, name = msgtype.replace('/msg/', '/').partition('/')
         message_class = getattr(__import__(f'{module}.msg', fromlist=[name]), name)
         clock = self.get_clock()
 
         def write(data: bytes) -> None:
-            self.recorder.write(handle, clock.now().nanoseconds, data)
+            try:
+                self.recorder.write(handle, clock.now().nanoseconds, data)
+            except BagStorageError as error:  # the node stays up and counts what is lost
+                self._storage_failed(error)
 
         self._recorded[topic] = self.create_subscription(message_class, topic, write, qos,
                                                               raw=True)
         self.get_logger().info(f'recording {topic} [{msgtype}]')
 
     def close(self) -> None:
-        stats = self.recorder.close()
-        total = sum(stats.messages.values())
-        self.get_logger().info(f'closed {self.recorder.path}: {total} messages')
+        try:
+            self.recorder.close()
+        except BagStorageError as error:
+            self._storage_failed(error)
+        stats = self.recorder.stats
+        if stats.error is None:
+            self.get_logger().info(f'closed {self.recorder.path}: {stats.total_messages} '
+                                   f'messages, {stats.dropped_messages} dropped')
+        else:
+            self.get_logger().error(
+                f'closed {self.recorder.path} after a storage failure ({stats.error.errno_name} '
+                f'on {stats.error.filename}): {stats.saved_messages} messages saved, '
+                f'{stats.dropped_messages} dropped; run psr bag recover {stats.error.bag}')
 
 
 def main(args: list[str] | None = None) -> int:

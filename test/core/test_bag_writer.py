@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import errno
-import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -14,7 +14,12 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
-from psr_ros.core import bag_writer
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import full_disk as full_disk_helper  # noqa: E402
+from full_disk import FullDisk  # noqa: E402
+
+from psr_ros.core import bag_writer  # noqa: E402
 from psr_ros.core.bag_columns import read_columns
 from psr_ros.core.bag_tools import bag_info, recover_bag
 from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
@@ -345,47 +350,14 @@ def test_mcap_crcs_are_written_and_correct(tmp_path: Path) -> None:
     assert sum(1 for _ in StreamReader(str(path), validate_crcs=True).records) > 2775
 
 
-class _FullDisk:
-    """A file on a disk with ``free`` bytes left: a write that does not fit writes what fits,
-    then fails with ENOSPC, as write(2) does on a full file system."""
-
-    def __init__(self, raw: object, free: int | None) -> None:
-        self._raw = raw
-        self.free = free
-
-    def write(self, data: bytes | memoryview) -> int:
-        if self.free is not None and len(data) > self.free:
-            self._raw.write(bytes(data[: self.free]))  # type: ignore[attr-defined]
-            self._raw.flush()  # type: ignore[attr-defined]
-            self.free = 0
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        if self.free is not None:
-            self.free -= len(data)
-        return self._raw.write(data)  # type: ignore[attr-defined,no-any-return]
-
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._raw, name)
-
-
 @pytest.fixture
-def full_disk(monkeypatch: pytest.MonkeyPatch) -> list[_FullDisk]:
-    """MCAP files opened while active go through a _FullDisk (free space unlimited at first)."""
-    opened: list[_FullDisk] = []
-    real_open = Path.open
-
-    def open_(self: Path, mode: str = 'r', *args: object, **kwargs: object) -> object:
-        f = real_open(self, mode, *args, **kwargs)  # type: ignore[arg-type]
-        if self.suffix == '.mcap' and 'x' in mode:
-            f = _FullDisk(f, None)
-            opened.append(f)
-        return f
-
-    monkeypatch.setattr(Path, 'open', open_)
-    return opened
+def full_disk(monkeypatch: pytest.MonkeyPatch) -> list[FullDisk]:
+    """MCAP files created in the test go through a FullDisk (free space unlimited at first)."""
+    return full_disk_helper.install(monkeypatch)
 
 
 def test_mcap_disk_full_stops_the_recording_keeping_the_checkpoints(
-    tmp_path: Path, full_disk: list[_FullDisk]
+    tmp_path: Path, full_disk: list[FullDisk]
 ) -> None:
     bag = tmp_path / 'bag'
     rec = BagRecorder(bag, checkpoint_messages=100, checkpoint_seconds=None)
