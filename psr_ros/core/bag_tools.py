@@ -5,14 +5,17 @@ scripts) and raises :class:`~psr_ros.errors.InputError` for a path that is not a
 
 * :func:`bag_info` reads the storage files themselves, not ``metadata.yaml``, so it reports a
   crashed recording (no metadata, a truncated MCAP, an uncommitted sqlite3 journal) as it can
-  be recovered; ``metadata_present`` and ``needs_recovery`` say whether it must be.
-* :func:`recover_bag` makes a crashed bag readable again. sqlite3: the database is opened
-  normally, which rolls back the uncommitted transaction, and ``metadata.yaml`` is generated
-  from its tables. MCAP: every complete chunk of a truncated file is read with the mcap stream
-  (non-seeking) reader and copied, records unchanged, into a new file with an index and
-  summary; the damaged original is kept beside it as ``<file>.mcap.damaged``. A healthy bag is
-  left alone. Messages since the writer's last checkpoint are lost: they never reached the
-  file complete.
+  be recovered; ``metadata_present`` and ``needs_recovery`` say whether it must be. It checks
+  every MCAP CRC and compares ``metadata.yaml``'s counts with the storage: ``damage`` and
+  ``metadata_mismatch`` say what is wrong, naming file, chunk and byte offset.
+* :func:`recover_bag` makes a crashed or damaged bag readable again. sqlite3: the database is
+  opened normally, which rolls back the uncommitted transaction, and ``metadata.yaml`` is
+  generated from its tables. MCAP: every sound chunk of a truncated or damaged file is copied,
+  records unchanged, into a new file with an index, summary and CRCs; chunks failing their CRC
+  are dropped and their messages counted per topic; the damaged original is kept beside it as
+  ``<file>.mcap.damaged``. ``metadata.yaml`` is written from the storage, also when an existing
+  one claims other counts. A healthy bag is left alone. Messages since the writer's last
+  checkpoint are lost: they never reached the file complete.
 * :func:`export_bag` writes one CSV and/or NPZ per topic (see its docstring for the columns).
 """
 
