@@ -41,6 +41,10 @@ class Transport(Protocol):
 
     def read(self) -> bytes: ...
 
+    def take_hangup(self) -> bool:
+        """Whether the host closed its end since the last call (a USB or TCP link can tell)."""
+        ...
+
     def write(self, data: bytes) -> None: ...
 
     def close(self) -> None: ...
@@ -54,6 +58,8 @@ class PtyTransport:
         tty.setraw(self._slave)
         os.set_blocking(self.master, False)
         self.device = os.ttyname(self._slave)
+        self._host_open = False
+        self._hangup = False
         self.link = link
         if link is not None:
             if link.exists() and not link.is_symlink():
@@ -69,13 +75,21 @@ class PtyTransport:
 
     def read(self) -> bytes:
         try:
-            return os.read(self.master, 4096)
+            data = os.read(self.master, 4096)
         except BlockingIOError:
             return b''
         except OSError as error:
             if error.errno == errno.EIO:  # no host has the port open
+                self._hangup |= self._host_open
+                self._host_open = False
                 return b''
             raise
+        self._host_open = True
+        return data
+
+    def take_hangup(self) -> bool:
+        hangup, self._hangup = self._hangup, False
+        return hangup
 
     def write(self, data: bytes) -> None:
         try:
@@ -101,6 +115,7 @@ class TcpTransport:
         self.server.setblocking(False)
         self.address = self.server.getsockname()
         self.client: socket.socket | None = None
+        self._hangup = False
 
     def fileno(self) -> int:
         return self.client.fileno() if self.client is not None else self.server.fileno()
@@ -127,7 +142,12 @@ class TcpTransport:
         if not data:
             self.client.close()
             self.client = None
+            self._hangup = True
         return data
+
+    def take_hangup(self) -> bool:
+        hangup, self._hangup = self._hangup, False
+        return hangup
 
     def write(self, data: bytes) -> None:
         self._accept()
@@ -192,6 +212,7 @@ class Emulator:
 
     def _disconnect(self, duration: float) -> None:
         """Drop the link like an unplugged cable: the device disappears, then comes back."""
+        self.firmware.host_lost()
         if isinstance(self.transport, TcpTransport):
             self.transport.drop_client()
             self._sleep_rig(duration)
@@ -250,6 +271,8 @@ class Emulator:
             readable = select.select([fileno], [], [], timeout)[0] if fileno is not None else []
             if readable:
                 self._receive(transport.read())
+            if transport.take_hangup():
+                firmware.host_lost()
         return 0
 
     def _receive(self, data: bytes) -> None:

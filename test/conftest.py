@@ -53,3 +53,21 @@ def psr(capsys: pytest.CaptureFixture[str]):
 def ros_env(ros_domain: int) -> dict[str, str]:
     """Environment for child processes that must discover this test's nodes."""
     return {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    """Print the fault matrix's measured fault-to-disarm times, when its tests ran."""
+    try:
+        from link_proxy import FAULT_TIMINGS
+    except ImportError:
+        return
+    if not FAULT_TIMINGS:
+        return
+
+    def cell(value: float | None) -> str:
+        return '-' if value is None else f'{value * 1e3:6.0f} ms'
+
+    terminalreporter.section('fault to disarmed rig (wall time)')
+    terminalreporter.write_line(f'{"fault":46s} {"host":>9s} {"rig":>9s}')
+    for fault, (host, rig) in FAULT_TIMINGS.items():
+        terminalreporter.write_line(f'{fault:46s} {cell(host):>9s} {cell(rig):>9s}')

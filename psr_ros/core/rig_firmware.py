@@ -155,6 +155,10 @@ class RigFirmware:
             return []  # commands stream at the sample rate; an ACK each would double the traffic
         return nack(p.NackCode.UNKNOWN_TYPE)
 
+    def host_lost(self) -> None:
+        """The host closed the link (a USB or TCP link can tell; a bare UART cannot)."""
+        self._disarm()
+
     def crc_error(self) -> None:
         """Count a host frame that the decoder rejected."""
         self.rx_crc_errors += 1

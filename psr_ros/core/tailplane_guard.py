@@ -162,9 +162,10 @@ class TailplaneGuard:
         Args:
             delta_e: Requested deflection, rad.
             now: Rig time of arrival, s.
-            effective_at: Rig time from which the request applies, s; 0: at once (an
-                unstamped request); a stamp not within MAX_LOOKAHEAD ahead: at once too. A
-                stamp more than MAX_REQUEST_AGE in the past is refused. Scheduling ahead lets
+            effective_at: Rig time from which the request applies, s; exactly 0: at once (an
+                unstamped request); a stamp beyond MAX_LOOKAHEAD ahead: at once too. Any
+                other stamp more than MAX_REQUEST_AGE in the past (negative ones included)
+                is refused. Scheduling ahead lets
                 a sender with a jittery link place a sharp input (an impulse edge) on the
                 exact rig sample; a stamped request that arrives after a later-stamped one
                 took effect is stale and ignored.
@@ -179,7 +180,7 @@ class TailplaneGuard:
         if not self.armed:
             self.refused.disarmed += 1
             return self._refuse(clamped, 'refused: the rig is not armed')
-        if 0 < effective_at < now - MAX_REQUEST_AGE:
+        if effective_at != 0.0 and effective_at < now - MAX_REQUEST_AGE:
             self.refused.stale += 1
             return self._refuse(clamped, f'refused: stamped {now - effective_at:.3f} s in the '
                                          f'past (more than {MAX_REQUEST_AGE:g} s)')

@@ -144,6 +144,8 @@ def test_stale_stamps_and_disarmed_requests_are_refused() -> None:
     guard.arm(100.0)
     old = guard.request(-0.2, 100.0, effective_at=0.5)    # stamped 99.5 s in the past
     assert not old.accepted and 'past' in old.reason and guard.refused.stale == 1
+    assert not guard.request(-0.2, 100.0, effective_at=-5.0).accepted   # before the rig booted
+    assert guard.refused.stale == 2
     assert guard.target(100.0) == pytest.approx(ENVELOPE.safe)
     assert guard.request(-0.2, 100.0, effective_at=99.7).accepted   # 0.3 s late: in force
     assert guard.target(100.0) == pytest.approx(-0.2)
