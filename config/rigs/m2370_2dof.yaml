@@ -34,14 +34,18 @@ rig:
     lift_poly: [0.844, 0.001, -0.927, -0.018]   # C_L,st(gamma), gamma in rad, gamma^3 first
     drag_poly: [-0.845, 0.017, 0.791]           # C_D,st(gamma), gamma in rad, gamma^2 first
 
-  # 40 N (mass 40/9.81 kg) on an arm fixed 90 deg aft of the strut, above the roof. The
-  # paper's "5.5 cm" arm gives 2.2 N m, far less than the ~22 N m drag moment (model 12.0 +
-  # strut 9.9 N m at trim); x = 0.524 m gives the quoted static heave angle gamma = 0.5 deg at
-  # trim (alpha = eta = -1.6 deg, C_L = -0.087, C_D = 0.0768). z is the strut's length above
-  # the pivot, 1.65 - 1.26 = 0.39 m (assumed). Heave stiffness then 110 N m/rad, I_gamma =
-  # 18.1 kg m^2, heave frequency 2.46 rad/s.
+  # The one value of g every weight below is converted with.
+  site:
+    gravity: 9.80665           # m/s^2, standard gravity (assumed: the tunnel's g is not given)
+
+  # 40 N on an arm fixed 90 deg aft of the strut, above the roof; its mass follows with
+  # site.gravity. The paper's "5.5 cm" arm gives 2.2 N m, far less than the ~22 N m drag moment
+  # (model 12.0 + strut 9.9 N m at trim); x = 0.524 m gives the quoted static heave angle
+  # gamma = 0.5 deg at trim (alpha = eta = -1.6 deg, C_L = -0.087, C_D = 0.0768). z is the
+  # strut's length above the pivot, 1.65 - 1.26 = 0.39 m (assumed). Heave stiffness then
+  # 110 N m/rad, I_gamma = 18.1 kg m^2, heave frequency 2.46 rad/s.
   counterbalance:
-    mass: 4.0775               # kg = 40 N / 9.81 m/s^2
+    weight: 40.0               # N ("a 40 N weight")
     x: 0.524                   # m aft of the strut axis
     z: 0.39                    # m above the roof pivot
 

@@ -12,7 +12,8 @@ What makes it fast (one 20 s, 1 kHz record in seconds rather than minutes):
 
 * The Jacobian is not finite-differenced through the simulation. The forward sensitivity
   equations ``Ṡ = A(t) S + B(t)`` (A = ∂f/∂x, B = ∂f/∂p along the trajectory) are linear, so
-  A and B are evaluated vectorised at every RK4 node and midpoint of the nominal run, each
+  A and B are evaluated vectorised (exactly, by the complex step of
+  ``Psr2DofModel.sensitivities``) at every RK4 stage of the nominal run, each
   step's affine RK4 map ``S ← Φ S + Γ`` is formed for all steps at once, and only the
   4 x n_p recursion runs in Python. One Jacobian costs about two simulations instead of
   n_p + 1.
@@ -44,7 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from psr_ros.core.psr2dof import Psr2DofError, Psr2DofModel, RigConstants, SimResult
+from psr_ros.core.psr2dof import Psr2DofError, Psr2DofModel, RigConstants, SimResult, held_input
 from psr_ros.core.psr2dof import _stage_inputs as _rk4_stage_inputs  # simulate's exact inputs
 from psr_ros.core.rig_config import AERO_NAMES
 from psr_ros.errors import AnalysisError, InputError
@@ -164,8 +165,9 @@ def record_from_columns(cols: Any, source: str = '') -> RigRecord:
     """Build a record from ``bag_columns.RigSampleColumns``.
 
     Samples with a non-finite θ, γ or η are dropped; a grid that is not uniform within 1 %
-    (lost samples) is resampled onto a uniform grid at the median period by linear
-    interpolation, and the record's ``notes`` say so.
+    (lost samples) is resampled onto a uniform grid at the median period, and the record's
+    ``notes`` say so: the measured motion by linear interpolation, the tailplane angle by
+    holding each sample (the rig holds it between samples, and so does the model).
 
     Args:
         cols: The columns (``stamp_ns`` or ``stamp``, ``theta``, ``gamma``, ``delta_e``,
@@ -209,7 +211,8 @@ def record_from_columns(cols: Any, source: str = '') -> RigRecord:
     if np.max(np.abs(steps - dt)) > 0.01 * dt:
         n = int(round(t[-1] / dt)) + 1
         grid = np.arange(n) * dt
-        arrays = {k: np.interp(grid, t, v) for k, v in arrays.items()}
+        arrays = {k: held_input(t, v, grid) if k == 'delta_e' else np.interp(grid, t, v)
+                  for k, v in arrays.items()}
         notes.append(f'non-uniform stamps resampled onto a uniform {dt * 1e3:.4g} ms grid')
         t = grid
     return RigRecord(t=t, theta=arrays['theta'], gamma=arrays['gamma'],
@@ -629,9 +632,7 @@ class _Problem:
         self.n_steps = (n - 1) // self.stride
         if self.n_steps * self.stride != n - 1:
             raise AnalysisError('internal: record length is not a multiple of the stride')
-        eta = _rk4_stage_inputs(self.t, self.de, self.delay, self.h, self.n_steps)
-        self.eta_nodes = eta[0::2]
-        self.eta_mid = eta[1::2]
+        self.stages = _rk4_stage_inputs(self.t, self.de, self.delay, self.h, self.n_steps)
         self.idx = np.arange(0, n, int(decimate))
         self.weights = (1.0 / options.noise[0], 1.0 / options.noise[1])
         self.y_theta = record.theta[self.idx]
@@ -696,27 +697,23 @@ class _Problem:
         h = self.h
         k = self.n_steps
         nodes = np.vstack([sim.gamma[::s], sim.gamma_dot[::s], sim.theta[::s], sim.q[::s]])
-        f_nodes = model.derivatives(nodes, self.eta_nodes)
-        mid = _hermite(nodes[:, :-1], nodes[:, 1:], f_nodes[:, :-1], f_nodes[:, 1:], 0.5, h)
+        st = self.stages
+        # The midpoint states by Hermite from the node derivatives, each end of a step with the
+        # input on its own side of an edge at the node.
+        d_left = model.derivatives(nodes[:, :-1], st.held_start)
+        d_right = model.derivatives(nodes[:, 1:], st.end)
+        mid = _hermite(nodes[:, :-1], nodes[:, 1:], d_left, d_right, 0.5, h)
+        # A = ∂f/∂x and B = ∂f/∂p exactly (complex step) at every node with the input of the
+        # step it starts, and at every midpoint, in one vectorised evaluation. A step's end
+        # uses the next step's start: they differ only where the input has an edge at the
+        # node, and there only through A's weak dependence on η (the residuals are exact).
+        last = np.array([st.end[-1]])
         pts = np.concatenate([nodes, mid], axis=1)
-        eta_pts = np.concatenate([self.eta_nodes, self.eta_mid])
-        f_pts = np.concatenate([f_nodes, model.derivatives(mid, self.eta_mid)], axis=1)
-        m_pts = pts.shape[1]
-        # A = ∂f/∂x at every node and midpoint by forward differences of the vectorised
-        # right-hand side (rows 0 and 2 are the kinematic identities).
-        a = np.zeros((m_pts, 4, 4))
-        for j in range(4):
-            eps = 1e-7 * max(1.0, float(np.max(np.abs(pts[j]))))
-            bumped = pts.copy()
-            bumped[j] += eps
-            a[:, :, j] = ((model.derivatives(bumped, eta_pts) - f_pts) / eps).T
-        # B = ∂f/∂p: the right-hand side is rebuilt per parameter (closures are cheap).
+        eta_pts = np.concatenate([st.start, last, st.mid])
+        dyn = model.sensitivities(pts, eta_pts, self.free)
+        a = np.moveaxis(dyn.a, -1, 0)
+        b = np.moveaxis(dyn.b_aero, -1, 0)
         values = self.aero(x)
-        b = np.zeros((m_pts, 4, p))
-        for j, name in enumerate(self.free):
-            eps = 1e-7 * max(1.0, abs(values[name]))
-            bumped_model = model.with_aero({name: values[name] + eps})
-            b[:, :, j] = ((bumped_model.derivatives(pts, eta_pts) - f_pts) / eps).T
         # Initial-state sensitivity: the start is the trim, which moves with some parameters.
         s0 = np.zeros((4, p))
         if self.initial == 'trim':
@@ -1124,9 +1121,10 @@ def experimental_loads(record: RigRecord, model: Psr2DofModel,
                        window: float = 0.15) -> ExperimentalLoads:
     """R_γ and C_m reconstructed from the measured motion (as in Gatto Figs. 10-11).
 
-    ``R_γ = (I_γ γ̈ + gravity moment(γ) - Q_st(γ)) / r`` and ``C_m = I_yy θ̈ / (½ ρ V² S c̄)``
-    with the local airspeed from γ̇, the accelerations from a Savitzky-Golay second
-    derivative.
+    ``R_γ = (I_γ γ̈ + gravity moment(γ) - Q_st(γ, γ̇)) / r`` and
+    ``C_m = I_yy θ̈ / (½ ρ V² S c̄)`` with the local airspeed from γ̇ (the strut tare at the
+    airspeed the model's ``tare_speed`` names, the model's own by default, as in the equations
+    of motion), the rates and accelerations from Savitzky-Golay derivatives.
 
     Args:
         record: The measured record.
@@ -1151,7 +1149,7 @@ def experimental_loads(record: RigRecord, model: Psr2DofModel,
     tdd = savgol_filter(record.theta, n_win, 3, deriv=2, delta=dt)
     a_net = c.pendulum_moment - c.counterbalance_moment * math.cos(c.phi)
     grav = a_net * np.sin(g) + c.counterbalance_moment * math.sin(c.phi) * np.cos(g)
-    q_st = model.tare_moment(g)
+    q_st = model.tare_moment(g, gd)
     r_gamma = (c.heave_inertia * gdd + grav - q_st) / c.r
     u = c.speed - c.r * gd * np.cos(g)
     w = c.r * gd * np.sin(g)
@@ -1173,12 +1171,12 @@ class ModelSpec:
     Attributes:
         constants: Rig constants.
         aero: Aerodynamic parameters (starting values).
-        tare_speed: ``'freestream'`` or ``'local'``.
+        tare_speed: Dynamic pressure of the strut tare, one of ``psr2dof.TARE_SPEEDS``.
     """
 
     constants: RigConstants
     aero: Mapping[str, float]
-    tare_speed: str = 'freestream'
+    tare_speed: str = 'model'
 
     @classmethod
     def of(cls, model: Psr2DofModel) -> ModelSpec:

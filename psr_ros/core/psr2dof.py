@@ -43,18 +43,27 @@ angle ``γ_fp = atan2(w, u)``; the inverted model's angle of attack is ``α = θ
 acts along ``-(cos γ_fp, sin γ_fp)``, the inverted lift along ``(sin γ_fp, -cos γ_fp)``, and
 ``∂(X_mod, Z_mod)/∂γ = (-r cos γ, r sin γ)``, so the virtual work gives
 ``Q_mod = r q̄ S [C_D cos(γ + γ_fp) - C_L sin(γ + γ_fp)]`` with the local ``q̄ = ½ ρ V²``.
-The strut tare, measured statically in the freestream, acts at the strut centre of pressure
-with the freestream dynamic pressure by default:
-``Q_st = r_cp q̄_o S_st [C_D,st(γ) cos γ - C_L,st(γ) sin γ]`` (the paper's Eq. 8 uses the
-model's local V for the strut too; the strut c.p. moves slower than the model, so
-``tare_speed='local'`` instead uses the c.p.'s own airspeed, which adds the strut's
-quasi-steady heave damping). Drag therefore swings the model aft (γ > 0), as observed
+The strut tare acts at the strut centre of pressure with the dynamic pressure of the model's
+own airspeed, as the paper writes it (Eqs. 8 and 12 use the same V as the model's loads):
+``Q_st = r_cp q̄ S_st [C_D,st(γ) cos γ - C_L,st(γ) sin γ]`` with ``q̄ = ½ ρ V²``. Because V
+falls as the model swings aft (ΔV ≈ -r γ̇), this load damps the heave mode
+(``∂Q_st/∂γ̇ ≈ -2 r Q_st / V_o`` at rest), about half of the mode's damping on the M2370 rig.
+Two departures from the paper are available as explicitly named options (``tare_speed``):
+``'freestream'`` evaluates the tare with ½ρV_o² (the static condition it was measured in,
+which drops that damping) and ``'strut_cp'`` with the strut c.p.'s own airspeed
+(``(V_o - r_cp γ̇ cos γ, r_cp γ̇ sin γ)``, a quasi-steady strut that moves slower than the
+model). Drag therefore swings the model aft (γ > 0), as observed
 (γ ≈ +0.5 deg at trim).
 
-Aerodynamics (paper Eq. 14, with ΔV normalised by V_o):
+Aerodynamics (paper Eq. 14, with ΔV normalised by V_o, not by V as printed, so that C_LV and
+C_mV are derivatives about the reference condition):
 ``C_L = CL0 + CLV ΔV/V_o + CLa Δα + CLq (q + α̇) c̄/(2V) + CLe Δη``, C_m alike with the Cm*
 coefficients, ``C_D = CD0 + k C_L²``, ``Δα = α - alpha_ref``, ``Δη = η(t - τ) - delta_e_ref``
-with the transport delay τ applied to the measured tailplane angle.
+with the transport delay τ applied to the measured tailplane angle. Between samples the
+measured tailplane angle is held (zero-order hold), as the rig's DAC and servo input hold the
+command: a sampled pulse acts from its first high sample to the sample after its last one,
+where linear interpolation would move each edge half a sample earlier (and so bias an
+identified delay by half a sample).
 
 Algebraic loop. α̇ = q + γ̇_fp and ``γ̇_fp = r [V_o sin γ · γ̈ + γ̇² (V_o cos γ - r γ̇)] / V²``
 is affine in γ̈, so C_L is affine in γ̈ and C_D quadratic. The heave equation is therefore a
@@ -69,17 +78,21 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+
+from psr_ros.core.rig_config import STANDARD_GRAVITY
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
     from psr_ros.core.rig_config import AeroConfig, RigConfig
 
-GRAVITY = 9.80665
-"""Standard gravity, m/s²."""
+TARE_SPEEDS = ('model', 'freestream', 'strut_cp')
+"""Dynamic pressures of the strut tare: ``'model'`` (the paper's Eqs. 8 and 12: the model's
+own airspeed V, the default), and two departures from the paper, ``'freestream'`` (½ρV_o²)
+and ``'strut_cp'`` (the airspeed of the strut's centre of pressure)."""
 
 AERO_KEYS = (
     'CL0', 'CLV', 'CLa', 'CLq', 'CLe',
@@ -92,10 +105,30 @@ _TINY = 1e-300
 """Added to V² so that a wind-off, motionless state does not divide by zero. It is below the
 resolution of any V² the rig can produce, so it never changes a wind-on result."""
 
+
+
+def _atan2_complex_step(y: Any, x: Any) -> Any:
+    """atan2 carried through a complex step: the real angle plus its first-order change.
+
+    numpy's arctan2 takes no complex arguments. With perturbations of order 1e-30 the
+    imaginary parts only ever carry first derivatives, so the linearisation
+    ``d atan2 = (x dy - y dx) / (x² + y²)`` is exact there.
+    """
+    yr, yi = np.real(y), np.imag(y)
+    xr, xi = np.real(x), np.imag(x)
+    return np.arctan2(yr, xr) + 1j * (xr * yi - yr * xi) / (xr * xr + yr * yr)
+
+
 # One set of elementary functions per evaluation mode: Python floats (fast for the per-step
-# loop, where numpy scalars cost ~10x more per operation) and numpy arrays (whole records).
+# loop, where numpy scalars cost ~10x more per operation), numpy arrays (whole records) and
+# complex numpy arrays (exact first derivatives by the complex step, see ``sensitivities``).
 _MATH_LIB = (math.sin, math.cos, math.sqrt, math.atan2)
 _NUMPY_LIB = (np.sin, np.cos, np.sqrt, np.arctan2)
+_COMPLEX_LIB = (np.sin, np.cos, np.sqrt, _atan2_complex_step)
+
+_COMPLEX_STEP = 1e-30
+"""Imaginary step of the complex-step derivatives: small enough that second-order terms
+vanish below rounding, and there is no subtraction to lose digits in."""
 
 
 class Psr2DofError(ValueError):
@@ -129,7 +162,8 @@ class RigConstants:
         density: Air density ρ, kg/m³.
         speed: Freestream speed V_o, m/s.
         delay: Default transport delay from measured tailplane angle to aerodynamics, s.
-        gravity: Gravitational acceleration, m/s².
+        gravity: Gravitational acceleration g of the site, m/s²; every weight is a mass
+            times this one value.
     """
 
     r: float
@@ -149,7 +183,7 @@ class RigConstants:
     density: float
     speed: float
     delay: float = 0.0
-    gravity: float = GRAVITY
+    gravity: float = STANDARD_GRAVITY
 
     @classmethod
     def from_config(cls, cfg: RigConfig) -> RigConstants:
@@ -157,7 +191,8 @@ class RigConstants:
 
         Args:
             cfg: Rig configuration (``psr_ros.core.rig_config.RigConfig``). It must have a
-                strut; the counterbalance is optional.
+                strut; the counterbalance is optional, and so is the ``site`` (standard gravity
+            without it).
 
         Returns:
             The constants.
@@ -170,6 +205,7 @@ class RigConstants:
             raise Psr2DofError(f'rig {cfg.name!r} has no strut: the 2-DOF model needs one')
         cb = cfg.counterbalance
         servo = getattr(cfg, 'servo', None)
+        site = getattr(cfg, 'site', None)
         return cls(
             r=float(strut.pivot_to_model),
             r_st=float(strut.cg_from_pivot),
@@ -188,6 +224,7 @@ class RigConstants:
             density=float(cfg.air.density),
             speed=float(cfg.air.speed),
             delay=0.0 if servo is None else float(servo.delay),
+            gravity=STANDARD_GRAVITY if site is None else float(site.gravity),
         )
 
     @property
@@ -287,12 +324,33 @@ class Psr2DofOutputs:
 
 
 @dataclass(frozen=True)
+class Psr2DofSensitivities:
+    """First derivatives of the state derivative f = [γ̇, γ̈, θ̇, θ̈] at one or more states.
+
+    The trailing axis (absent for a single state) runs over the states.
+
+    Attributes:
+        f: The state derivative, shape (4, ...).
+        a: ∂f/∂x, x = [γ, γ̇, θ, θ̇], shape (4, 4, ...).
+        b_delta_e: ∂f/∂η for the acting tailplane angle, per rad, shape (4, ...).
+        b_aero: ∂f/∂p for the parameters ``names``, shape (4, len(names), ...).
+        names: The parameters of ``b_aero``, in order.
+    """
+
+    f: NDArray[np.float64]
+    a: NDArray[np.float64]
+    b_delta_e: NDArray[np.float64]
+    b_aero: NDArray[np.float64]
+    names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class SimResult:
     """Simulated record on the samples' time grid.
 
     Attributes:
         t: Sample times, s.
-        delta_e: Tailplane angle acting on the aerodynamics, η(t - delay), rad.
+        delta_e: Tailplane angle acting on the aerodynamics, η(t - delay) held, rad.
         gamma: Heave angle γ, rad.
         gamma_dot: Heave rate γ̇, rad/s.
         theta: Pitch angle θ, rad.
@@ -374,14 +432,15 @@ class TareFit:
 _Rhs = Callable[[Any, Any, Any, Any, Any], tuple[Any, ...]]
 
 
-def _make_rhs(c: RigConstants, aero: Mapping[str, float], aero_off: bool, tare_local: bool,
+def _make_rhs(c: RigConstants, aero: Mapping[str, Any], aero_off: bool, tare_speed: str,
               lib: tuple[Any, ...], full: bool) -> _Rhs:
     """Build f(γ, γ̇, θ, θ̇, η_delayed) -> (γ̈, θ̈[, outputs...]) with constants in closure cells.
 
     Closure cells are read faster than attributes or tuple unpacking, which matters in the
     per-step loop (80 000 evaluations per 20 s record at 1 kHz). The same source serves floats
     (``lib`` = math) and arrays (``lib`` = numpy), so the emulator, the integrator and the
-    output reconstruction cannot drift apart.
+    output reconstruction cannot drift apart. The aerodynamic parameters may be complex
+    arrays (the complex-step sensitivities), so they are used as given, not cast to float.
     """
     sin, cos, sqrt, atan2 = lib
     r = c.r
@@ -403,15 +462,17 @@ def _make_rhs(c: RigConstants, aero: Mapping[str, float], aero_off: bool, tare_l
     k_pitch = half_rho * c.wing_area * c.chord / c.pitch_inertia if aero_on else 0.0
     k_tare = c.r_cp * half_rho * c.strut_area if aero_on else 0.0
     k_tare_o = k_tare * vo * vo
+    tare_model = tare_speed == 'model'
+    tare_cp = tare_speed == 'strut_cp'
     r_cp = c.r_cp
     l3, l2, l1, l0 = c.lift_poly
     d2, d1, d0 = c.drag_poly
-    cl_0, cl_v, cl_a, cl_q, cl_e = (float(aero[n]) for n in ('CL0', 'CLV', 'CLa', 'CLq', 'CLe'))
-    cm_0, cm_v, cm_a, cm_q, cm_e = (float(aero[n]) for n in ('Cm0', 'CmV', 'Cma', 'Cmq', 'Cme'))
-    cd_0 = float(aero['CD0'])
-    k_ind = float(aero['k'])
-    alpha_ref = float(aero['alpha_ref'])
-    de_ref = float(aero['delta_e_ref'])
+    cl_0, cl_v, cl_a, cl_q, cl_e = (aero[n] for n in ('CL0', 'CLV', 'CLa', 'CLq', 'CLe'))
+    cm_0, cm_v, cm_a, cm_q, cm_e = (aero[n] for n in ('Cm0', 'CmV', 'Cma', 'Cmq', 'Cme'))
+    cd_0 = aero['CD0']
+    k_ind = aero['k']
+    alpha_ref = aero['alpha_ref']
+    de_ref = aero['delta_e_ref']
     # Fold the reference offsets into constants, C = c_c + c_vv V + c_a α + c_e η + rate terms
     # with ΔV/V_o = V/V_o - 1: this evaluation runs 80 000 times per record, every operation
     # saved shows. (Wind-off there is no ΔV/V_o term; the loads are zero anyway.)
@@ -448,13 +509,17 @@ def _make_rhs(c: RigConstants, aero: Mapping[str, float], aero_off: bool, tare_l
         cb = cg * cfp - sg * sfp
         sb = sg * cfp + cg * sfp
         kq = k_heave * v2
-        if tare_local:
-            # Quasi-steady strut load at the c.p.'s own airspeed: adds the strut's heave damping.
+        if tare_model:
+            # The paper's Eqs. 8 and 12: the strut tare at the model's own dynamic pressure.
+            k_st = k_tare * v2
+        elif tare_cp:
+            # Departure: a quasi-steady strut load at the c.p.'s own airspeed.
             rcp_gd = r_cp * gd
             u_cp = vo - rcp_gd * cg
             w_cp = rcp_gd * sg
             k_st = k_tare * (u_cp * u_cp + w_cp * w_cp)
         else:
+            # Departure: the tare as measured, static in the freestream.
             k_st = k_tare_o
         q_st = k_st * (((d2 * g + d1) * g + d0) * cg - (((l3 * g + l2) * g + l1) * g + l0) * sg)
         grav = a_net * sg + b_sphi * cg
@@ -477,15 +542,18 @@ def _make_rhs(c: RigConstants, aero: Mapping[str, float], aero_off: bool, tare_l
     return rhs
 
 
-def _integrate(rhs: _Rhs, x0: Sequence[float], eta: list[float], h: float,
+def _integrate(rhs: _Rhs, x0: Sequence[float], eta_start: list[float], eta_mid: list[float],
+               eta_end: list[float], h: float,
                n_steps: int) -> tuple[list[float], list[float], list[float], list[float], int]:
     """Fixed-step RK4 on Python floats.
 
     Args:
         rhs: Fast right-hand side returning (γ̈, θ̈).
         x0: Initial state [γ, γ̇, θ, θ̇].
-        eta: Delayed tailplane angle at the stage times, length 2 n_steps + 1: index 2n is
-            step n's start, 2n + 1 its midpoint.
+        eta_start: Delayed tailplane angle of each step's first stage (length n_steps).
+        eta_mid: Of its two midpoint stages.
+        eta_end: Of its last stage. Start and end values belong to one step each: a held
+            input may jump at a node, and each step sees its own side of the jump.
         h: Step, s.
         n_steps: Number of steps.
 
@@ -507,8 +575,8 @@ def _integrate(rhs: _Rhs, x0: Sequence[float], eta: list[float], h: float,
     i = 0
     try:
         for i in range(n_steps):
-            e_mid = eta[2 * i + 1]
-            a1, c1 = rhs(g, gd, th, q, eta[2 * i])
+            e_mid = eta_mid[i]
+            a1, c1 = rhs(g, gd, th, q, eta_start[i])
             gd2 = gd + h2 * a1
             q2 = q + h2 * c1
             a2, c2 = rhs(g + h2 * gd, gd2, th + h2 * q, q2, e_mid)
@@ -517,7 +585,7 @@ def _integrate(rhs: _Rhs, x0: Sequence[float], eta: list[float], h: float,
             a3, c3 = rhs(g + h2 * gd2, gd3, th + h2 * q2, q3, e_mid)
             gd4 = gd + h * a3
             q4 = q + h * c3
-            a4, c4 = rhs(g + h * gd3, gd4, th + h * q3, q4, eta[2 * i + 2])
+            a4, c4 = rhs(g + h * gd3, gd4, th + h * q3, q4, eta_end[i])
             g += h6 * (gd + 2.0 * (gd2 + gd3) + gd4)
             th += h6 * (q + 2.0 * (q2 + q3) + q4)
             gd += h6 * (a1 + 2.0 * (a2 + a3) + a4)
@@ -549,28 +617,31 @@ class Psr2DofModel:
         constants: Rig constants.
         aero: Aerodynamic parameters, keyed by ``AERO_KEYS``.
         aero_off: If True, no aerodynamic loads act (the pendulum and a free pitch inertia).
-        tare_speed: Dynamic pressure of the strut tare: ``'freestream'`` (q̄_o, as the tare was
-            measured, static) or ``'local'`` (q̄ at the strut c.p.'s own airspeed,
-            ``(V_o - r_cp γ̇ cos γ, r_cp γ̇ sin γ)``, which adds the strut's quasi-steady heave
-            damping; the coefficients stay functions of γ).
+        tare_speed: Dynamic pressure of the strut tare (``TARE_SPEEDS``): ``'model'`` (the
+            default and the paper's Eqs. 8 and 12: ½ρV² at the model's own airspeed V, which
+            damps the heave mode), or, as departures from the paper, ``'freestream'``
+            (½ρV_o², the static condition the tare was measured in) or ``'strut_cp'`` (½ρ
+            times the squared airspeed of the strut c.p., ``(V_o - r_cp γ̇ cos γ,
+            r_cp γ̇ sin γ)``). The tare coefficients stay functions of γ in all three.
     """
 
     def __init__(self, constants: RigConstants, aero: Mapping[str, float],
-                 aero_off: bool = False, tare_speed: str = 'freestream') -> None:
+                 aero_off: bool = False, tare_speed: str = 'model') -> None:
         """Build the right-hand sides; see the class docstring for the arguments."""
-        if tare_speed not in ('freestream', 'local'):
-            raise Psr2DofError(f"tare_speed must be 'freestream' or 'local', not {tare_speed!r}")
+        if tare_speed not in TARE_SPEEDS:
+            raise Psr2DofError(f'tare_speed must be one of {", ".join(map(repr, TARE_SPEEDS))}, '
+                               f'not {tare_speed!r}')
         self.constants = constants
         self.aero = _aero_dict(aero)
         self.aero_off = bool(aero_off)
         self.tare_speed = tare_speed
-        local = tare_speed == 'local'
-        self._fast = _make_rhs(constants, self.aero, self.aero_off, local, _MATH_LIB, False)
-        self._full_vec = _make_rhs(constants, self.aero, self.aero_off, local, _NUMPY_LIB, True)
+        self._fast = _make_rhs(constants, self.aero, self.aero_off, tare_speed, _MATH_LIB, False)
+        self._full_vec = _make_rhs(constants, self.aero, self.aero_off, tare_speed, _NUMPY_LIB,
+                                   True)
 
     @classmethod
     def from_config(cls, cfg: RigConfig, aero: AeroConfig | Mapping[str, float] | None = None,
-                    aero_off: bool = False, tare_speed: str = 'freestream') -> Psr2DofModel:
+                    aero_off: bool = False, tare_speed: str = 'model') -> Psr2DofModel:
         """Build the model of a configured rig.
 
         Args:
@@ -578,7 +649,7 @@ class Psr2DofModel:
             aero: Replacement aerodynamic parameters (an ``AeroConfig``) or overrides of some of
                 them (a mapping), e.g. the current estimate inside an identification.
             aero_off: If True, no aerodynamic loads act.
-            tare_speed: ``'freestream'`` or ``'local'``, see the class.
+            tare_speed: One of ``TARE_SPEEDS``, see the class.
 
         Returns:
             The model.
@@ -626,29 +697,82 @@ class Psr2DofModel:
         out = self._full_vec(x[0], x[1], x[2], x[3], np.asarray(delta_e_delayed, dtype=float))
         return Psr2DofOutputs(*out)
 
-    def jacobian(self, state: ArrayLike, delta_e_delayed: float,
-                 eps: float = 1e-7) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Linearisation ẋ ≈ A δx + B δη about a state, by central differences.
+    def sensitivities(self, state: ArrayLike, delta_e_delayed: ArrayLike,
+                      parameters: Sequence[str] = ()) -> Psr2DofSensitivities:
+        """Exact first derivatives of the state derivative, by the complex step.
+
+        Every input (the four states, the tailplane angle, each named parameter) gets its own
+        imaginary perturbation along a leading axis, and one vectorised evaluation of the same
+        right-hand side returns all the derivatives, exact to rounding (no differencing), so
+        the identification's forward sensitivities and a symbolic check of the equations see
+        precisely the equations of motion that are integrated.
+
+        Args:
+            state: [γ, γ̇, θ, θ̇] (rad, rad/s), shape (4,) or (4, m).
+            delta_e_delayed: Tailplane angle acting now, rad (broadcast to the states).
+            parameters: Names from ``AERO_KEYS`` to differentiate with respect to.
+
+        Returns:
+            The sensitivities, shaped like the states along their last axis.
+
+        Raises:
+            Psr2DofError: For an unknown parameter name.
+        """
+        unknown = sorted(set(parameters) - set(AERO_KEYS))
+        if unknown:
+            raise Psr2DofError(f'unknown aerodynamic parameters: {", ".join(unknown)}')
+        x = np.asarray(state, dtype=float)
+        single = x.ndim == 1
+        x = x.reshape(4, -1)
+        eta = np.broadcast_to(np.asarray(delta_e_delayed, dtype=float), x.shape[1:])
+        names = tuple(parameters)
+        n_dir = 5 + len(names)
+        seed = _COMPLEX_STEP * np.eye(n_dir)
+        # Row i of every argument carries the imaginary step of input i only.
+        g, gd, th, q = (x[i][None, :] + 1j * seed[:, i:i + 1] for i in range(4))
+        e = eta[None, :] + 1j * seed[:, 4:5]
+        aero: dict[str, Any] = dict(self.aero)
+        for j, name in enumerate(names):
+            aero[name] = self.aero[name] + 1j * seed[:, 5 + j:6 + j]
+        rhs = _make_rhs(self.constants, aero, self.aero_off, self.tare_speed, _COMPLEX_LIB,
+                        False)
+        gdd, qd = rhs(g, gd, th, q, e)
+        gdd = np.broadcast_to(gdd, (n_dir, x.shape[1]))
+        qd = np.broadcast_to(qd, (n_dir, x.shape[1]))
+        d_gdd = np.imag(gdd) / _COMPLEX_STEP
+        d_qd = np.imag(qd) / _COMPLEX_STEP
+        m = x.shape[1]
+        f = np.stack([x[1], np.real(gdd[0]), x[3], np.real(qd[0])])
+        # Rows of ∂f/∂(inputs): the kinematic rows are unit vectors, the dynamic ones computed.
+        full = np.zeros((4, n_dir, m))
+        full[0, 1] = 1.0
+        full[2, 3] = 1.0
+        full[1] = d_gdd
+        full[3] = d_qd
+        out = Psr2DofSensitivities(f=f, a=full[:, :4], b_delta_e=full[:, 4],
+                                   b_aero=full[:, 5:], names=names)
+        if single:
+            return Psr2DofSensitivities(f=out.f[:, 0], a=out.a[..., 0],
+                                        b_delta_e=out.b_delta_e[:, 0],
+                                        b_aero=out.b_aero[..., 0], names=names)
+        return out
+
+    def jacobian(self, state: ArrayLike,
+                 delta_e_delayed: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Linearisation ẋ ≈ A δx + B δη about a state, exact (see ``sensitivities``).
 
         The eigenvalues of A at a trim give the rig's modes (short period, heave).
 
         Args:
             state: [γ, γ̇, θ, θ̇] (rad, rad/s).
             delta_e_delayed: Tailplane angle, rad.
-            eps: Perturbation, rad or rad/s.
 
         Returns:
             A (4 x 4, 1/s or 1/s²) and B (4, per rad).
         """
-        x = np.asarray(state, dtype=float).reshape(4)
-        de = float(delta_e_delayed)
-        cols = np.empty((4, 4))
-        for i in range(4):
-            dx = np.zeros(4)
-            dx[i] = eps
-            cols[:, i] = (self.derivatives(x + dx, de) - self.derivatives(x - dx, de)) / (2 * eps)
-        b = (self.derivatives(x, de + eps) - self.derivatives(x, de - eps)) / (2 * eps)
-        return cols, b
+        sens = self.sensitivities(np.asarray(state, dtype=float).reshape(4),
+                                  float(delta_e_delayed))
+        return sens.a, sens.b_delta_e
 
     def step(self, state: Sequence[float], delta_e_delayed: float, dt: float,
              substeps: int = 1) -> NDArray[np.float64]:
@@ -666,8 +790,8 @@ class Psr2DofModel:
             The state at t + dt.
         """
         n = max(int(substeps), 1)
-        eta = [float(delta_e_delayed)] * (2 * n + 1)
-        g, gd, th, q, done = _integrate(self._fast, state, eta, float(dt) / n, n)
+        eta = [float(delta_e_delayed)] * n
+        g, gd, th, q, done = _integrate(self._fast, state, eta, eta, eta, float(dt) / n, n)
         if done < n:
             return np.full(4, np.nan)
         return np.array([g[n], gd[n], th[n], q[n]])
@@ -691,20 +815,30 @@ class Psr2DofModel:
         potential = -c.pendulum_moment * np.cos(g) + c.counterbalance_moment * np.cos(c.phi - g)
         return kinetic + potential
 
-    def tare_moment(self, gamma: ArrayLike, V: ArrayLike | None = None) -> Any:
+    def tare_moment(self, gamma: ArrayLike, gamma_dot: ArrayLike = 0.0) -> Any:
         """Strut tare heave moment Q_st = r_cp ½ρV² S_st [C_D,st cos γ - C_L,st sin γ].
+
+        V is the airspeed the model's ``tare_speed`` names: the model's own (the paper's
+        form), the freestream, or the strut c.p.'s; at rest all three are V_o.
 
         Args:
             gamma: Heave angle(s), rad.
-            V: Airspeed, m/s; the configured freestream if None.
+            gamma_dot: Heave rate(s), rad/s.
 
         Returns:
             Q_st, N m (positive swings the model aft).
         """
         c = self.constants
         g = np.asarray(gamma, dtype=float)
-        speed = c.speed if V is None else np.asarray(V, dtype=float)
-        qbar = 0.5 * c.density * speed**2
+        gd = np.asarray(gamma_dot, dtype=float)
+        if self.tare_speed == 'freestream':
+            v2 = np.full_like(g + gd, c.speed**2)
+        else:
+            radius = c.r if self.tare_speed == 'model' else c.r_cp
+            u = c.speed - radius * gd * np.cos(g)
+            w = radius * gd * np.sin(g)
+            v2 = u * u + w * w
+        qbar = 0.5 * c.density * v2
         cl_st = np.polyval(c.lift_poly, g)
         cd_st = np.polyval(c.drag_poly, g)
         return c.r_cp * qbar * c.strut_area * (cd_st * np.cos(g) - cl_st * np.sin(g))
@@ -791,12 +925,13 @@ class Psr2DofModel:
                  substeps: int = 1, stride: int = 1) -> SimResult:
         """Simulate a record driven by a measured tailplane history.
 
-        The tailplane angle acting on the aerodynamics is η(t - delay), linearly interpolated
-        from the measured history and held at its first (last) value before (after) the
-        record. RK4 runs with the fixed step ``h = dt * stride / substeps`` where dt is the
-        sample period; its midpoint input is set so that the step sees the exact mean of the
-        interpolated tailplane angle (see ``_stage_inputs``), which keeps the result smooth in
-        the delay even when the delayed samples fall between RK4 nodes. With ``stride`` > 1 the
+        The tailplane angle acting on the aerodynamics is η(t - delay), each measured sample
+        held until the next (zero-order hold, as the rig's DAC and servo input hold the
+        command) and the first (last) one before (after) the record. RK4 runs with the fixed
+        step ``h = dt * stride / substeps`` where dt is the sample period; its stage inputs are
+        set so that every step sees the exact mean and first moment of the held tailplane
+        angle (see ``_stage_inputs``), which keeps the result smooth in the delay even when the
+        delayed edges fall between RK4 nodes. With ``stride`` > 1 the
         samples between RK4 nodes are filled by cubic Hermite interpolation from the node
         states and derivatives (error of the same order as RK4's), which cuts the cost by
         ``stride``: the dynamics here are below 5 Hz, so ``stride=5`` at 1 kHz changes the
@@ -850,8 +985,9 @@ class Psr2DofModel:
         # RK4 nodes: enough steps to cover the record (the last may run past its end).
         n_steps = -(-(n - 1) * substeps // stride)
         h = dt * stride / substeps
-        eta_stage = _stage_inputs(tt, de_meas, tau, h, n_steps)
-        g, gd, th, q, done = _integrate(model._fast, x_init, eta_stage.tolist(), h, n_steps)
+        stages = _stage_inputs(tt, de_meas, tau, h, n_steps)
+        g, gd, th, q, done = _integrate(model._fast, x_init, stages.start.tolist(),
+                                        stages.mid.tolist(), stages.end.tolist(), h, n_steps)
         nodes = np.array([g, gd, th, q])
 
         # A diverged run carries inf/NaN into the reconstruction; it is reported, not warned.
@@ -862,14 +998,18 @@ class Psr2DofModel:
             if stride == 1:
                 states = nodes[:, j]
             else:
-                eta_nodes = eta_stage[::2]
-                out_nodes = model._full_vec(nodes[0], nodes[1], nodes[2], nodes[3], eta_nodes)
-                dnodes = np.array([nodes[1], out_nodes[0], nodes[3], out_nodes[1]])
+                # Each step's ends see the input on their own side of an edge at the node.
+                left = model._full_vec(nodes[0, :-1], nodes[1, :-1], nodes[2, :-1],
+                                       nodes[3, :-1], stages.held_start)
+                right = model._full_vec(nodes[0, 1:], nodes[1, 1:], nodes[2, 1:], nodes[3, 1:],
+                                        stages.end)
+                d_left = np.array([nodes[1, :-1], left[0], nodes[3, :-1], left[1]])
+                d_right = np.array([nodes[1, 1:], right[0], nodes[3, 1:], right[1]])
                 j = np.minimum(j, n_steps - 1)
                 s = (num - j * stride) / stride
-                states = _hermite(nodes[:, j], nodes[:, j + 1], dnodes[:, j], dnodes[:, j + 1],
+                states = _hermite(nodes[:, j], nodes[:, j + 1], d_left[:, j], d_right[:, j],
                                   s, h)
-            eta_samples = np.interp(tt - tau, tt, de_meas)
+            eta_samples = held_input(tt, de_meas, tt - tau)
             out = model._full_vec(states[0], states[1], states[2], states[3], eta_samples)
             gdd, qd, alpha, v, cl, cd, cm, q_mod, q_st, _ = out
             q_total = q_mod + q_st
@@ -996,43 +1136,77 @@ def _lstsq_poly(x: NDArray[np.float64], y: NDArray[np.float64],
     return [float(v) for v in coef], float(resid @ resid)
 
 
-def _stage_inputs(t: NDArray[np.float64], u: NDArray[np.float64], tau: float, h: float,
-                  n_steps: int) -> NDArray[np.float64]:
-    """RK4 stage values of the delayed input u(t - tau), piecewise linear between samples.
+class _StageInputs(NamedTuple):
+    """Per-step RK4 stage values of a held, delayed input (each of length n_steps).
 
-    Step ends take the interpolated value. The midpoint value is chosen so that RK4's
-    Simpson weights (1, 4, 1)/6 reproduce the exact mean of the interpolant over the step:
-    ``u_mid = (6 mean - u_0 - u_1) / 4``. Where the interpolant is linear over the step this
-    is the interpolated midpoint; where a kink falls inside the step (a stride > 1, or a
-    delay that is not a multiple of the sample period) plain sampling would mis-weight the
-    input by up to a sixth of a step, whereas this keeps the input impulse exact, so results
-    vary smoothly with the delay, as a delay search needs.
+    ``start``, ``mid`` and ``end`` feed RK4's first, two middle and last stages;
+    ``held_start`` is the input actually in force just after each step's start (``end`` is
+    the one just before its end), for the Hermite fill between nodes.
+    """
+
+    start: NDArray[np.float64]
+    mid: NDArray[np.float64]
+    end: NDArray[np.float64]
+    held_start: NDArray[np.float64]
+
+
+def held_input(t: NDArray[np.float64], u: NDArray[np.float64], x: ArrayLike,
+               side: str = 'right') -> NDArray[np.float64]:
+    """Zero-order hold of samples u(t) at times x: each sample holds until the next.
+
+    Before the first sample the first value holds, after the last the last. Times within
+    1e-9 sample periods of a sample count as on it, so that a delay of a whole number of
+    periods (``t - tau``, with its rounding) lands on the samples.
+
+    Args:
+        t: Sample times, increasing, s.
+        u: Sample values.
+        x: Times to evaluate at, s.
+        side: ``'right'``: the value from x on (a sample at x is in force); ``'left'``: the
+            value just before x.
 
     Returns:
-        Array of length 2 n_steps + 1: even entries at the nodes, odd at the midpoints.
+        The held values.
+    """
+    xx = np.asarray(x, dtype=float)
+    tol = 1e-9 * (float(t[-1] - t[0]) / max(t.size - 1, 1))
+    if side == 'right':
+        k = np.searchsorted(t, xx + tol, side='right') - 1
+    else:
+        k = np.searchsorted(t, xx - tol, side='left') - 1
+    return u[np.clip(k, 0, t.size - 1)]
+
+
+def _stage_inputs(t: NDArray[np.float64], u: NDArray[np.float64], tau: float, h: float,
+                  n_steps: int) -> _StageInputs:
+    """RK4 stage values of the delayed input u(t - tau), held between samples.
+
+    Over a step [a, b] RK4 weighs its stage inputs (u_0, u_m, u_1) as (1, 4, 1)/6 in the
+    velocity and (1, 2, 0)/6 in the position (for a forced double integrator), so the exact
+    mean ``M = ∫u/h`` and first moment ``P = ∫(b - s) u ds / h²`` of the held input are both
+    reproduced by ``u_1 = u(b-)``, ``u_m = 3M - u_1/2 - 3P`` and ``u_0 = 6P - 2 u_m``. A step
+    with a constant input gets (u, u, u); one that an edge of the input crosses (a stride >
+    1, or a delay that is not a whole number of sample periods) keeps its input impulse and
+    its timing to second order, so results vary smoothly with the delay, as a delay search
+    needs. Both moments are summed piece by piece, never as differences of running
+    integrals, so a constant input comes back to rounding.
     """
     t_nodes = t[0] + h * np.arange(n_steps + 1) - tau
-    u_nodes = np.interp(t_nodes, t, u)
-    cum = _integral(t, u, t_nodes)
-    mean = np.diff(cum) / h
-    out = np.empty(2 * n_steps + 1)
-    out[0::2] = u_nodes
-    out[1::2] = (6.0 * mean - u_nodes[:-1] - u_nodes[1:]) * 0.25
-    return out
-
-
-def _integral(t: NDArray[np.float64], u: NDArray[np.float64],
-              x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Exact ∫_{t0}^{x} of the linear interpolant of u (held constant outside t), vectorised."""
-    dt = np.diff(t)
-    cum = np.concatenate(([0.0], np.cumsum(0.5 * (u[1:] + u[:-1]) * dt)))
-    k = np.clip(np.searchsorted(t, x, side='right') - 1, 0, t.size - 2)
-    dx = np.clip(x, t[0], t[-1]) - t[k]
-    slope = (u[k + 1] - u[k]) / dt[k]
-    inside = cum[k] + u[k] * dx + 0.5 * slope * dx * dx
-    before = np.minimum(x - t[0], 0.0) * u[0]
-    after = np.maximum(x - t[-1], 0.0) * u[-1]
-    return inside + before + after
+    a, b = t_nodes[:-1], t_nodes[1:]
+    inside = t[(t > t_nodes[0]) & (t < t_nodes[-1])]
+    cuts = np.sort(np.concatenate([t_nodes, inside]))
+    s0, s1 = cuts[:-1], cuts[1:]
+    centre = 0.5 * (s0 + s1)
+    value = held_input(t, u, centre)
+    step = np.clip(np.searchsorted(t_nodes, centre, side='right') - 1, 0, n_steps - 1)
+    length = s1 - s0
+    mean = np.bincount(step, value * length, n_steps) / h
+    moment = np.bincount(step, value * length * ((b[step] - s0) + (b[step] - s1)) * 0.5,
+                         n_steps) / (h * h)
+    end = held_input(t, u, b, side='left')
+    mid = 3.0 * mean - 0.5 * end - 3.0 * moment
+    start = 6.0 * moment - 2.0 * mid
+    return _StageInputs(start=start, mid=mid, end=end, held_start=held_input(t, u, a))
 
 
 def _hermite(y0: NDArray[np.float64], y1: NDArray[np.float64], d0: NDArray[np.float64],
@@ -1081,7 +1255,8 @@ def _merge_aero(base: Any, override: Any) -> dict[str, float]:
 
 
 __all__ = [
-    'AERO_KEYS', 'GRAVITY', 'Psr2DofError', 'Psr2DofModel', 'Psr2DofOutputs', 'RigConstants',
-    'SimResult', 'TareFit', 'TrimResult', 'fit_strut_tare', 'gimbal_angle',
-    'heave_frequency_small', 'wind_off_heave_angle',
+    'AERO_KEYS', 'TARE_SPEEDS', 'Psr2DofError', 'Psr2DofModel', 'Psr2DofOutputs',
+    'Psr2DofSensitivities', 'RigConstants', 'SimResult', 'TareFit', 'TrimResult',
+    'fit_strut_tare', 'gimbal_angle', 'heave_frequency_small', 'held_input',
+    'wind_off_heave_angle',
 ]

@@ -16,7 +16,7 @@ Layout (all keys under a single top-level ``rig:``)::
       model:  {mass, pitch_inertia, wing_area, chord}      # kg, kg m^2, m^2, m
       strut:  {pivot_to_model, mass, cg_from_pivot, cp_from_pivot, frontal_area,
                lift_poly, drag_poly}                       # dof 2 only; m, kg, m^2; polys in γ/rad
-      counterbalance: {mass, x, z}                         # dof 2 only; kg, m, m
+      counterbalance: {mass | weight, x, z}                # dof 2 only; kg or N (one), m, m
       aero:   {CL0, CLV, CLa, CLq, CLe, Cm0, CmV, Cma, Cmq, Cme, CD0, k,
                alpha_ref, delta_e_ref}                     # derivatives per rad; refs in rad
       servo:  {delay, rate_limit, min, max, [safe], [overshoot], [time_constant]}
@@ -25,6 +25,7 @@ Layout (all keys under a single top-level ``rig:``)::
       limits: {theta, gamma}                               # rad, gimbal stops (±)
       turbulence: {intensity, bandwidth, [alpha_gust]}     # optional
       plant_1dof: {...}                                    # optional, dof 1 only
+      site:   {gravity}                                    # optional; m/s^2 (9.80665 if absent)
 
 Keys in brackets are optional. Any other key, a missing key, a value of the wrong type or a
 physically meaningless value raises ``RigConfigError``, whose message names the file, the key
@@ -56,7 +57,9 @@ __all__ = [
     'RigConfig',
     'RigConfigError',
     'SensorConfig',
+    'STANDARD_GRAVITY',
     'ServoConfig',
+    'SiteConfig',
     'StrutConfig',
     'TurbulenceConfig',
     'freeze',
@@ -70,6 +73,9 @@ AERO_NAMES: tuple[str, ...] = (
     'CD0', 'k',
 )
 """Aerodynamic derivatives of Gatto's Eq. 14 in order (dimensionless, per rad where angular)."""
+
+STANDARD_GRAVITY = 9.80665
+"""Standard gravity, m/s²: the site's g when the configuration has no ``site`` section."""
 
 _NAME_RE = re.compile(r'^[A-Za-z0-9_-]+$')
 
@@ -117,6 +123,18 @@ class AirConfig:
 
 
 @dataclass(frozen=True)
+class SiteConfig:
+    """Where the rig stands.
+
+    Attributes:
+        gravity: Local gravitational acceleration g, m/s²; the one value every weight of the
+            rig is converted with.
+    """
+
+    gravity: float = STANDARD_GRAVITY
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     """Wind-tunnel model.
 
@@ -160,15 +178,20 @@ class StrutConfig:
 class CounterbalanceConfig:
     """Counterbalance above the roof pivot (2-DOF rig only), at (-x, z) when γ = 0.
 
+    The file gives either its ``mass`` (kg) or its ``weight`` (N, as the paper quotes it);
+    the other follows with the site's g, so the two always agree.
+
     Attributes:
         mass: Counterbalance mass M_cb, kg.
         x: Distance aft of the strut axis, m.
         z: Height above the roof pivot, m.
+        weight: Its weight M_cb g, N.
     """
 
     mass: float
     x: float
     z: float
+    weight: float
 
 
 @dataclass(frozen=True)
@@ -323,6 +346,7 @@ class RigConfig:
         source: File the configuration was read from, or None.
         plant: The ``plant_1dof`` section as a read-only mapping (dof 1 only), or None; its
             contents are validated by ``psr_ros.core.plant_1dof``.
+        site: Where the rig stands (its gravity).
     """
 
     name: str
@@ -339,6 +363,7 @@ class RigConfig:
     turbulence: TurbulenceConfig | None = None
     source: Path | None = None
     plant: Mapping[str, Any] | None = None
+    site: SiteConfig = SiteConfig()
 
     @property
     def sample_period(self) -> float:
@@ -394,9 +419,16 @@ _STRUT = {
     'frontal_area': _positive('m^2'),
 }
 _COUNTERBALANCE = {
-    'mass': _non_negative('kg'),
     'x': _finite('m'),
     'z': _finite('m'),
+}
+_COUNTERBALANCE_LOAD = {
+    'mass': _non_negative('kg'),
+    'weight': _non_negative('N'),
+}
+_SITE = {
+    'gravity': _Num('m/s^2', lambda v: 9.7 < v < 9.9,
+                    'a gravitational acceleration in (9.7, 9.9) [m/s^2]'),
 }
 _AERO = {
     **{n: _finite('per rad' if n[-1] in 'aqe' else 'dimensionless') for n in AERO_NAMES},
@@ -439,7 +471,7 @@ _TURBULENCE = {
 }
 
 _SECTIONS = ('name', 'dof', 'sample_rate_hz', 'air', 'model', 'strut', 'counterbalance', 'aero',
-             'servo', 'sensors', 'limits', 'turbulence', 'plant_1dof')
+             'servo', 'sensors', 'limits', 'turbulence', 'plant_1dof', 'site')
 
 
 class _Ctx:
@@ -561,6 +593,10 @@ def rig_config_from_dict(data: Mapping[str, Any], source: Path | str | None = No
             raise ctx.error(f'rig.{key}', 'missing', what, f'add a {key}: section')
         return ctx.mapping(rig[key], f'rig.{key}', what)
 
+    site = SiteConfig()
+    if rig.get('site') is not None:
+        site = SiteConfig(**ctx.section(ctx.mapping(rig['site'], 'rig.site', 'gravity'), _SITE,
+                                        'rig.site'))
     air = AirConfig(**ctx.section(sub('air', 'density and speed'), _AIR, 'rig.air'))
     model = ModelConfig(**ctx.section(sub('model', 'mass, inertia, area, chord'), _MODEL,
                                       'rig.model'))
@@ -573,8 +609,7 @@ def rig_config_from_dict(data: Mapping[str, Any], source: Path | str | None = No
         strut = StrutConfig(**nums, lift_poly=ctx.poly(s, 'lift_poly', 'rig.strut'),
                             drag_poly=ctx.poly(s, 'drag_poly', 'rig.strut'))
         c = sub('counterbalance', 'the counterbalance of a 2-DOF rig (mass: 0 if none)')
-        counterbalance = CounterbalanceConfig(**ctx.section(c, _COUNTERBALANCE,
-                                                            'rig.counterbalance'))
+        counterbalance = _counterbalance(ctx, c, site.gravity)
     else:
         for key in ('strut', 'counterbalance'):
             if key in rig:
@@ -620,7 +655,23 @@ def rig_config_from_dict(data: Mapping[str, Any], source: Path | str | None = No
     return RigConfig(name=name, dof=int(dof), sample_rate_hz=rate, air=air, model=model,
                      strut=strut, counterbalance=counterbalance, aero=aero, servo=servo,
                      sensors=sensors, limits=limits, turbulence=turbulence, source=src,
-                     plant=plant)
+                     plant=plant, site=site)
+
+
+def _counterbalance(ctx: _Ctx, data: Mapping[str, Any], gravity: float) -> CounterbalanceConfig:
+    """The counterbalance from exactly one of its mass (kg) and its weight (N)."""
+    path = 'rig.counterbalance'
+    place = ctx.section(data, _COUNTERBALANCE, path, extra=tuple(_COUNTERBALANCE_LOAD))
+    given = [key for key in _COUNTERBALANCE_LOAD if data.get(key) is not None]
+    if len(given) != 1:
+        problem = 'gives both mass and weight' if given else 'gives neither mass nor weight'
+        raise ctx.error(f'{path}.{"weight" if given else "mass"}', problem,
+                        'exactly one of mass [kg] or weight [N]',
+                        'keep one; the other follows from rig.site.gravity')
+    key = given[0]
+    load = ctx.number(data, key, _COUNTERBALANCE_LOAD[key], path)
+    mass = load if key == 'mass' else load / gravity
+    return CounterbalanceConfig(mass=mass, x=place['x'], z=place['z'], weight=mass * gravity)
 
 
 def load_rig_config(path: Path | str) -> RigConfig:

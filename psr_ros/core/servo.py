@@ -89,12 +89,12 @@ class Servo:
     def effective(self) -> float:
         """Deflection the flow sees over the last step: the position `delay` earlier, rad.
 
-        The plant holds it over the step, so it is the step's mean (linear between the two
-        sample instants): holding the value at the step's end would shorten the delay by half
-        a step, which an identification at the sample rate resolves.
+        The plant holds it over the step: it is the deflection measured at the step's start,
+        `delay` earlier, held as the identification holds each measured sample until the next
+        (``psr2dof.held_input``). So the delay an identification finds is the configured one;
+        the step's mean would lengthen it by half a step, its end value shorten it so.
         """
-        later = self._pipeline[1] if len(self._pipeline) > 1 else self.position
-        return 0.5 * (self._pipeline[0] + later)
+        return self._pipeline[0]
 
     def step(self, command: float) -> float:
         """Advance one period with `command` in force; returns the measured deflection, rad."""

@@ -351,22 +351,31 @@ def test_impulse_gives_damped_short_period_and_slower_heave(model: m.Psr2DofMode
     np.testing.assert_allclose(res.V, 26.0 - 1.26 * res.gamma_dot * np.cos(res.gamma), rtol=1e-3)
 
 
-def test_local_strut_speed_adds_heave_damping_only() -> None:
+def test_tare_at_the_model_airspeed_damps_heave() -> None:
+    # The paper's Eqs. 8 and 12 evaluate the strut tare at the model's own V, which falls as
+    # the model swings aft: d Q_st / d γ̇ = -2 r cos γ Q_st / V_o at rest. The freestream
+    # (static) and strut-c.p. variants are departures with less of that damping.
     cfg = local_config()
-    free = m.Psr2DofModel.from_config(cfg)
-    local = m.Psr2DofModel.from_config(cfg, tare_speed='local')
-    trim_f = free.trim(-1.6 * DEG)
-    trim_l = local.trim(-1.6 * DEG)
-    assert trim_l.gamma == pytest.approx(trim_f.gamma, rel=1e-12)
-    _, heave_f = modes(free, trim_f)
-    _, heave_l = modes(local, trim_l)
-    assert heave_l.real < heave_f.real < 0.0
-    # The extra damping is the strut drag's: d Q_st / d γ̇ = -r_cp² ρ V_o S_st C_D,st(0) at γ = 0.
-    c = free.constants
-    extra = c.r_cp**2 * c.density * c.speed * c.strut_area * PAPER_DRAG[2]
-    assert heave_f.real - heave_l.real == pytest.approx(extra / (2 * c.heave_inertia), rel=0.05)
-    with pytest.raises(m.Psr2DofError):
-        m.Psr2DofModel.from_config(cfg, tare_speed='model')
+    paper = m.Psr2DofModel.from_config(cfg)
+    assert paper.tare_speed == 'model'
+    variants = {speed: m.Psr2DofModel.from_config(cfg, tare_speed=speed)
+                for speed in ('freestream', 'strut_cp')}
+    trim = paper.trim(-1.6 * DEG)
+    _, heave = modes(paper, trim)
+    c = paper.constants
+    q_st = paper.tare_moment(trim.gamma)
+    damping = {}
+    for speed, variant in variants.items():
+        trim_v = variant.trim(-1.6 * DEG)
+        assert trim_v.gamma == pytest.approx(trim.gamma, rel=1e-12)  # at rest V = V_o
+        damping[speed] = modes(variant, trim_v)[1].real
+    assert heave.real < damping['strut_cp'] < damping['freestream'] < 0.0
+    for speed, radius in (('freestream', c.r), ('strut_cp', c.r - c.r_cp)):
+        extra = 2.0 * radius * math.cos(trim.gamma) * q_st / c.speed
+        assert damping[speed] - heave.real == pytest.approx(extra / (2 * c.heave_inertia),
+                                                            rel=0.05), speed
+    with pytest.raises(m.Psr2DofError, match='tare_speed'):
+        m.Psr2DofModel.from_config(cfg, tare_speed='local')
 
 
 def test_impulse_with_shipped_config() -> None:
@@ -520,10 +529,15 @@ def test_tare_moment_uses_the_corrected_sign(model: m.Psr2DofModel) -> None:
     # At γ = 0 only strut drag acts, pushing aft.
     q0 = 0.5 * c.density * c.speed**2
     assert model.tare_moment(0.0) == pytest.approx(c.r_cp * q0 * c.strut_area * 0.791)
-    # V scales it as V²; it is what the equations of motion use.
-    assert model.tare_moment(0.2, 13.0) == pytest.approx(0.25 * model.tare_moment(0.2))
-    out = model.evaluate([0.2, 0.0, 0.0, 0.0], 0.0)
-    assert out.q_gamma_strut == pytest.approx(model.tare_moment(0.2), rel=1e-12)
+    # It scales with the model's V², and it is what the equations of motion use.
+    for state in ([0.2, 0.0, 0.0, 0.0], [0.2, 1.5, 0.1, -0.4]):
+        out = model.evaluate(state, 0.0)
+        assert model.tare_moment(state[0], state[1]) == pytest.approx(
+            out.q_gamma_strut, rel=1e-12)
+        assert out.q_gamma_strut == pytest.approx(
+            model.tare_moment(state[0]) * (out.V / c.speed) ** 2, rel=1e-12)
+    freestream = m.Psr2DofModel(c, model.aero, tare_speed='freestream')
+    assert freestream.tare_moment(0.2, 1.5) == pytest.approx(model.tare_moment(0.2), rel=1e-15)
 
 
 def test_gimbal_angle() -> None:

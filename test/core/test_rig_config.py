@@ -70,7 +70,10 @@ def test_m2370_loads() -> None:
     assert cfg.strut.frontal_area == pytest.approx(0.0381 * 1.65)
     assert cfg.strut.lift_poly == (0.844, 0.001, -0.927, -0.018)
     assert cfg.strut.drag_poly == (-0.845, 0.017, 0.791)
-    assert cfg.counterbalance.mass * 9.81 == pytest.approx(40.0, rel=1e-4)
+    # "a 40 N weight": its mass follows with the one site gravity.
+    assert cfg.site.gravity == 9.80665
+    assert cfg.counterbalance.weight == 40.0
+    assert cfg.counterbalance.mass == 40.0 / cfg.site.gravity
     assert cfg.model.pitch_inertia == 1.653 and cfg.air.speed == 26.0
     assert cfg.limits.theta == pytest.approx(45 * DEG, rel=1e-6)
     assert cfg.limits.gamma == pytest.approx(45 * DEG, rel=1e-6)
@@ -85,7 +88,7 @@ def test_m2370_static_heave_angle_half_degree() -> None:
     cfg = load_rig_config(M2370)
     s, cb, a = cfg.strut, cfg.counterbalance, cfg.aero
     assert s is not None and cb is not None
-    g = 9.81
+    g = cfg.site.gravity
     qbar = cfg.air.dynamic_pressure
     cl = a.CL0
     cd = a.CD0 + a.k * cl**2
@@ -182,6 +185,11 @@ BROKEN = [
     ('m2370', _set('rig.strut.lift_poly', 'abc'), 'rig.strut.lift_poly', 'list'),
     ('m2370', _set('rig.strut.drag_poly', [1.0, None]), 'rig.strut.drag_poly[1]', 'number'),
     ('m2370', _set('rig.counterbalance.x', 'far'), 'rig.counterbalance.x', 'm'),
+    ('m2370', _set('rig.counterbalance.mass', 4.0), 'rig.counterbalance.weight', 'both'),
+    ('m2370', _delete('rig.counterbalance.weight'), 'rig.counterbalance.mass', 'neither'),
+    ('m2370', _set('rig.counterbalance.weight', -40.0), 'rig.counterbalance.weight', 'N'),
+    ('m2370', _set('rig.site.gravity', 32.2), 'rig.site.gravity', 'm/s^2'),
+    ('m2370', _set('rig.site.g', 9.81), 'rig.site.g', 'unknown key'),
     ('m2370', _set('rig.limits.gamma', 0.0), 'rig.limits.gamma', 'rad'),
     ('m2370', _set('rig.plant_1dof', {'a': 1}), 'rig.plant_1dof', 'dof: 1'),
 ]
@@ -236,3 +244,22 @@ def test_optional_keys_default(hawk_raw: dict[str, Any]) -> None:
     assert (cfg.servo.safe, cfg.servo.overshoot, cfg.servo.time_constant) == (0.0, 0.0, 0.0)
     assert cfg.sensors.theta_range == pytest.approx(math.pi / 2)
     assert cfg.turbulence is None and cfg.plant is None and cfg.source is None
+    assert cfg.site.gravity == 9.80665  # standard gravity without a site section
+
+
+def test_counterbalance_as_mass_or_weight(m2370_raw: dict[str, Any]) -> None:
+    # One counterbalance, given either way, at a site of its own g: the same mass and weight.
+    by_weight = copy.deepcopy(m2370_raw)
+    by_weight['rig']['site'] = {'gravity': 9.81}
+    by_mass = copy.deepcopy(by_weight)
+    del by_mass['rig']['counterbalance']['weight']
+    by_mass['rig']['counterbalance']['mass'] = 40.0 / 9.81
+    a = rig_config_from_dict(by_weight).counterbalance
+    b = rig_config_from_dict(by_mass).counterbalance
+    assert a is not None and b is not None
+    assert a.mass == pytest.approx(b.mass, rel=1e-15)
+    assert a.weight == pytest.approx(b.weight, rel=1e-15) and a.weight == 40.0
+    no_site = copy.deepcopy(by_weight)
+    del no_site['rig']['site']
+    cb = rig_config_from_dict(no_site).counterbalance
+    assert cb is not None and cb.mass == 40.0 / 9.80665

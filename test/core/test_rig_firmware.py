@@ -80,16 +80,15 @@ def test_servo_rate_limit_delay_and_overshoot() -> None:
     assert np.max(np.abs(np.diff(positions))) <= 3.0 * 0.001 + 1e-12
     overshoot = positions.max() - 0.1745
     assert 0.0 < overshoot < 0.1745 * 0.3
-    # The flow sees the mean over each step of the deflection measured 50 steps earlier.
-    np.testing.assert_allclose(effective[51:], 0.5 * (positions[:-51] + positions[1:-50]),
-                               atol=1e-15)
+    # The flow holds over each step the deflection measured 50 steps before its start.
+    np.testing.assert_array_equal(effective[51:], positions[:-51])
     assert positions[-1] == pytest.approx(0.1745, abs=1e-4)
 
 
 def test_servo_delay_is_exact_on_a_ramp() -> None:
     # A rate-limited ramp, positions measured at the end of each step: over the step ending
-    # at t the plant must see the ramp at the step's midpoint, `delay` earlier, so that the
-    # delay an identification finds is the configured one (not half a step less).
+    # at t the plant must hold the sample measured at the step's start, `delay` earlier, as
+    # the identification holds each sample, so that the delay it finds is the configured one.
     dt, delay, rate = 0.001, 0.05, 3.0
     dynamics = ServoDynamics(delay=delay, rate_limit=rate, minimum=-1.0, maximum=1.0,
                              natural_frequency=math.inf, damping=1.0)
@@ -99,7 +98,7 @@ def test_servo_delay_is_exact_on_a_ramp() -> None:
         servo.step(1.0)
         effective.append(servo.effective)
     t_end = dt * np.arange(1, 201)
-    seen = rate * np.maximum(0.0, t_end - 0.5 * dt - delay)
+    seen = rate * np.maximum(0.0, t_end - dt - delay)
     ramping = t_end > delay + dt
     np.testing.assert_allclose(np.array(effective)[ramping], seen[ramping], atol=1e-12)
 
