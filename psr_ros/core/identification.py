@@ -701,15 +701,14 @@ class _Problem:
         # The midpoint states by Hermite from the node derivatives, each end of a step with the
         # input on its own side of an edge at the node.
         d_left = model.derivatives(nodes[:, :-1], st.held_start)
-        d_right = model.derivatives(nodes[:, 1:], st.end)
+        d_right = model.derivatives(nodes[:, 1:], st.held_end)
         mid = _hermite(nodes[:, :-1], nodes[:, 1:], d_left, d_right, 0.5, h)
-        # A = ∂f/∂x and B = ∂f/∂p exactly (complex step) at every node with the input of the
-        # step it starts, and at every midpoint, in one vectorised evaluation. A step's end
-        # uses the next step's start: they differ only where the input has an edge at the
-        # node, and there only through A's weak dependence on η (the residuals are exact).
-        last = np.array([st.end[-1]])
-        pts = np.concatenate([nodes, mid], axis=1)
-        eta_pts = np.concatenate([st.start, last, st.mid])
+        # A = ∂f/∂x and B = ∂f/∂p exactly (complex step) at every RK4 stage (each step's
+        # start, midpoint and end) with the step's input, in one vectorised evaluation. A
+        # step's end and the next one's start share a state but not their input where the
+        # held input changes (∂f/∂CLe, for one, jumps with an edge).
+        pts = np.concatenate([nodes[:, :-1], mid, nodes[:, 1:]], axis=1)
+        eta_pts = np.concatenate([st.start, st.mid, st.end])
         dyn = model.sensitivities(pts, eta_pts, self.free)
         a = np.moveaxis(dyn.a, -1, 0)
         b = np.moveaxis(dyn.b_aero, -1, 0)
@@ -723,8 +722,8 @@ class _Problem:
                 eps = 1e-7 * max(1.0, abs(values[name]))
                 bumped_model = model.with_aero({name: values[name] + eps})
                 s0[:, j] = (self.x0_state(bumped_model) - x0) / eps
-        a0, a1, am = a[:k], a[1:k + 1], a[k + 1:]
-        b0, b1, bm = b[:k], b[1:k + 1], b[k + 1:]
+        a0, am, a1 = a[:k], a[k:2 * k], a[2 * k:]
+        b0, bm, b1 = b[:k], b[k:2 * k], b[2 * k:]
         phi = _rk4_affine(a0, am, a1, np.broadcast_to(np.eye(4), (k, 4, 4)), None, None, None, h)
         gam = _rk4_affine(a0, am, a1, np.zeros((k, 4, p)), b0, bm, b1, h)
         sens = np.empty((k + 1, 4, p))

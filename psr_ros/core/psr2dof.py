@@ -928,15 +928,14 @@ class Psr2DofModel:
         The tailplane angle acting on the aerodynamics is η(t - delay), each measured sample
         held until the next (zero-order hold, as the rig's DAC and servo input hold the
         command) and the first (last) one before (after) the record. RK4 runs with the fixed
-        step ``h = dt * stride / substeps`` where dt is the sample period; its stage inputs are
-        set so that every step sees the exact mean and first moment of the held tailplane
-        angle (see ``_stage_inputs``), which keeps the result smooth in the delay even when the
-        delayed edges fall between RK4 nodes. With ``stride`` > 1 the
-        samples between RK4 nodes are filled by cubic Hermite interpolation from the node
-        states and derivatives (error of the same order as RK4's), which cuts the cost by
-        ``stride``: the dynamics here are below 5 Hz, so ``stride=5`` at 1 kHz changes the
-        result by far less than sensor noise (see the tests) and is the recommended setting
-        inside an identification loop.
+        step ``h = dt * stride / substeps`` where dt is the sample period; every step sees the
+        exact mean of the held tailplane angle over it (see ``_stage_inputs``), which keeps
+        the result smooth in the delay even when the delayed edges fall between RK4 nodes.
+        With ``stride`` > 1 the samples between RK4 nodes are filled by cubic Hermite
+        interpolation from the node states and derivatives (error of the same order as
+        RK4's), which cuts the cost by ``stride``: the dynamics here are below 5 Hz, so
+        ``stride=5`` at 1 kHz changes the result by far less than sensor noise (see the
+        tests) and is the recommended setting inside an identification loop.
 
         Args:
             t: Sample times, uniformly spaced, s.
@@ -1002,7 +1001,7 @@ class Psr2DofModel:
                 left = model._full_vec(nodes[0, :-1], nodes[1, :-1], nodes[2, :-1],
                                        nodes[3, :-1], stages.held_start)
                 right = model._full_vec(nodes[0, 1:], nodes[1, 1:], nodes[2, 1:], nodes[3, 1:],
-                                        stages.end)
+                                        stages.held_end)
                 d_left = np.array([nodes[1, :-1], left[0], nodes[3, :-1], left[1]])
                 d_right = np.array([nodes[1, 1:], right[0], nodes[3, 1:], right[1]])
                 j = np.minimum(j, n_steps - 1)
@@ -1140,14 +1139,15 @@ class _StageInputs(NamedTuple):
     """Per-step RK4 stage values of a held, delayed input (each of length n_steps).
 
     ``start``, ``mid`` and ``end`` feed RK4's first, two middle and last stages;
-    ``held_start`` is the input actually in force just after each step's start (``end`` is
-    the one just before its end), for the Hermite fill between nodes.
+    ``held_start`` and ``held_end`` are the inputs actually in force just after each step's
+    start and just before its end, for the Hermite fill between nodes.
     """
 
     start: NDArray[np.float64]
     mid: NDArray[np.float64]
     end: NDArray[np.float64]
     held_start: NDArray[np.float64]
+    held_end: NDArray[np.float64]
 
 
 def held_input(t: NDArray[np.float64], u: NDArray[np.float64], x: ArrayLike,
@@ -1181,15 +1181,16 @@ def _stage_inputs(t: NDArray[np.float64], u: NDArray[np.float64], tau: float, h:
                   n_steps: int) -> _StageInputs:
     """RK4 stage values of the delayed input u(t - tau), held between samples.
 
-    Over a step [a, b] RK4 weighs its stage inputs (u_0, u_m, u_1) as (1, 4, 1)/6 in the
-    velocity and (1, 2, 0)/6 in the position (for a forced double integrator), so the exact
-    mean ``M = ∫u/h`` and first moment ``P = ∫(b - s) u ds / h²`` of the held input are both
-    reproduced by ``u_1 = u(b-)``, ``u_m = 3M - u_1/2 - 3P`` and ``u_0 = 6P - 2 u_m``. A step
-    with a constant input gets (u, u, u); one that an edge of the input crosses (a stride >
-    1, or a delay that is not a whole number of sample periods) keeps its input impulse and
-    its timing to second order, so results vary smoothly with the delay, as a delay search
-    needs. Both moments are summed piece by piece, never as differences of running
-    integrals, so a constant input comes back to rounding.
+    Every stage of a step sees the step's exact mean of the held input. A step with a
+    constant input (stride 1 at a delay of whole sample periods: the rig's own timing) is then
+    integrated exactly as the rig holds it; a step that an edge of the input crosses (a stride
+    > 1, or a delay between sample periods) keeps its input impulse exactly and spreads it
+    over the step, which moves the response by at most ~h²/8 times the edge's effect on the
+    acceleration and varies continuously as the edge moves through the step, so results are
+    smooth in the delay, as a delay search needs. The stage values never leave the range of
+    the input (an excursion would be seen through the aerodynamics' nonlinearity in η, e.g.
+    k C_L², and bias the derivatives). The mean is summed piece by piece, never as a
+    difference of running integrals, so a constant input comes back to rounding.
     """
     t_nodes = t[0] + h * np.arange(n_steps + 1) - tau
     a, b = t_nodes[:-1], t_nodes[1:]
@@ -1197,16 +1198,20 @@ def _stage_inputs(t: NDArray[np.float64], u: NDArray[np.float64], tau: float, h:
     cuts = np.sort(np.concatenate([t_nodes, inside]))
     s0, s1 = cuts[:-1], cuts[1:]
     centre = 0.5 * (s0 + s1)
-    value = held_input(t, u, centre)
     step = np.clip(np.searchsorted(t_nodes, centre, side='right') - 1, 0, n_steps - 1)
-    length = s1 - s0
-    mean = np.bincount(step, value * length, n_steps) / h
-    moment = np.bincount(step, value * length * ((b[step] - s0) + (b[step] - s1)) * 0.5,
-                         n_steps) / (h * h)
+    mean = np.bincount(step, held_input(t, u, centre) * (s1 - s0), n_steps) / h
     end = held_input(t, u, b, side='left')
-    mid = 3.0 * mean - 0.5 * end - 3.0 * moment
-    start = 6.0 * moment - 2.0 * mid
-    return _StageInputs(start=start, mid=mid, end=end, held_start=held_input(t, u, a))
+    start = held_input(t, u, a)
+    # Where the input is constant over the step, the mean is that value exactly.
+    mean = np.where(start == end, np.where(_constant_over(t, a, b), start, mean), mean)
+    return _StageInputs(start=mean, mid=mean, end=mean, held_start=start, held_end=end)
+
+
+def _constant_over(t: NDArray[np.float64], a: NDArray[np.float64],
+                   b: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Whether no sample instant lies strictly inside each interval (a, b)."""
+    tol = 1e-9 * (float(t[-1] - t[0]) / max(t.size - 1, 1))
+    return np.searchsorted(t, b - tol, side='left') == np.searchsorted(t, a + tol, side='right')
 
 
 def _hermite(y0: NDArray[np.float64], y1: NDArray[np.float64], d0: NDArray[np.float64],
