@@ -13,9 +13,14 @@ from psr_ros.core.excitation import impulse_record, impulse_signal, write_record
 from psr_ros.core.rig_config import load_rig_config
 
 RIG = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
-DELAY = 0.05   # s, truth
+DELAY = 0.05   # s, truth of the records made with the shipped derivatives
 NOISE_DEG = 0.05
 WELL_DETERMINED = ('Cma', 'Cmq', 'Cme', 'CLa', 'CD0', 'k')
+# A truth away from the shipped defaults (which are the fit's start): every derivative but
+# CL0 and the zero speed derivatives differs, the short period is slower and less damped.
+PAPER_TRUTH = {'Cma': -0.18, 'Cmq': -3.0, 'Cme': -0.50, 'CLa': 2.9, 'CLq': 2.5, 'CLe': 0.30,
+               'CD0': 0.070, 'k': 0.25, 'CL0': -0.087, 'CLV': 0.0, 'Cm0': 0.0, 'CmV': 0.0}
+PAPER_DELAY = 0.11  # s
 
 
 @pytest.fixture(scope='module')
@@ -30,37 +35,64 @@ def truth(model: object) -> dict[str, float]:
 
 @pytest.fixture(scope='module')
 def noisy(model: object) -> ident.IdentificationResult:
-    """One full two-tier identification (0.01-0.4 s) of a noisy 20 s, 1 kHz impulse record,
-    started from derivatives 20 % off the truth."""
-    record = impulse_record(model, delay=DELAY, noise_deg=NOISE_DEG, seed=1)
-    start = model.with_aero({n: 1.2 * model.aero[n] for n in ident.PARAMETER_NAMES})
-    return ident.identify(record, start, ident.IdentificationOptions())
+    """One full two-tier identification (0.01-0.4 s) of a noisy 20 s, 1 kHz, +10 deg x 0.2 s
+    impulse record of the paper's equations with ``PAPER_TRUTH``, started from the shipped
+    derivatives as ``psr identify`` is."""
+    record = impulse_record(model.with_aero(PAPER_TRUTH), delay=PAPER_DELAY,
+                            noise_deg=NOISE_DEG, seed=1)
+    return ident.identify(record, model, ident.IdentificationOptions())
 
 
-def test_delay_within_2_ms(noisy: ident.IdentificationResult) -> None:
+def test_delay_within_3_standard_errors(noisy: ident.IdentificationResult) -> None:
     assert noisy.success, noisy.message
-    assert abs(noisy.delay - DELAY) < 2e-3
     assert 0.0 < noisy.delay_std_error < 1e-3
+    assert abs(noisy.delay - PAPER_DELAY) <= max(0.5e-3, 3.0 * noisy.delay_std_error)
     # The profile's minimum is the refined delay, and the grid spanned the whole range.
     profile = np.array(noisy.delay_profile)
     assert profile[:, 0].min() == pytest.approx(0.01) and profile[:, 0].max() == pytest.approx(0.4)
     assert noisy.cost <= profile[:, 1].min() * (1 + 1e-9)
 
 
-def test_well_determined_derivatives_within_2_percent(noisy: ident.IdentificationResult,
-                                                      truth: dict[str, float]) -> None:
+def test_well_determined_derivatives_within_2_percent(noisy: ident.IdentificationResult) -> None:
     for name in WELL_DETERMINED:
         value = noisy.parameter(name).value
-        assert value == pytest.approx(truth[name], rel=0.02), name
+        assert value == pytest.approx(PAPER_TRUTH[name], rel=0.02), name
 
 
-def test_every_parameter_within_4_standard_errors(noisy: ident.IdentificationResult,
-                                                  truth: dict[str, float]) -> None:
+def test_every_parameter_within_3_standard_errors(noisy: ident.IdentificationResult) -> None:
     for p in noisy.parameters:
         assert math.isfinite(p.std_error) and p.std_error > 0.0, p.name
-        assert abs(p.value - truth[p.name]) < 4.0 * p.std_error, p.name
+        assert abs(p.value - PAPER_TRUTH[p.name]) < 3.0 * p.std_error, p.name
         assert p.ci95[0] < p.value < p.ci95[1]
         assert not p.at_bound
+
+
+def test_identified_delay_is_unbiased(model: object) -> None:
+    # The rig holds each tailplane sample until the next, so the flow sees the held samples
+    # a delay later; a model that interpolated them linearly would move each edge half a
+    # sample early and find the delay 0.5 ms long. Records at delays on and between samples
+    # (the truth integrated at 0.2 ms, so that every held edge falls on a step) with
+    # antithetic noise pairs, which cancel the noise's first-order scatter, leave the bias.
+    truth_model = model.with_aero(PAPER_TRUTH)
+    rate, duration = 1000.0, 6.0
+    t = np.arange(int(duration * rate) + 1) / rate
+    base = truth_model.aero['delta_e_ref']
+    de = impulse_signal(t, base, math.radians(10.0), 1.0, 0.2)
+    trim = truth_model.trim(base)
+    rng = np.random.default_rng(13)
+    errors = []
+    for delay in (0.1100, 0.1104):
+        sim = truth_model.simulate(t, de, x0=trim.state, delay=delay, substeps=5)
+        noise = rng.normal(0.0, math.radians(NOISE_DEG), (2, t.size))
+        for sign in (1.0, -1.0):
+            record = ident.RigRecord(t=t, theta=sim.theta + sign * noise[0],
+                                     gamma=sim.gamma + sign * noise[1], delta_e=de)
+            opts = ident.IdentificationOptions(delay_min=0.095, delay_max=0.125,
+                                               delay_step=0.015)
+            result = ident.identify(record, truth_model, opts)
+            assert result.success, result.message
+            errors.append(result.delay - delay)
+    assert abs(float(np.mean(errors))) < 1e-4, errors
 
 
 def test_fit_quality_and_noise_estimate(noisy: ident.IdentificationResult) -> None:
