@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import ipaddress
 import os
 import select
 import signal
@@ -291,6 +292,25 @@ class Emulator:
         self.transport.close()
 
 
+def is_loopback(host: str) -> bool:
+    """Whether a bind address is reachable from this machine only."""
+    if host == 'localhost':
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:   # a host name: it may resolve to anything
+        return False
+
+
+def exposure_warning(host: str, port: int) -> str:
+    """The warning printed for a bind that other machines can reach ('' for loopback)."""
+    if is_loopback(host):
+        return ''
+    return (f'WARNING: the emulated rig listens on {host}:{port}, reachable from other '
+            'machines: anyone who can connect can arm it and move its tailplane. Serve on '
+            '127.0.0.1 unless the network is yours alone.')
+
+
 def parse_tcp(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(':')
     if not sep or not port.isdigit():
@@ -335,6 +355,8 @@ def run_emulator(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     print(emulator.describe(), flush=True)
+    if args.tcp is not None and exposure_warning(*args.tcp):
+        print(exposure_warning(*args.tcp), file=sys.stderr, flush=True)
     try:
         return emulator.run()
     finally:

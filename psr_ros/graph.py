@@ -39,6 +39,7 @@ from typing import Any
 
 import yaml
 
+from psr_ros.core.yaml_strict import load_yaml
 from psr_ros.errors import InputError
 
 RESTART_POLICIES = ('never', 'on-failure', 'always')
@@ -210,7 +211,7 @@ def load_graph(path: str | os.PathLike[str], variables: dict[str, str]) -> Graph
     """Read and validate a graph file."""
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        document = load_yaml(path.read_text())
     except FileNotFoundError:
         raise InputError(f'graph file {path} does not exist') from None
     except yaml.YAMLError as error:

@@ -63,3 +63,37 @@ def share_directory(package: str = PACKAGE) -> Path:
 def config_directory() -> Path:
     """The package's config folder (rigs, models, graphs, params)."""
     return share_directory(PACKAGE) / 'config'
+
+
+def confined_output(root: str | os.PathLike[str], requested: str, default_name: str, *,
+                    field: str, suffixes: tuple[str, ...], overwrite: bool = False) -> Path:
+    """Where a service may write a file it was asked for: inside `root`, never elsewhere.
+
+    Nothing is created here: the caller makes the folders only when it writes, after the
+    whole request was validated.
+
+    Args:
+        root: The node's report folder; a relative `requested` is taken relative to it.
+        requested: The path the request names ('' = `default_name` in `root`).
+        default_name: File name to use when the request names none.
+        field: Request field, for the messages.
+        suffixes: Accepted file suffixes, e.g. ('.yaml', '.yml').
+        overwrite: Whether an existing file may be replaced.
+
+    Raises:
+        InputError: If the path leaves `root` (through .., a symlink or an absolute path),
+            has another suffix, or names an existing file without `overwrite`.
+    """
+    base = Path(root).resolve()
+    target = (base / (requested or default_name)).resolve()
+    if not target.is_relative_to(base):
+        raise InputError(f'{field} {requested!r} resolves to {target}, outside the report '
+                         f'folder {base}: give a path inside it (relative paths are taken '
+                         'from it)')
+    if target.suffix not in suffixes:
+        raise InputError(f'{field} {requested or default_name!r} must end in '
+                         f'{" or ".join(suffixes)}')
+    if target.exists() and not overwrite:
+        raise InputError(f'{field} {target} exists: choose another name, or set overwrite to '
+                         'replace it')
+    return target

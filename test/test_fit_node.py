@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -136,9 +137,9 @@ def test_limit_cycle_model_service_builds_a_loadable_table(ros, tmp_path: Path) 
     ros.add(FitNode(context=ros.context, namespace=NS, parameter_overrides=[
         Parameter('report_dir', value=str(tmp_path / 'reports'))]))
     service = f'{NS}/fit/limit_cycle_model'
-    table = tmp_path / 'table.yaml'
+    table = (tmp_path / 'reports' / 'tables' / 'table.yaml').resolve()
     response = ros.call(BuildLimitCycleModel, service, BuildLimitCycleModel.Request(
-        bag_paths=[str(sweep_bag)], output_table=str(table)), timeout=120)
+        bag_paths=[str(sweep_bag)], output_table='tables/table.yaml'), timeout=120)
     assert response.success, response.message
     assert response.table_path == str(table)
     model = load_table(table)
@@ -148,3 +149,46 @@ def test_limit_cycle_model_service_builds_a_loadable_table(ros, tmp_path: Path) 
     assert not bad.success and 'not found' in bad.message
     empty = ros.call(BuildLimitCycleModel, service, BuildLimitCycleModel.Request())
     assert not empty.success and 'bag_paths' in empty.message
+
+
+@pytest.mark.parametrize('output_table, needle', [
+    ('../escaped.yaml', 'outside the report folder'),
+    ('created/by/../../../a/t.yaml', 'outside the report folder'),
+    ('/etc/psr_table.yaml', 'outside the report folder'),
+    ('table.txt', 'must end in'),
+    ('existing.yaml', 'exists'),
+])
+def test_limit_cycle_model_output_stays_in_report_dir(ros, tmp_path: Path, output_table: str,
+                                                      needle: str) -> None:
+    from psr_interfaces.srv import BuildLimitCycleModel
+
+    from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag
+
+    deg = math.pi / 180
+    sweep_bag = write_bag(simulate_record(SweepProfile.round_trip(0.0, -2 * deg, 0.01 * deg),
+                                          seed=1), tmp_path / 'sweep')
+    reports = tmp_path / 'reports'
+    reports.mkdir()
+    (reports / 'existing.yaml').write_text('kept: true\n')
+    ros.add(FitNode(context=ros.context, namespace=NS, parameter_overrides=[
+        Parameter('report_dir', value=str(reports))]))
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob('*'))
+    response = ros.call(BuildLimitCycleModel, f'{NS}/fit/limit_cycle_model',
+                        BuildLimitCycleModel.Request(bag_paths=[str(sweep_bag)],
+                                                     output_table=output_table), timeout=60)
+    assert not response.success and needle in response.message, response.message
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob('*')) == before, \
+        'nothing was created or overwritten'
+    assert (reports / 'existing.yaml').read_text() == 'kept: true\n'
+    assert not Path('/etc/psr_table.yaml').exists()
+
+
+def test_a_delay_range_beyond_the_record_is_refused_at_once(ros, bag: Path,
+                                                           tmp_path: Path) -> None:
+    ros.add(FitNode(context=ros.context, namespace=NS, parameter_overrides=[
+        Parameter('report_dir', value=str(tmp_path / 'reports'))]))
+    started = time.monotonic()
+    res = ros.call(FitDerivatives, SERVICE, request(bag, delay_min=0.01, delay_max=1e9),
+                   timeout=20.0)
+    assert not res.success and 'more than 1000 coarse fits' in res.message, res.message
+    assert time.monotonic() - started < 5.0

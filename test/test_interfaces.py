@@ -23,7 +23,7 @@ SERVICE_FIELDS = {
     srv.FitDerivatives: ({'bag_path', 't_start', 't_end', 'rig_config', 'delay_min', 'delay_max'},
                          {'success', 'message', 'names', 'values', 'std_errors', 'delay',
                           'delay_std_error', 'cost', 'report_path'}),
-    srv.BuildLimitCycleModel: ({'bag_paths', 'output_table'}, {'success', 'message',
+    srv.BuildLimitCycleModel: ({'bag_paths', 'output_table', 'overwrite'}, {'success', 'message',
                                                                'table_path'}),
 }
 

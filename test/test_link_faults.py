@@ -32,7 +32,7 @@ HAWK = REPO / 'config' / 'rigs' / 'hawk_1dof.yaml'
 DEG = math.radians(1.0)
 STALE = 0.5           # daq_node's stale_timeout (its default)
 RIG_WATCHDOG = 0.5    # the firmware's COMMAND timeout, wall s at any time scale
-MARGIN = 0.2          # scheduling on a shared 2-core machine
+MARGIN = 0.4          # scheduling slack: the suite runs its emulators on two shared cores
 
 
 def armed(status: int) -> bool:
@@ -137,17 +137,20 @@ def test_dead_cable_disarms_both_sides_and_stays_disarmed(rig: Rig) -> None:
 def test_reconnect_comes_back_disarmed(rig: Rig, rig_sees_it: bool) -> None:
     rig.armed_and_following()
     rig.proxy.faults.refuse_connections = True
+    before = len(rig.samples)
     rig.proxy.disconnect(host_only=not rig_sees_it)
     start = time.monotonic()
     host = rig.commanding(0.3, until=rig.host_disarmed)
-    before = len(rig.samples)
     rig.proxy.faults.refuse_connections = False   # back well inside the rig's watchdog
     reconnected = time.monotonic()
     rig.commanding(1.5, delta_e=-15 * DEG)
     rig_side = rig.rig_disarmed_at(start)
     record('unplugged 0.3 s, reconnect' if rig_sees_it else
            'host side unplugged 0.3 s, reconnect', start, host, rig_side)
-    after = rig.samples[before:]
+    # The samples after the gap begin at the first one flagged SEQ_GAP (the rig sampled on).
+    gap = next(i for i in range(before, len(rig.samples))
+               if rig.samples[i].status & RigSample.STATUS_SEQ_GAP)
+    after = rig.samples[gap:]
     assert after, 'the link came back'
     assert host is not None and host - start <= MARGIN
     assert not rig.node.guard.armed

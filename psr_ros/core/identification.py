@@ -81,6 +81,10 @@ Z95 = 1.959963984540054
 """Two-sided 95 % normal quantile (N is in the tens of thousands, so t ≈ normal)."""
 
 
+MAX_DELAY_GRID = 1000
+"""Most coarse-grid delays one identification may try (the paper's 0.01-0.4 s at 20 ms: 20)."""
+
+
 class IdentificationError(InputError):
     """A record, option or configuration cannot be identified; the message says the fix."""
 
@@ -314,6 +318,11 @@ class IdentificationOptions:
                 f'0 <= delay_min <= delay_max (s), e.g. 0.01-0.4')
         if self.delay_step <= 0.0 or self.delay_tol <= 0.0:
             raise IdentificationError('delay_step and delay_tol must be positive (s)')
+        if (self.delay_max - self.delay_min) / self.delay_step > MAX_DELAY_GRID:
+            raise IdentificationError(
+                f'delay range {self.delay_min:g}-{self.delay_max:g} s at delay_step '
+                f'{self.delay_step:g} s is more than {MAX_DELAY_GRID} coarse fits: narrow the '
+                'range or coarsen delay_step')
         if not (0.0 < self.ftol < 1.0 and 0.0 < self.coarse_ftol < 1.0):
             raise IdentificationError('ftol and coarse_ftol must lie in (0, 1)')
         if self.max_nfev < 1 or self.coarse_max_nfev < 1:
@@ -975,12 +984,27 @@ def identify(record: RigRecord, model: Psr2DofModel,
     if record.n < 100:
         raise IdentificationError(f'{record.source or "record"}: {record.n} samples are too '
                                   f'few; a fit needs seconds of data')
+    check_delay_range(opts, record)
     try:
         ident = _Identifier(record, model, opts, progress)
         delay, x, inner, delay_se = ident.search()
     except Psr2DofError as err:
         raise IdentificationError(str(err)) from err
     return _finish(ident, delay, x, inner, delay_se, started)
+
+
+def check_delay_range(options: IdentificationOptions, record: RigRecord) -> None:
+    """Refuse a delay range the record cannot support (before anything is allocated for it).
+
+    Raises:
+        IdentificationError: If delay_max is not below half the record, naming both.
+    """
+    duration = float(record.t[-1] - record.t[0])
+    if options.delay_max >= 0.5 * duration:
+        raise IdentificationError(
+            f'delay_max {options.delay_max:g} s is not below half the record '
+            f'({duration:.3g} s long): the delayed input would leave too little of it to fit. '
+            f'Give delay_max < {0.5 * duration:.3g} s (the paper scans 0.01-0.4 s)')
 
 
 def _finish(ident: _Identifier, delay: float, x: NDArray[np.float64], inner: InnerFit,

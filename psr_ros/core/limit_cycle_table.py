@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
+from psr_ros.core.yaml_strict import load_yaml
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
@@ -817,7 +818,7 @@ def load_table(path: str | Path) -> LimitCycleTable:
         raise _fail(str(p), 'file', _ROOT_KEY, f'cannot read ({exc.strerror})',
                     'check the path') from exc
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise _fail(str(p), 'file', _ROOT_KEY, f'invalid YAML ({exc})',
                     'fix the syntax') from exc

@@ -45,6 +45,7 @@ from typing import Any
 
 import yaml
 
+from psr_ros.core.yaml_strict import load_yaml
 from psr_ros.errors import InputError
 
 __all__ = [
@@ -694,7 +695,7 @@ def load_rig_config(path: Path | str) -> RigConfig:
                              expected='a readable YAML file',
                              fix='check the path, e.g. config/rigs/hawk_1dof.yaml') from exc
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise RigConfigError('rig', f'not valid YAML ({exc})', source=p,
                              expected='a YAML mapping', fix='correct the syntax') from exc

@@ -13,8 +13,10 @@ Services (relative to the node namespace, default ``/psr``):
         outside the record, bad rig configuration key) gets ``success: false`` and a message
         that says what to fix; nothing is raised into the executor.
     ``fit/limit_cycle_model`` (BuildLimitCycleModel): builds the tanh-envelope model table
-        from quasi-static sweep bags (as ``psr model build``) and writes it to
-        ``output_table`` (default: a new file under ``report_dir``).
+        from quasi-static sweep bags (as ``psr model build``) and writes it to ``output_table``,
+        a path inside ``report_dir`` (relative paths are taken from it; default: a new file
+        there). A path that leaves ``report_dir``, or names an existing file without
+        ``overwrite``, is refused before anything is read or created.
 
 Topics:
     ``fit/progress`` (std_msgs/String): one JSON object per inner fit while a request runs:
@@ -57,6 +59,7 @@ from psr_ros.nodes.common import (
     ParameterSpec,
     run_node,
 )
+from psr_ros.paths import confined_output
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -126,18 +129,17 @@ class FitNode(ParameterizedNode):
             missing = [b for b in request.bag_paths if not Path(b).exists()]
             if missing:
                 raise InputError(f'bag(s) not found: {", ".join(missing)}')
-            default_name = f'limit_cycle_{time.strftime("%Y%m%d-%H%M%S")}.yaml'
-            output = Path(request.output_table
-                          or Path(self.param('report_dir')) / default_name)
-            if output.suffix not in ('.yaml', '.yml'):
-                raise InputError(f'output_table {output} must end in .yaml')
-            output.parent.mkdir(parents=True, exist_ok=True)
+            output = confined_output(
+                self.param('report_dir'), request.output_table,
+                f'limit_cycle_{time.strftime("%Y%m%d-%H%M%S")}.yaml', field='output_table',
+                suffixes=('.yaml', '.yml'), overwrite=request.overwrite)
             try:
                 records = [read_columns(b) for b in request.bag_paths]
             except BagColumnsError as error:
                 raise InputError(str(error)) from error
             build = build_model(records, sources=list(request.bag_paths),
                                 ramping=[reported_ramping(b) for b in request.bag_paths])
+            output.parent.mkdir(parents=True, exist_ok=True)
             write_table(build, output)
         except Exception as error:  # a bug must not kill the service either; report it
             return self._failed(response, 'fit/limit_cycle_model', error)

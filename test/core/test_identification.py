@@ -216,9 +216,13 @@ def test_input_errors(model: object) -> None:
     assert ident.parse_fix(['CLV=0', 'Cmq=-6.5']) == {'CLV': 0.0, 'Cmq': -6.5}
     with pytest.raises(ident.IdentificationError, match='delay range'):
         ident.IdentificationOptions(delay_min=0.2, delay_max=0.1).validated()
+    with pytest.raises(ident.IdentificationError, match='coarse fits'):
+        ident.IdentificationOptions(delay_max=10.0, delay_step=1e-4).validated()
     with pytest.raises(ident.IdentificationError, match='unknown parameter'):
         ident.IdentificationOptions(bounds={'Cxx': (0, 1)}).validated()
     record = impulse_record(model, noise_deg=0.0, duration=2.0)
+    with pytest.raises(ident.IdentificationError, match='not below half the record'):
+        ident.identify(record, model, ident.IdentificationOptions(delay_max=1.5))
     with pytest.raises(ident.IdentificationError, match='unknown sensitivity'):
         ident.sensitivity_analysis(record, model, variables=('mass',))
 
