@@ -4,7 +4,7 @@
 uint16 STATUS_ARMED = 1            # servo follows commands
 uint16 STATUS_LIMIT_THETA = 2      # pitch gimbal stop hit (disarms)
 uint16 STATUS_LIMIT_GAMMA = 4      # heave gimbal stop hit (disarms)
-uint16 STATUS_ESTOP = 8            # emergency stop latched (disarms until re-armed)
+uint16 STATUS_ESTOP = 8            # emergency stop latched (disarmed until rig/reset_estop)
 uint16 STATUS_WATCHDOG = 16        # command watchdog expired: tailplane at the safe deflection
 uint16 STATUS_STALE_LINK = 32      # serial link lost or silent; sample is the last good one
 uint16 STATUS_CLAMPED = 64         # last command clamped to the servo envelope
