@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -227,6 +227,8 @@ def test_faults_never_yield_corrupt_samples(ros, tmp_path: Path, faults: str) ->
         assert int(values['crc_errors']) > 0
     if faults.startswith(('bit_error', 'drop', 'insert', 'truncate')):
         assert int(values['resyncs']) > 0
+        assert any(d.status[0].level == DiagnosticStatus.WARN and 'rising' in d.status[0].message
+                   for d in diagnostics), 'rising error counters are a warning'
     if faults.startswith('disconnect'):
         assert int(values['reconnects']) > 0, 'the unplugged port was reopened'
 

@@ -178,6 +178,9 @@ def test_rig_to_host_muted(rig: Rig) -> None:
     rig_side = rig.rig_disarmed_at(start)
     record('rig-to-host muted', start, host, rig_side)
     assert host is not None and host - start <= STALE + MARGIN
+    silent = [d.status[0] for d in rig.diagnostics[-6:]]
+    assert all(status.level == DiagnosticStatus.ERROR for status in silent), \
+        'a link without samples is an error, never "streaming, 0 Hz" at OK'
     # The host tells the rig over the half that still works, well before the rig's watchdog.
     assert rig_side is not None and rig_side - start <= STALE + MARGIN
     assert not rig.proxy.timeline.any_after(armed, rig_side)
@@ -322,18 +325,23 @@ def test_stale_stamped_commands_are_refused(rig: Rig) -> None:
     assert rig.node.guard.refused.stale >= 40
 
 
-def test_identity_mismatch_refuses_arming(ros, tmp_path: Path) -> None:
+@pytest.mark.parametrize('key, value, needle', [('name', 'another_rig', "'another_rig'"),
+                                                ('sample_rate_hz', 50.0, '50 Hz')])
+def test_identity_mismatch_refuses_arming(ros, tmp_path: Path, key: str, value: object,
+                                          needle: str) -> None:
     document = yaml.safe_load(HAWK.read_text())
-    document['rig']['name'] = 'another_rig'
+    document['rig'][key] = value
     config = tmp_path / 'another.yaml'
     config.write_text(yaml.safe_dump(document))
     setup = Rig(ros, config=config)
     try:
         response = setup.arm()
         assert not response.success and 'not the configured one' in response.message
+        assert needle in response.message
         setup.ros.spin_for(0.5)
         status = setup.diagnostics[-1].status[0]
-        assert status.level == DiagnosticStatus.ERROR and 'another_rig' in status.message
+        assert status.level == DiagnosticStatus.ERROR and needle in status.message
+        assert not setup.proxy.timeline.any_after(armed, 0.0)
     finally:
         setup.close()
 
@@ -354,8 +362,8 @@ def test_estop_during_a_sweep_then_a_link_stall_never_rearms(rig: Rig, ros) -> N
     response = ros.call(StartSweep, 'sweep/start', StartSweep.Request(
         delta_e_start=-5 * DEG, delta_e_end=-15 * DEG, rate=0.5 * DEG), timeout=15)
     assert response.accepted, response.message
-    ros.spin_for(1.5)
-    assert armed(rig.samples[-1].status)
+    assert ros.spin_until(lambda: armed(rig.samples[-1].status), 5.0), 'the sweep armed the rig'
+    ros.spin_for(0.5)
     start = time.monotonic()
     assert ros.call(Trigger, 'rig/estop', Trigger.Request()).success
     ros.spin_for(0.3)
@@ -366,6 +374,7 @@ def test_estop_during_a_sweep_then_a_link_stall_never_rearms(rig: Rig, ros) -> N
     rig_side = rig.rig_disarmed_at(start)
     record('e-stop during a sweep, then 1.8 s stall', start, start, rig_side)
     assert rig_side is not None and rig_side - start <= 0.1 + MARGIN
-    assert sweep.state == 'aborted'
+    assert sweep.state == 'aborted', sweep.state
     assert not rig.proxy.timeline.any_after(armed, rig_side), 'never re-armed'
-    assert rig.node.guard.estop_latched and rig.samples[-1].status & p.Status.ESTOP
+    assert rig.node.guard.estop_latched, rig.node.guard.last_reason
+    assert rig.samples[-1].status & p.Status.ESTOP, rig.samples[-1]

@@ -18,7 +18,7 @@ import math
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Self
 
 import numpy as np
 
@@ -297,72 +297,48 @@ class Command:
         return cls(*_unpack(cls._S, payload, cls.FRAME_TYPE))
 
 
+class _NoPayload:
+    """An order without payload: an empty payload packs and unpacks to the class itself."""
+
+    FRAME_TYPE: ClassVar[FrameType]
+
+    def pack(self) -> bytes:
+        """Return the (empty) payload."""
+        return b''
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> Self:
+        """Decode an empty payload."""
+        _expect_empty(payload, cls.FRAME_TYPE)
+        return cls()
+
+
 @dataclass(frozen=True)
-class Arm:
+class Arm(_NoPayload):
     """ARM (host to rig): let the servo follow commands; refused while ESTOP is latched."""
 
     FRAME_TYPE: ClassVar[FrameType] = FrameType.ARM
 
-    def pack(self) -> bytes:
-        """Return the (empty) payload."""
-        return b''
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> Arm:
-        """Decode an empty payload."""
-        _expect_empty(payload, cls.FRAME_TYPE)
-        return cls()
-
 
 @dataclass(frozen=True)
-class Disarm:
-    """DISARM (host to rig): tailplane to the safe deflection, commands ignored. No payload."""
+class Disarm(_NoPayload):
+    """DISARM (host to rig): tailplane to the safe deflection, commands ignored."""
 
     FRAME_TYPE: ClassVar[FrameType] = FrameType.DISARM
 
-    def pack(self) -> bytes:
-        """Return the (empty) payload."""
-        return b''
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> Disarm:
-        """Decode an empty payload."""
-        _expect_empty(payload, cls.FRAME_TYPE)
-        return cls()
-
 
 @dataclass(frozen=True)
-class Estop:
-    """ESTOP (host to rig): emergency stop, latched until RESET_ESTOP. No payload."""
+class Estop(_NoPayload):
+    """ESTOP (host to rig): emergency stop, latched until RESET_ESTOP."""
 
     FRAME_TYPE: ClassVar[FrameType] = FrameType.ESTOP
 
-    def pack(self) -> bytes:
-        """Return the (empty) payload."""
-        return b''
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> Estop:
-        """Decode an empty payload."""
-        _expect_empty(payload, cls.FRAME_TYPE)
-        return cls()
-
 
 @dataclass(frozen=True)
-class ResetEstop:
-    """RESET_ESTOP (host to rig): clear the emergency-stop latch; stays disarmed. No payload."""
+class ResetEstop(_NoPayload):
+    """RESET_ESTOP (host to rig): clear the emergency-stop latch; the rig stays disarmed."""
 
     FRAME_TYPE: ClassVar[FrameType] = FrameType.RESET_ESTOP
-
-    def pack(self) -> bytes:
-        """Return the (empty) payload."""
-        return b''
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> ResetEstop:
-        """Decode an empty payload."""
-        _expect_empty(payload, cls.FRAME_TYPE)
-        return cls()
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,12 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException
@@ -144,6 +145,15 @@ class ParameterizedNode(Node):
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         """Apply accepted parameter changes (called after validation succeeded)."""
+
+
+def diagnostic_array(node: Node, status: DiagnosticStatus,
+                     values: Iterable[tuple[str, object]]) -> DiagnosticArray:
+    """One /diagnostics report: `status` with its key/value pairs, stamped with node time."""
+    status.values = [KeyValue(key=key, value=str(value)) for key, value in values]
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = node.get_clock().now().to_msg()
+    return array
 
 
 async def sleep_async(node: Node, seconds: float) -> None:

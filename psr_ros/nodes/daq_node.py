@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import serial
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rosgraph_msgs.msg import Clock
@@ -51,6 +51,7 @@ from psr_ros.nodes.common import (
     TAILPLANE_COMMAND,
     ParameterizedNode,
     ParameterSpec,
+    diagnostic_array,
     run_node,
     wait_until_async,
 )
@@ -651,15 +652,13 @@ class DaqNode(ParameterizedNode):
             if latencies.size else 'n/a',
         }
         status = DiagnosticStatus(level=level, name=f'{self.get_name()}: rig link',
-                                  hardware_id=self.rig.name, message=message,
-                                  values=[KeyValue(key=k, value=str(v)) for k, v in
-                                          values.items()])
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(array)
+                                  hardware_id=self.rig.name, message=message)
+        self.diagnostics_pub.publish(diagnostic_array(self, status, values.items()))
 
     def close(self) -> None:
-        """Stop the reader and the guard loop and leave the rig disarmed."""
+        """Stop the reader and the guard loop and leave the rig disarmed (idempotent)."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         self._disarm_host('node shutting down')
         if self._port is not None:
@@ -667,6 +666,11 @@ class DaqNode(ParameterizedNode):
         self._guard_thread.join(timeout=2.0)
         self._reader.join(timeout=2.0)
         self._close_port('node shutting down')
+
+    def destroy_node(self) -> None:
+        # The threads outlive the node otherwise, still polling the port and the guard.
+        self.close()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

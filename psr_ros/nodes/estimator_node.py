@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from psr_interfaces.msg import ModelEstimate, RigSample
 from std_srvs.srv import Trigger
 
@@ -42,6 +42,7 @@ from psr_ros.nodes.common import (
     SAMPLE_QOS,
     ParameterizedNode,
     ParameterSpec,
+    diagnostic_array,
     run_node,
 )
 from psr_ros.paths import config_directory
@@ -391,10 +392,7 @@ class EstimatorNode(ParameterizedNode):
             ('total_outside_model', counters.outside_model),
             ('total_reanchors', counters.reanchors),
         )
-        status.values = [KeyValue(key=key, value=str(value)) for key, value in values]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        return array
+        return diagnostic_array(self, status, values)
 
     def publish_diagnostics(self) -> None:
         """Publish the period's report on /diagnostics."""

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from psr_ros.core.bag_types import psr_typestore
@@ -27,6 +27,7 @@ from psr_ros.nodes.common import (
     SAMPLE_QOS,
     ParameterizedNode,
     ParameterSpec,
+    diagnostic_array,
     run_node,
 )
 
@@ -133,10 +134,7 @@ class RecorderNode(ParameterizedNode):
                               f'{error.bag}')
             values += [('errno', error.errno_name), ('file', error.filename),
                        ('error', error.strerror)]
-        status.values = [KeyValue(key=key, value=str(value)) for key, value in values]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        return array
+        return diagnostic_array(self, status, values)
 
     def publish_diagnostics(self) -> None:
         self.diagnostics_pub.publish(self.diagnostics())

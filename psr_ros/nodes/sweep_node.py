@@ -54,7 +54,8 @@ POINT_KINDS = {'fixed_point': BifurcationPoint.FIXED_POINT,
                'cycle_max': BifurcationPoint.CYCLE_MAX, 'cycle_min': BifurcationPoint.CYCLE_MIN}
 RESTART_POLICIES = ('resume', 'abort')
 ARM_SERVICE_WAIT = 10.0  # wall s a sweep start waits for the driver's rig/arm service
-ARMED_WAIT = 2.0         # wall s after the start within which a sample must show the rig armed
+ARMED_WAIT = 10.0        # wall s after the start within which a sample must show the rig armed
+# (long enough for a busy executor to work off the samples queued from before the arm)
 
 
 def _policy_problem(value: str) -> str | None:
