@@ -21,11 +21,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from psr_ros.core.psr2dof import AERO_KEYS, Psr2DofModel, RigConstants
 from psr_ros.core.rig_config import load_rig_config
-
-sp = pytest.importorskip('sympy')
 
 RIG = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 N_STATES = 4000
