@@ -30,7 +30,7 @@ def _graph_actions(context, *args, **kwargs):
         if node.ros_args:
             actions.append(Node(
                 package=node.package, executable=node.executable, name=node.name,
-                namespace=node.namespace, arguments=list(node.arguments),
+                namespace=f'/{node.namespace}', arguments=list(node.arguments),
                 parameters=[*node.parameters, node.overrides], output='screen',
                 respawn=node.restart != 'never', additional_env=node.env or None))
         else:

@@ -76,9 +76,8 @@ def node_command(node: NodeSpec, generated_dir: Path) -> list[str]:
     command = [str(executable_path(node.package, node.executable)), *node.arguments]
     if not node.ros_args:
         return command
-    command += ['--ros-args', '-r', f'__node:={node.name}']
-    if node.namespace:
-        command += ['-r', f'__ns:=/{node.namespace}']
+    # Always named: '' means the root, and a node left alone would take its own default /psr.
+    command += ['--ros-args', '-r', f'__node:={node.name}', '-r', f'__ns:=/{node.namespace}']
     for parameters_file in node.parameters:
         command += ['--params-file', parameters_file]
     if node.overrides:

@@ -13,11 +13,12 @@ os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
 
 
 @pytest.fixture
-def ros_domain() -> int:
+def ros_domain() -> Iterator[int]:
     """A domain id of this test's own; child processes get it through ROS_DOMAIN_ID."""
-    from ros_harness import next_domain_id
+    from ros_harness import reserved_domain
 
-    return next_domain_id()
+    with reserved_domain() as domain:
+        yield domain
 
 
 @pytest.fixture

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import itertools
 import os
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -14,17 +18,36 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-# Domains 0 (everyone's default) and the top of the range are never used. Each pytest worker
-# process draws from its own slice so parallel runs on a shared machine do not cross-talk.
-_DOMAIN_FIRST, _DOMAIN_SLICE, _SLICES = 10, 20, 10
-_domain_counter = itertools.count()
+from psr_ros.nodes.common import DEFAULT_NAMESPACE
+
+# Domains 0 (everyone's default) and the top of the range are never used. A test holds an
+# exclusive lock on its domain for as long as it runs, so two test runs on one machine (two
+# checkouts, a developer and CI) never share a domain: a shared one lets one run's service
+# calls (rig/arm!) reach the other run's nodes.
+_DOMAIN_FIRST, _DOMAIN_COUNT = 10, 90
+_LOCK_DIR = Path(tempfile.gettempdir()) / 'psr_ros_test_domains'
+_domain_counter = itertools.count(os.getpid())
 
 
-def next_domain_id() -> int:
-    """A ROS domain id not used by any other test of this run (nor, most likely, of another)."""
-    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0').lstrip('gw') or '0'
-    slice_index = (int(worker) + os.getpid()) % _SLICES
-    return _DOMAIN_FIRST + slice_index * _DOMAIN_SLICE + next(_domain_counter) % _DOMAIN_SLICE
+@contextlib.contextmanager
+def reserved_domain() -> Iterator[int]:
+    """A ROS domain id that no other test on this machine uses until the block ends."""
+    _LOCK_DIR.mkdir(exist_ok=True)
+    for _ in range(_DOMAIN_COUNT):
+        domain = _DOMAIN_FIRST + next(_domain_counter) % _DOMAIN_COUNT
+        handle = open(_LOCK_DIR / f'{domain}.lock', 'w')  # noqa: SIM115 - held for the block
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+        return
+    raise RuntimeError(f'all {_DOMAIN_COUNT} test domains are in use on this machine')
 
 
 class RosHarness:
@@ -40,7 +63,8 @@ class RosHarness:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.executor = SingleThreadedExecutor(context=self.context)
         self._nodes: list[Node] = []
-        self.probe = self.add(Node('test_probe', context=self.context))
+        # In the nodes' default namespace, so relative names reach them as in a graph.
+        self.probe = self.add(Node('test_probe', namespace=DEFAULT_NAMESPACE, context=self.context))
 
     def add(self, node: Node) -> Any:
         """Put a node (created with `context=harness.context`) on the executor."""

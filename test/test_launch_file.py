@@ -75,6 +75,6 @@ def test_graph_becomes_nodes_and_processes(launch_module) -> None:
                                       f'{share}/config/rigs/r.yaml']
     assert type(daq).__name__ == 'Node'
     assert daq.kwargs['executable'] == 'daq_node' and daq.kwargs['name'] == 'daq'
-    assert daq.kwargs['namespace'] == 'psr'
+    assert daq.kwargs['namespace'] == '/psr'
     assert daq.kwargs['parameters'] == [f'{share}/config/params/p.yaml', {'port': 'loop://'}]
     assert daq.kwargs['respawn'] is True

@@ -166,7 +166,9 @@ def test_reconnect_comes_back_disarmed(rig: Rig, rig_sees_it: bool) -> None:
         # A bridge that hides the drop: the rig's watchdog or the host's HELLO disarms it.
         assert rig_side - start <= RIG_WATCHDOG + MARGIN
         assert rig_side - reconnected <= 0.1 + MARGIN or rig_side < reconnected
-    assert not rig.proxy.timeline.any_after(armed, rig_side)
+    timeline = list(zip(rig.proxy.timeline.wall, rig.proxy.timeline.status))
+    assert not rig.proxy.timeline.any_after(armed, rig_side), \
+        [(round(t - start, 3), s) for t, s in timeline if t >= start - 0.05][:80]
 
 
 def test_rig_to_host_muted(rig: Rig) -> None:

@@ -27,6 +27,9 @@ from rclpy.qos import (
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
+DEFAULT_NAMESPACE = 'psr'
+"""Namespace of a node started alone (``ros2 run``); ``-r __ns:=/other`` still wins."""
+
 # Topic and service names, relative to the node's namespace (default /psr).
 RIG_SAMPLE = 'rig/sample'
 RIG_JOINT_STATES = 'rig/joint_states'
@@ -103,12 +106,16 @@ class ParameterizedNode(Node):
     """A Node whose parameters are declared from specs and validated on every change.
 
     Subclasses list PARAMETERS and may override `on_parameters_changed` to apply new values.
+    A node created without a namespace lives in DEFAULT_NAMESPACE, so the names of one started
+    alone match the graph's (/psr/rig/sample, ...).
     Initial values that fail validation raise ValueError at start-up, naming the parameter.
     """
 
     PARAMETERS: Sequence[ParameterSpec] = ()
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
+        # rcl applies a __ns remapping over this default, as for any ROS 2 node.
+        kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
         super().__init__(node_name, **kwargs)
         self._specs = {spec.name: spec for spec in self.PARAMETERS}
         for spec in self.PARAMETERS:

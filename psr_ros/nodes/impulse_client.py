@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.executors import Executor
@@ -23,7 +24,14 @@ from std_srvs.srv import SetBool
 
 from psr_ros.core.excitation import impulse_signal
 from psr_ros.errors import AnalysisError
-from psr_ros.nodes.common import COMMAND_QOS, RIG_ARM, RIG_SAMPLE, SAMPLE_QOS, TAILPLANE_COMMAND
+from psr_ros.nodes.common import (
+    COMMAND_QOS,
+    DEFAULT_NAMESPACE,
+    RIG_ARM,
+    RIG_SAMPLE,
+    SAMPLE_QOS,
+    TAILPLANE_COMMAND,
+)
 
 LOOKAHEAD = 0.25   # s of rig time between computing a command and the sample it applies to
 EDGE_NOTICE = 1.0  # s of rig time the impulse edges are sent ahead (the driver allows 2 s)
@@ -52,7 +60,8 @@ class ImpulseRequest:
 class ImpulseClient(Node):
     """Runs one impulse test against a running daq_node."""
 
-    def __init__(self, request: ImpulseRequest, **kwargs: object) -> None:
+    def __init__(self, request: ImpulseRequest, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
         super().__init__('impulse_client', **kwargs)
         self.request = request
         self.arm_client = self.create_client(SetBool, RIG_ARM)
@@ -126,7 +135,8 @@ class ImpulseClient(Node):
         self.command_pub.publish(command)
 
 
-def run_impulse(request: ImpulseRequest, namespace: str = 'psr', timeout: float = 120.0) -> float:
+def run_impulse(request: ImpulseRequest, namespace: str = DEFAULT_NAMESPACE,
+                timeout: float = 120.0) -> float:
     """Run the test on a live graph; returns the trim deflection used (rad).
 
     Raises:
