@@ -13,6 +13,9 @@ metadata version 9, or 8 for Humble) and adds what a long wind-tunnel run needs:
 * **Definitions and QoS embedded.** Every topic's full message definition and RIHS01 hash come
   from the typestore (psr_interfaces + ROS 2 Jazzy by default), so readers decode the bag without
   ``.msg`` files; the offered QoS given to :meth:`BagRecorder.add_topic` is recorded.
+* **Metadata as rosbag2 writes it.** Bags go through :class:`Rosbag2Writer`, which names the
+  distribution ``jazzy`` (rosbags writes ``rosbags``) and adds each MCAP channel's
+  ``topic_type_hash``, as ``ros2 bag record`` on Jazzy does.
 * **Checksummed MCAP.** rosbags writes every CRC of an MCAP file as 0 ("not computed"), so a
   flipped bit reads back as a plausible-looking number. The recorder fills in each chunk's
   ``uncompressed_crc``, the data section CRC (DataEnd) and the summary CRC (Footer), so readers
@@ -53,6 +56,7 @@ import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import version as _dist_version
+from io import BytesIO, StringIO
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, Literal
 
@@ -66,6 +70,8 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import Writer, WriterError
 from rosbags.rosbag2.enums import StoragePlugin
+from rosbags.rosbag2.storage_mcap import write_channel, write_string
+from ruamel.yaml import YAML
 
 from psr_ros.core.bag_types import psr_typestore
 from psr_ros.errors import InputError, PsrError
@@ -79,6 +85,11 @@ if TYPE_CHECKING:
 Storage = Literal['mcap', 'sqlite3']
 
 _PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+
+ROS_DISTRO = 'jazzy'
+"""The distribution a bag names as its writer's (``ros_distro``). rosbag2 takes it from the
+``ROS_DISTRO`` environment variable, which only a sourced ROS install sets; psr_ros runs on the
+Jazzy wheels, so it is fixed here."""
 
 # rosbag2's encoding of an infinite QoS duration (RMW_DURATION_INFINITE): Jazzy writes INT64_MAX
 # ns split into sec/nsec; Humble's reader expects its own (int32 max, uint32 max) form.
@@ -422,6 +433,149 @@ class _McapCrcs:
             tail[footer + 25 : footer + 29] = crc.to_bytes(4, 'little')
 
 
+def _rosbags_version() -> str:
+    try:
+        return _dist_version('rosbags')
+    except Exception:  # metadata missing in odd installs: still give the advice
+        return 'unknown'
+
+
+def _yaml() -> YAML:
+    # The settings rosbags' Writer dumps its metadata with, so only the changed value differs.
+    yaml = YAML(typ='safe')
+    yaml.default_flow_style = False
+    return yaml
+
+
+class Rosbag2Writer(Writer):
+    """rosbags' :class:`~rosbags.rosbag2.Writer`, writing what rosbag2 (Jazzy) writes where
+    rosbags 0.11.9 differs. Use it exactly like ``Writer``.
+
+    * ``ros_distro``: rosbags names itself (``rosbags``) in metadata.yaml, in the copy of the
+      metadata it stores in the storage file (MCAP ``rosbag2`` metadata record, sqlite3
+      ``metadata`` table) and in a sqlite3 file's ``schema`` table. rosbag2 writes the
+      distribution in all of them and reads it back from them; here it is :data:`ROS_DISTRO`.
+    * ``topic_type_hash``: rosbag2 puts each topic's RIHS01 type hash (its
+      ``type_description_hash``) in the MCAP channel's metadata next to
+      ``offered_qos_profiles``, and reads it from there when it rebuilds a bag's metadata from
+      the file (``ros2 bag reindex``); rosbags writes only the QoS.
+
+    The changes go through storage internals of rosbags 0.11.9 (``Sqlite3Writer.conn``,
+    ``McapWriter.add_connection``/``.channels``/``.chunk``/``.close``); anything unexpected
+    raises :class:`BagBackendError` naming the installed rosbags version.
+    """
+
+    def open(self) -> None:
+        """Open the bag (see ``Writer.open``) and adapt its storage writer."""
+        super().open()
+        try:
+            self._adapt(self.storage)
+        except BaseException:
+            self.abort()
+            raise
+
+    def close(self) -> None:
+        """Finish the bag (see ``Writer.close``); metadata.yaml names :data:`ROS_DISTRO`."""
+        super().close()
+        # rosbags writes metadata.yaml last, from a dict built inside close(): fix it after.
+        text = self.metapath.read_text(encoding='utf-8')
+        tmp = self.metapath.with_name(f'{self.metapath.name}.distro')
+        tmp.write_text(self._with_distro(text, nested=True), encoding='utf-8')
+        tmp.replace(self.metapath)
+
+    def _unexpected(self, what: str) -> BagBackendError:
+        return BagBackendError(
+            f'rosbags {_rosbags_version()} {what} in {self.path}; Rosbag2Writer adapts rosbags '
+            f'0.11.9 to what rosbag2 writes: install rosbags==0.11.9 or update '
+            f'psr_ros/core/bag_writer.py (Rosbag2Writer)'
+        )
+
+    def _with_distro(self, text: str, *, nested: bool) -> str:
+        """The metadata YAML ``text`` with ``ros_distro`` set to :data:`ROS_DISTRO`.
+
+        ``nested``: metadata.yaml (under ``rosbag2_bagfile_information``) rather than the
+        bare mapping the storage file holds.
+        """
+        yaml = _yaml()
+        data = yaml.load(text)
+        info = data.get('rosbag2_bagfile_information') if nested else data
+        if not isinstance(info, dict) or 'ros_distro' not in info:
+            raise self._unexpected('wrote metadata without ros_distro')
+        info['ros_distro'] = ROS_DISTRO
+        out = StringIO()
+        yaml.dump(data, out)
+        # The storage copy is stored stripped, as rosbags (and rosbag2) store it.
+        return out.getvalue() if nested else out.getvalue().strip()
+
+    def _adapt(self, backend: Any) -> None:
+        if self.storage_plugin == StoragePlugin.SQLITE3:
+            conn = getattr(backend, 'conn', None)
+            if not isinstance(conn, sqlite3.Connection):
+                raise self._unexpected('has no Sqlite3Writer.conn (a sqlite3.Connection)')
+            # The one row rosbags inserted when it created the tables; committed with them.
+            if conn.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,)).rowcount != 1:
+                raise self._unexpected('wrote no single row in the schema table')
+        else:
+            if not (
+                callable(getattr(backend, 'add_connection', None))
+                and isinstance(getattr(backend, 'channels', None), list)
+                and isinstance(getattr(getattr(backend, 'chunk', None), 'bio', None), BytesIO)
+            ):
+                raise self._unexpected(
+                    'has no McapWriter.add_connection(), .channels and .chunk.bio'
+                )
+            add_connection = backend.add_connection
+
+            def add_with_hash(connection: Connection, offered_qos_profiles: str) -> None:
+                self._add_channel_with_hash(
+                    backend, add_connection, connection, offered_qos_profiles
+                )
+
+            # An instance attribute shadows the method for Writer.add_connection's call.
+            backend.add_connection = add_with_hash
+        close = backend.close
+
+        def close_with_distro(version: int, metadata: str) -> None:
+            # Converted before anything is written: a refusal leaves no half-written tail.
+            close(version, self._with_distro(metadata, nested=False))
+
+        # Installed before BagRecorder's _McapCrcs wraps close() again: it calls this one.
+        backend.close = close_with_distro
+
+    def _add_channel_with_hash(
+        self,
+        backend: Any,
+        add_connection: Any,
+        connection: Connection,
+        offered_qos_profiles: str,
+    ) -> None:
+        """Add the channel as rosbags does, then rewrite its record with ``topic_type_hash``.
+
+        rosbags appends the Channel record to the pending chunk and keeps it in ``channels``
+        for the summary; both get the extended metadata (``Channel.metadata`` is the
+        serialized key/value pairs, so the entry is appended to it).
+        """
+        bio: BytesIO = backend.chunk.bio
+        start = bio.tell()
+        add_connection(connection, offered_qos_profiles)
+        channel = backend.channels[-1]
+        record = bio.getvalue()[start:]
+        if (
+            getattr(channel, 'id', None) != connection.id
+            or record[:1] != b'\x04'  # Channel opcode
+            or int.from_bytes(record[1:9], 'little') + 9 != len(record)
+        ):
+            raise self._unexpected('added a channel in an unknown way')
+        extra = BytesIO()
+        write_string(extra, 'topic_type_hash')
+        write_string(extra, connection.digest)
+        channel = channel._replace(metadata=channel.metadata + extra.getvalue())
+        backend.channels[-1] = channel
+        bio.seek(start)
+        bio.truncate()
+        write_channel(bio, channel, backend.schemas)
+
+
 class _CheckpointAdapter:
     """Makes a rosbags storage writer's pending data durable. Uses rosbags internals.
 
@@ -600,7 +754,7 @@ class BagRecorder:
 
     def _open_bag(self) -> None:
         path = self._bag_path()
-        writer = Writer(path, version=self.version, storage_plugin=_PLUGINS[self.storage])
+        writer = Rosbag2Writer(path, version=self.version, storage_plugin=_PLUGINS[self.storage])
         for key, value in self._custom.items():
             writer.set_custom_data(key, value)
         try:
