@@ -41,6 +41,7 @@ import yaml
 
 from psr_ros.core.bag_columns import BagColumnsError, read_columns
 from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag_writer import ROS_DISTRO
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
@@ -994,6 +995,17 @@ def _rihs01_for(msgtype: str, msgdef: str) -> str:
         return ''
 
 
+def _channel_metadata(channel: Channel, schema: Schema | None) -> dict[str, str]:
+    """A channel's metadata for a rebuilt file: as stored, with ``topic_type_hash`` added where
+    it is missing (bags of older recorders) and the schema gives it, as rosbag2 writes it."""
+    meta = dict(channel.metadata)
+    if not meta.get('topic_type_hash') and schema is not None:
+        rihs01 = _rihs01_for(schema.name, schema.data.decode('utf-8', 'replace'))
+        if rihs01:
+            meta['topic_type_hash'] = rihs01
+    return meta
+
+
 def _unique(path: Path) -> Path:
     if not path.exists():
         return path
@@ -1032,7 +1044,10 @@ def _rewrite_mcap(source: Path, target: Path, scan: _FileScan) -> _FileScan:
         }
         channel_ids = {
             cid: writer.register_channel(
-                c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
+                c.topic,
+                c.message_encoding,
+                schema_ids.get(c.schema_id, 0),
+                _channel_metadata(c, scan.schemas.get(c.schema_id)),
             )
             for cid, c in sorted(scan.channels.items())
         }
@@ -1072,7 +1087,7 @@ def _rewrite_mcap(source: Path, target: Path, scan: _FileScan) -> _FileScan:
 
 
 def _metadata(loc: _Located, scans: list[_FileScan], version: int) -> dict[str, Any]:
-    """rosbag2 metadata in the form rosbags' Writer (and ros2 bag) write it."""
+    """rosbag2 metadata in the form ros2 bag (and the recorder's Rosbag2Writer) write it."""
     from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9, parse_qos
 
     topics = _merge(scans)
@@ -1129,7 +1144,7 @@ def _metadata(loc: _Located, scans: list[_FileScan], version: int) -> dict[str, 
             'compression_mode': '',
             'files': files,
             'custom_data': {'psr_ros.recovered': 'true'},
-            'ros_distro': 'rosbags',
+            'ros_distro': ROS_DISTRO,
         }
     }
 
@@ -1146,10 +1161,14 @@ def _write_metadata(directory: Path, meta: dict[str, Any]) -> Path:
 
 
 def _store_sqlite_metadata(path: Path, meta: dict[str, Any], version: int) -> None:
-    """Also put the metadata in the .db3's ``metadata`` table, as rosbags does at close."""
+    """Also put the metadata in the .db3's ``metadata`` table, and its distribution in the
+    ``schema`` table, as rosbag2 stores them."""
     con = sqlite3.connect(f'file:{path}?mode=rw', uri=True)
     try:
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if 'schema' in tables:
+            # Files of older recorders name rosbags there; rosbag2 reads ros_distro from it.
+            con.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,))
         if 'metadata' in tables:
             text = yaml.safe_dump(
                 meta['rosbag2_bagfile_information'], default_flow_style=False, sort_keys=False
@@ -1171,10 +1190,11 @@ def recover_bag(path: str | Path, *, humble_compatible: bool = False) -> Recover
     sqlite3: opening the database rolls back the transaction open at the crash. MCAP: a
     truncated or damaged file (a chunk failing its CRC, decompression or parsing, or a data
     section / summary CRC failing) is rebuilt from its sound chunks (records copied unchanged,
-    index, summary and CRCs added; damaged chunks dropped and their messages counted in
-    ``lost``) and the original kept as ``<file>.mcap.damaged``; sound files are kept as they
-    are. ``metadata.yaml`` (version 9, or 8) is (re)generated from what the storage holds when
-    it is missing, does not open, or its message counts disagree with the storage; the old one
+    but a channel lacking ``topic_type_hash`` gains it; index, summary and CRCs added; damaged
+    chunks dropped and their messages counted in ``lost``) and the original kept as
+    ``<file>.mcap.damaged``; sound files are kept as they are. ``metadata.yaml`` (version 9, or
+    8, naming ``ros_distro: jazzy``) is (re)generated from what the storage holds when it is
+    missing, does not open, or its message counts disagree with the storage; the old one
     is kept as ``metadata.yaml.damaged``.
 
     Args:

@@ -124,10 +124,10 @@ def write_record_bag(record: RigRecord, path: str | Path, *, topic: str = DEFAUL
     Raises:
         FileExistsError: If ``path`` exists (rosbags refuses to overwrite).
     """
-    from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
 
     from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore, rig_sample_cdr
+    from psr_ros.core.bag_writer import Rosbag2Writer
 
     out = Path(path)
     ts = psr_typestore()
@@ -135,7 +135,7 @@ def write_record_bag(record: RigRecord, path: str | Path, *, topic: str = DEFAUL
     q = np.zeros(record.n) if record.q is None else record.q
     gd = np.zeros(record.n) if record.gamma_dot is None else record.gamma_dot
     t_ns = start_ns + np.round((record.t - record.t[0]) * 1e9).astype(np.int64)
-    with Writer(out, version=9, storage_plugin=plugin) as writer:
+    with Rosbag2Writer(out, version=9, storage_plugin=plugin) as writer:
         conn = writer.add_connection(topic, RIG_SAMPLE, typestore=ts)
         for i in range(record.n):
             ns = int(t_ns[i])

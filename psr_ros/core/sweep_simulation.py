@@ -395,8 +395,9 @@ def write_bag(record: SweepRecord | RigSampleColumns, path: str | Path,
     Raises:
         InputError: If the path exists.
     """
-    from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
+
+    from psr_ros.core.bag_writer import Rosbag2Writer
 
     cols = record.columns() if isinstance(record, SweepRecord) else record
     out = Path(path)
@@ -405,7 +406,7 @@ def write_bag(record: SweepRecord | RigSampleColumns, path: str | Path,
     payloads = encode_rig_samples(cols.stamp_ns, {name: getattr(cols, name)
                                                   for name in RIG_SAMPLE_VALUES})
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
-    with Writer(out, version=9, storage_plugin=plugin) as w:
+    with Rosbag2Writer(out, version=9, storage_plugin=plugin) as w:
         conn = w.add_connection(topic, RIG_SAMPLE, typestore=psr_typestore())
         write = w.write
         for ts_ns, row in zip(cols.log_time.tolist(), payloads):
