@@ -12,7 +12,12 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -57,9 +62,15 @@ MIRROR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
+INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1  # the span of an integer parameter
+
+
 @dataclass(frozen=True)
 class ParameterSpec:
-    """A declared parameter: default, description, optional numeric range and check.
+    """A declared parameter: default, description, optional range, choices and check.
+
+    The spec is the one source of a parameter: the node declares it from here, and the README
+    tables are generated from it (tools/parameter_tables.py).
 
     Attributes:
         name: Parameter name.
@@ -67,8 +78,13 @@ class ParameterSpec:
         description: What it means, with its unit.
         minimum: Lower bound for numbers (inclusive), or None.
         maximum: Upper bound for numbers (inclusive), or None.
-        read_only: Fixed after start-up.
+        read_only: Fixed after start-up (the documentation says so).
+        choices: For strings: the only accepted values (empty: any string).
         check: Extra validation: returns an error text, or None when the value is fine.
+
+    Raises:
+        ValueError: The spec contradicts itself (a default outside its range or choices,
+            fractional bounds on an integer, choices on a non-string).
     """
 
     name: str
@@ -77,26 +93,73 @@ class ParameterSpec:
     minimum: float | None = None
     maximum: float | None = None
     read_only: bool = False
+    choices: tuple[str, ...] = ()
     check: Callable[[Any], str | None] | None = None
 
+    def __post_init__(self) -> None:
+        # A contradictory spec would only show when an operator sets a value: fail at import.
+        if self.choices and not isinstance(self.default, str):
+            raise ValueError(f'parameter {self.name}: choices need a string default')
+        if self._is_integer:
+            for bound in (self.minimum, self.maximum):
+                if bound is not None and bound != int(bound):
+                    raise ValueError(f'parameter {self.name}: integer bound {bound} is not an '
+                                     'integer')
+        # Not `check`: it may read files (a rig config) that need not exist at import.
+        problem = self._declared_problem(self.default)
+        if problem:
+            raise ValueError(f'parameter {self.name}: the default is invalid: {problem}')
+
+    @property
+    def _is_integer(self) -> bool:
+        return isinstance(self.default, int) and not isinstance(self.default, bool)
+
+    @property
+    def documentation(self) -> str:
+        """The description with the choices and the read-only note, as users read it."""
+        text = self.description
+        if self.choices:
+            text += f'; one of: {", ".join(self.choices)}'
+        if self.read_only:
+            text += '; read-only: set at start-up'
+        return text
+
     def descriptor(self) -> ParameterDescriptor:
-        descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if isinstance(self.default, float) and (self.minimum is not None
-                                                or self.maximum is not None):
+        descriptor = ParameterDescriptor(description=self.documentation,
+                                         read_only=self.read_only)
+        bounded = self.minimum is not None or self.maximum is not None
+        if isinstance(self.default, float) and bounded:
             descriptor.floating_point_range = [FloatingPointRange(
                 from_value=float(self.minimum if self.minimum is not None else -sys.float_info.max),
                 to_value=float(self.maximum if self.maximum is not None else sys.float_info.max),
                 step=0.0)]
+        elif self._is_integer and bounded:
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(self.minimum) if self.minimum is not None else INT64_MIN,
+                to_value=int(self.maximum) if self.maximum is not None else INT64_MAX,
+                step=1)]
+        if self.choices:
+            # ROS descriptors have no enumeration field; free text is the convention.
+            descriptor.additional_constraints = f'one of: {", ".join(self.choices)}'
         return descriptor
 
     def problem(self, value: Any) -> str | None:
         """Why `value` is unacceptable, or None."""
+        problem = self._declared_problem(value)
+        if problem is None and self.check is not None:
+            problem = self.check(value)
+        return problem
+
+    def _declared_problem(self, value: Any) -> str | None:
+        """What the range and the choices refuse in `value`, or None."""
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             if self.minimum is not None and value < self.minimum:
                 return f'{self.name} = {value} is below the minimum {self.minimum}'
             if self.maximum is not None and value > self.maximum:
                 return f'{self.name} = {value} is above the maximum {self.maximum}'
-        return self.check(value) if self.check is not None else None
+        if self.choices and value not in self.choices:
+            return f'{self.name} = {value!r} is not one of: {", ".join(self.choices)}'
+        return None
 
 
 class ParameterizedNode(Node):

@@ -57,12 +57,6 @@ _SEQ_MASK = 0xFFFFFFFF
 _NAN = math.nan
 
 
-def _check_mode(value: Any) -> str | None:
-    if value not in MODES:
-        return f'mode = {value!r} is not one of {", ".join(MODES)}'
-    return None
-
-
 def _path_check(name: str) -> Callable[[Any], str | None]:
     def check(value: Any) -> str | None:
         if not isinstance(value, str) or not value.strip():
@@ -123,8 +117,8 @@ class EstimatorNode(ParameterizedNode):
         ParameterSpec('mode', 'one_step',
                       "'one_step': predict from each measured state; 'free_run': a model "
                       'simulation anchored to the measured state, driven by measured delta_e',
-                      check=_check_mode),
-        ParameterSpec('dt', 0.0, 'prediction step, s; 0 = the measured sample spacing (the '
+                      choices=MODES),
+        ParameterSpec('dt', 0.0, 'prediction step, rig s; 0 = the measured sample spacing (the '
                       'rig sample period until two consecutive samples arrived)',
                       minimum=0.0, maximum=10.0),
         ParameterSpec('diagnostics_period', 1.0, 'wall seconds between /diagnostics reports',
