@@ -17,6 +17,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
+from psr_ros.core import protocol as p
 from psr_ros.core.rig_config import load_rig_config
 from psr_ros.nodes.daq_node import DaqNode
 
@@ -268,3 +269,36 @@ def test_rejects_bad_parameter_update(ros, tmp_path: Path) -> None:
     assert not result.successful and 'watchdog_timeout' in result.reason
     assert node.set_parameters([Parameter('watchdog_timeout', value=0.8)])[0].successful
     assert node.guard.envelope.watchdog_timeout == 0.8
+
+
+def test_periods_and_baudrate_take_effect_when_set(ros, emulator: Emulator) -> None:
+    diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
+    node = make_node(ros, emulator.port, heartbeat_period=0.5, diagnostics_period=5.0)
+    heartbeats: list[float] = []
+    write = node._write
+
+    def spy(frame: bytes) -> bool:
+        if frame[3] == p.FrameType.HEARTBEAT:
+            heartbeats.append(time.monotonic())
+        return write(frame)
+
+    node._write = spy
+    assert ros.spin_until(lambda: node._link_state == 'streaming', 15.0)
+    results = node.set_parameters([Parameter('heartbeat_period', value=0.05),
+                                   Parameter('diagnostics_period', value=0.1)])
+    assert all(r.successful for r in results)
+    heartbeats.clear()
+    reports = len(diagnostics)
+    ros.spin_for(1.0)
+    # At the start-up periods one second holds 2 heartbeats and no report.
+    assert len(heartbeats) >= 10
+    assert len(diagnostics) - reports >= 5
+
+    # The safety envelope stays fixed while armed; disarmed, a new baud rate reopens the port.
+    assert arm(ros).success
+    refused = node.set_parameters([Parameter('baudrate', value=115200)])[0]
+    assert not refused.successful and 'armed' in refused.reason
+    assert arm(ros, False).success
+    assert node.set_parameters([Parameter('baudrate', value=115200)])[0].successful
+    assert ros.spin_until(lambda: node._port is not None and node._port.baudrate == 115200
+                          and node._link_state == 'streaming', 10.0)

@@ -167,3 +167,19 @@ def test_disk_full_keeps_the_node_up_reporting_enospc_and_dropped_messages(
     assert not (out / 'metadata.yaml').exists()
     assert recover_bag(out).messages == {'/psr/rig/sample': 200}
     np.testing.assert_array_equal(read_columns(out).seq, np.arange(200))
+
+
+def test_discovery_period_takes_effect_when_set_and_the_rest_is_read_only(
+        ros, tmp_path: Path) -> None:
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag')),
+        Parameter('discovery_period', value=60.0)]))
+    ros.probe.create_publisher(TailplaneCommand, '/psr/tailplane/command', 10)
+    assert recorder.set_parameters([Parameter('discovery_period', value=0.05)])[0].successful
+    # At the start-up period the first look would come after a minute.
+    assert ros.spin_until(lambda: '/psr/tailplane/command' in recorder._recorded, 5.0)
+    refused = recorder.set_parameters([Parameter('diagnostics_period', value=0.5)])[0]
+    assert not refused.successful
+    assert 'read-only' in recorder.describe_parameter('diagnostics_period').description
+    recorder.close()
+

@@ -177,3 +177,24 @@ def test_holds_when_the_driver_goes_away(ros, policy: str, back_status: int,
         assert arm_calls.requests == [False]
     else:
         assert commands[-1].delta_e < before_hold, 'the sweep went on'
+
+
+def test_status_and_command_rates_take_effect_when_set(ros) -> None:
+    statuses = ros.collect(SweepStatus, 'sweep/status')
+    commands = ros.collect(TailplaneCommand, 'tailplane/command')
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    node = sweep_node(ros, arm_rig=False, max_rate=1.0 * DEG, link_timeout=5.0)
+    assert node.set_parameters([Parameter('status_rate', value=50.0)])[0].successful
+    count = len(statuses)
+    ros.spin_for(0.5)
+    assert len(statuses) - count >= 10, 'at the start-up 5 Hz, 0.5 s holds 2 or 3'
+
+    assert start(ros, -5.0, -15.0, 0.5).accepted
+    feed_samples(ros, feed, 20)
+    ros.spin_for(0.1)
+    assert node.state == 'ramping'
+    assert node.set_parameters([Parameter('command_rate', value=200.0)])[0].successful
+    # No samples: the wall-clock keep-alive alone commands, now at up to 200 Hz.
+    count = len(commands)
+    ros.spin_for(0.5)
+    assert len(commands) - count >= 40, 'a keep-alive timer left at 40 Hz sends at most 20'

@@ -95,8 +95,8 @@ class DaqNode(ParameterizedNode):
         ParameterSpec('port', '/dev/ttyACM0',
                       'pyserial URL of the rig: device path, emulator pty link, or '
                       'socket://host:port (read-only while armed)'),
-        ParameterSpec('baudrate', 921600, 'serial baud rate (ignored by pty and socket links; '
-                      'read-only while armed)', minimum=1200),
+        ParameterSpec('baudrate', 921600, 'serial baud rate, bit/s; a change reopens the port '
+                      '(ignored by pty and socket links; read-only while armed)', minimum=1200),
         ParameterSpec('rig_config', str(config_directory() / 'rigs' / 'hawk_1dof.yaml'),
                       'rig YAML: servo envelope, gimbal limits, sample rate',
                       read_only=True, check=_check_rig_config),
@@ -107,13 +107,15 @@ class DaqNode(ParameterizedNode):
                       minimum=0.01, maximum=10.0),
         ParameterSpec('heartbeat_period', 0.25, 'wall seconds between host heartbeats',
                       minimum=0.01, maximum=0.9),
-        ParameterSpec('reconnect_min', 0.2, 'first reconnect delay, s', minimum=0.01),
-        ParameterSpec('reconnect_max', 5.0, 'longest reconnect delay, s', minimum=0.1),
+        ParameterSpec('reconnect_min', 0.2, 'first reconnect delay, wall s (doubles on each '
+                      'failed attempt)', minimum=0.01),
+        ParameterSpec('reconnect_max', 5.0, 'longest reconnect delay, wall s', minimum=0.1),
         ParameterSpec('stale_timeout', 0.5, 'wall seconds without samples before the link '
                       'counts as lost: the rig is disarmed and the port reopened (read-only '
                       'while armed)', minimum=0.05, maximum=5.0),
         ParameterSpec('publish_joint_states', True, 'mirror θ, γ, δe as sensor_msgs/JointState'),
-        ParameterSpec('joint_states_max_rate', 100.0, 'mirror rate cap, Hz', minimum=1.0),
+        ParameterSpec('joint_states_max_rate', 100.0, 'mirror rate cap, Hz of rig time',
+                      minimum=1.0),
         ParameterSpec('publish_clock', False, 'publish rig time on /clock (for use_sim_time)'),
         ParameterSpec('diagnostics_period', 1.0, 'wall seconds between /diagnostics reports',
                       minimum=0.1),
@@ -169,8 +171,10 @@ class DaqNode(ParameterizedNode):
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, RIG_ESTOP, self._on_estop)
         self.create_service(Trigger, RIG_RESET_ESTOP, self._on_reset_estop)
-        self.create_timer(self.param('heartbeat_period'), self._send_heartbeat)
-        self.create_timer(self.param('diagnostics_period'), self._publish_diagnostics)
+        self._heartbeat_timer = self.create_timer(self.param('heartbeat_period'),
+                                                  self._send_heartbeat)
+        self._diagnostics_timer = self.create_timer(self.param('diagnostics_period'),
+                                                    self._publish_diagnostics)
         self._reader = self._start_reader()
         self._guard_thread = threading.Thread(target=self._guard_loop, name='rig-guard',
                                               daemon=True)
@@ -194,8 +198,18 @@ class DaqNode(ParameterizedNode):
                                                        changed['watchdog_timeout']})
         if 'joint_states_max_rate' in changed:
             self._mirror_interval = 1.0 / changed['joint_states_max_rate']
-        if 'port' in changed:
-            self._close_port('port changed')
+        if 'port' in changed or 'baudrate' in changed:
+            # The reader reopens the port with the new settings.
+            self._close_port('port changed' if 'port' in changed else 'baudrate changed')
+        # A timer keeps the period it was made with: a new period needs a new timer.
+        if 'heartbeat_period' in changed:
+            self.destroy_timer(self._heartbeat_timer)
+            self._heartbeat_timer = self.create_timer(changed['heartbeat_period'],
+                                                      self._send_heartbeat)
+        if 'diagnostics_period' in changed:
+            self.destroy_timer(self._diagnostics_timer)
+            self._diagnostics_timer = self.create_timer(changed['diagnostics_period'],
+                                                        self._publish_diagnostics)
 
     # ---- serial side (reader thread) ---------------------------------------------------------
 

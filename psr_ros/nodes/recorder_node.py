@@ -38,30 +38,26 @@ def _default_output() -> str:
     return str(Path('bags') / f'psr_{time.strftime("%Y%m%d-%H%M%S")}')
 
 
-def _check_storage(value: str) -> str | None:
-    return None if value in STORAGES else f'storage {value!r} is not one of {", ".join(STORAGES)}'
-
-
 class RecorderNode(ParameterizedNode):
     """Writes topics to a bag. See the README for parameters."""
 
     PARAMETERS = (
         ParameterSpec('output', '', 'bag directory to create (default: bags/psr_<time>)',
                       read_only=True),
-        ParameterSpec('storage', 'mcap', 'bag storage: mcap or sqlite3', read_only=True,
-                      check=_check_storage),
+        ParameterSpec('storage', 'mcap', 'bag storage format', read_only=True,
+                      choices=STORAGES),
         ParameterSpec('topics', [''], 'topics to record; empty: every topic under the '
                       "node's namespace plus /diagnostics", read_only=True),
-        ParameterSpec('discovery_period', 0.5, 'wall s between looks for new topics',
+        ParameterSpec('discovery_period', 0.5, 'wall s between looks for new topics to record',
                       minimum=0.05),
         ParameterSpec('checkpoint_messages', 1000, 'messages between checkpoints',
                       minimum=1, read_only=True),
         ParameterSpec('checkpoint_seconds', 0.5, 'wall s between checkpoints', minimum=0.01,
                       read_only=True),
-        ParameterSpec('split_seconds', 0.0, 'start a new bag after this many seconds (0: off)',
-                      minimum=0.0, read_only=True),
-        ParameterSpec('split_megabytes', 0.0, 'start a new bag after this many MB (0: off)',
-                      minimum=0.0, read_only=True),
+        ParameterSpec('split_seconds', 0.0, 'start a new bag after this many s of receive '
+                      'time (the node clock; 0: off)', minimum=0.0, read_only=True),
+        ParameterSpec('split_megabytes', 0.0, 'start a new bag after this many MB (10⁶ bytes) '
+                      'of messages (0: off)', minimum=0.0, read_only=True),
         ParameterSpec('diagnostics_period', 1.0, 'wall s between /diagnostics reports',
                       minimum=0.05, read_only=True),
     )
@@ -83,11 +79,18 @@ class RecorderNode(ParameterizedNode):
         self._skipped: set[str] = set()
         self._failure_reported = False
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, COMMAND_QOS)
-        self.create_timer(self.param('discovery_period'), self._discover)
+        self._discovery_timer = self.create_timer(self.param('discovery_period'), self._discover)
         self.create_timer(0.1, self._poll)
         self.create_timer(self.param('diagnostics_period'), self.publish_diagnostics)
         self.get_logger().info(f'recording to {self.recorder.path} ({self.param("storage")}); '
                                f'topics: {", ".join(self._wanted) or "all under namespace"}')
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        # The only writable parameter; a timer keeps its period, so a new one needs a new timer.
+        if 'discovery_period' in changed:
+            self.destroy_timer(self._discovery_timer)
+            self._discovery_timer = self.create_timer(changed['discovery_period'],
+                                                      self._discover)
 
     def _wants(self, topic: str) -> bool:
         if self._wanted:

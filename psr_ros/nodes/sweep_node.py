@@ -21,6 +21,7 @@ from typing import Any
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.timer import Timer
 from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.limit_cycle_table import load_table
@@ -58,11 +59,6 @@ ARMED_WAIT = 10.0        # wall s after the start within which a sample must sho
 # (long enough for a busy executor to work off the samples queued from before the arm)
 
 
-def _policy_problem(value: str) -> str | None:
-    return None if value in RESTART_POLICIES else \
-        f'on_driver_restart {value!r} is not one of {", ".join(RESTART_POLICIES)}'
-
-
 class SweepNode(ParameterizedNode):
     """Runs sweeps requested on sweep/start. See the README for topics and parameters."""
 
@@ -74,21 +70,24 @@ class SweepNode(ParameterizedNode):
                       read_only=True),
         ParameterSpec('command_rate', 20.0, 'tailplane command rate, Hz of rig time (and at '
                       'least this often in wall time)', minimum=5.0, maximum=1000.0),
-        ParameterSpec('status_rate', 5.0, 'SweepStatus rate, Hz (wall)', minimum=0.5),
+        ParameterSpec('status_rate', 5.0, 'SweepStatus rate, Hz of wall time', minimum=0.5),
         ParameterSpec('q_tolerance', math.radians(2.0),
-                      'fixed-point band |q| < tolerance, rad/s', minimum=1e-4),
-        ParameterSpec('bin_width', math.radians(0.25), 'δe bin of the online diagram, rad',
-                      minimum=math.radians(0.01)),
+                      'fixed-point band |q| < tolerance, rad/s (2 deg/s); used from the next '
+                      'sweep on', minimum=1e-4),
+        ParameterSpec('bin_width', math.radians(0.25), 'δe bin of the online diagram and of the '
+                      'quasi-static rate check, rad (0.25 deg); the diagram takes it from the '
+                      'next sweep on', minimum=math.radians(0.01)),
         ParameterSpec('max_rate', 0.0, 'largest accepted sweep rate, rad/s (0: the quasi-static '
                       'limit of the table)', minimum=0.0),
         ParameterSpec('dwell_deflections', [0.0], 'deflections to hold at on every leg, rad '
-                      '(only those strictly inside the sweep range are used)'),
-        ParameterSpec('dwell_time', 0.0, 'hold at each dwell deflection, s (0: no dwells)',
-                      minimum=0.0),
+                      '(only those strictly inside the sweep range are used); used from the '
+                      'next sweep on'),
+        ParameterSpec('dwell_time', 0.0, 'hold at each dwell deflection, rig s (0: no dwells); '
+                      'used from the next sweep on', minimum=0.0),
         ParameterSpec('link_timeout', 1.0, 'wall s without rig samples before the sweep holds',
                       minimum=0.1),
         ParameterSpec('on_driver_restart', 'resume', 'after a hold: resume (only if the rig '
-                      'stayed armed; it is never re-armed) or abort', check=_policy_problem),
+                      'stayed armed; it is never re-armed) or abort', choices=RESTART_POLICIES),
         ParameterSpec('arm_rig', True, 'arm the rig (rig/arm) when a sweep starts'),
     )
 
@@ -120,11 +119,30 @@ class SweepNode(ParameterizedNode):
         self.create_service(StartSweep, SWEEP_START, self._on_start, callback_group=services)
         self.create_service(Trigger, SWEEP_ABORT, self._on_abort, callback_group=services)
         self.arm_client = self.create_client(SetBool, RIG_ARM, callback_group=services)
-        timers = MutuallyExclusiveCallbackGroup()
-        self.create_timer(0.5 / self.param('command_rate'), self._on_command_timer,
-                          callback_group=timers)
-        self.create_timer(1.0 / self.param('status_rate'), self._publish_status,
-                          callback_group=timers)
+        self._timer_group = MutuallyExclusiveCallbackGroup()
+        self._command_timer = self._make_command_timer(self.param('command_rate'))
+        self._status_timer = self._make_status_timer(self.param('status_rate'))
+
+    # ---- parameters ---------------------------------------------------------------------
+
+    def _make_command_timer(self, command_rate: float) -> Timer:
+        # Twice the command rate: the keep-alive then lags a due command by half a period.
+        return self.create_timer(0.5 / command_rate, self._on_command_timer,
+                                 callback_group=self._timer_group)
+
+    def _make_status_timer(self, status_rate: float) -> Timer:
+        return self.create_timer(1.0 / status_rate, self._publish_status,
+                                 callback_group=self._timer_group)
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        # A timer keeps the period it was made with: a new rate needs a new timer. Every other
+        # parameter is read where it is used.
+        if 'command_rate' in changed:
+            self.destroy_timer(self._command_timer)
+            self._command_timer = self._make_command_timer(changed['command_rate'])
+        if 'status_rate' in changed:
+            self.destroy_timer(self._status_timer)
+            self._status_timer = self._make_status_timer(changed['status_rate'])
 
     # ---- requests -----------------------------------------------------------------------
 
