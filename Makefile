@@ -11,7 +11,7 @@ INTERFACE_SOURCES := $(wildcard msg_defs/psr_interfaces/msg/*.msg msg_defs/psr_i
 OUT ?= demo_output
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test lint bench lock clean
+.PHONY: setup demo test lint bench lock parameter-docs clean
 
 setup: $(VENV)/.psr_ros-installed
 
@@ -41,6 +41,10 @@ lint: setup
 
 bench: setup
 	@for b in bench/bench_*.py; do echo "== $$b"; $(VPY) $$b || exit 1; done
+
+# The README's parameter tables and config/params/ are generated from the nodes' ParameterSpecs.
+parameter-docs: setup
+	$(VPY) tools/parameter_docs.py
 
 # Re-resolve the pins from requirements/direct.in in a scratch venv.
 lock:

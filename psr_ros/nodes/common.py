@@ -70,7 +70,7 @@ class ParameterSpec:
     """A declared parameter: default, description, optional range, choices and check.
 
     The spec is the one source of a parameter: the node declares it from here, and the README
-    tables are generated from it (tools/parameter_tables.py).
+    tables are generated from it (tools/parameter_docs.py).
 
     Attributes:
         name: Parameter name.

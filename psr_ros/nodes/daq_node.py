@@ -95,8 +95,9 @@ class DaqNode(ParameterizedNode):
         ParameterSpec('port', '/dev/ttyACM0',
                       'pyserial URL of the rig: device path, emulator pty link, or '
                       'socket://host:port (read-only while armed)'),
-        ParameterSpec('baudrate', 921600, 'serial baud rate, bit/s; a change reopens the port '
-                      '(ignored by pty and socket links; read-only while armed)', minimum=1200),
+        ParameterSpec('baudrate', 921600, 'serial baud rate, bit/s (a 1 kHz stream needs '
+                      '921600); a change reopens the port (ignored by pty and socket links; '
+                      'read-only while armed)', minimum=1200),
         ParameterSpec('rig_config', str(config_directory() / 'rigs' / 'hawk_1dof.yaml'),
                       'rig YAML: servo envelope, gimbal limits, sample rate',
                       read_only=True, check=_check_rig_config),

@@ -83,9 +83,10 @@ class FitNode(ParameterizedNode):
                       'folder under which each request gets its report folder',
                       check=_check_dir),
         ParameterSpec('rig_config', '',
-                      'rig YAML used when a request leaves rig_config empty ("" = required)'),
+                      'rig YAML used when a request leaves rig_config empty (empty here: every '
+                      'request must name one)'),
         ParameterSpec('write_figures', True, 'draw fit.png and loads.png with each report'),
-        ParameterSpec('delay_step', 0.02, 'coarse delay grid spacing, s',
+        ParameterSpec('delay_step', 0.02, 'coarse transport-delay grid spacing, s of record time',
                       minimum=1e-4, maximum=0.2),
     )
 
