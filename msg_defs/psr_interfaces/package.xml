@@ -11,6 +11,9 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>std_msgs</depend>
+  <!-- found by CMakeLists.txt: time types, and the service event messages of every srv -->
+  <depend>builtin_interfaces</depend>
+  <depend>service_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 
