@@ -207,6 +207,17 @@ def parse_graph(document: Any, variables: dict[str, str], source: str = '<graph>
     )
 
 
+def graph_variables(path: str | os.PathLike[str]) -> dict[str, str]:
+    """The `variables:` defaults a graph file declares, unsubstituted (for launch arguments)."""
+    try:
+        document = load_yaml(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise InputError(f'graph file {path}: {error}') from None
+    graph = document.get('graph') if isinstance(document, dict) else None
+    defaults = graph.get('variables', {}) if isinstance(graph, dict) else {}
+    return {str(k): str(v) for k, v in defaults.items()} if isinstance(defaults, dict) else {}
+
+
 def load_graph(path: str | os.PathLike[str], variables: dict[str, str]) -> GraphSpec:
     """Read and validate a graph file."""
     path = Path(path)

@@ -265,9 +265,10 @@ class DaqNode(ParameterizedNode):
             self.link.reset_stream()
             self._identity_problem = 'the rig has not identified itself on this connection'
             self._rig_status = 0
+        # The stale clock restarts before the guard thread can see the new port.
+        self._last_sample_wall = time.monotonic()
         self._port = port
         self._link_state = 'connected'
-        self._last_sample_wall = time.monotonic()
         self.get_logger().info(f'opened {url}; asking the rig to identify itself')
         # HELLO starts a new session on the rig (it disarms); DISARM says so explicitly for
         # a rig that kept its state while the link was down.
