@@ -581,26 +581,30 @@ def _sqlite_topic(
 # --- MCAP ---------------------------------------------------------------------------------------
 
 
-class _Truncated(Exception):
-    pass
+class TruncatedRecord(Exception):
+    """The file ended inside a record (args: the record's byte offset)."""
 
 
-def _mcap_records(f: io.BufferedReader, size: int) -> Iterator[tuple[int, int, bytes]]:
-    """Top-level (offset, opcode, body) records; raises _Truncated where the file ends
-    mid-record."""
+def mcap_records(f: io.BufferedReader, size: int) -> Iterator[tuple[int, int, bytes]]:
+    """Top-level (offset, opcode, body) records of an MCAP file, up to its Footer.
+
+    Raises:
+        TruncatedRecord: Where the file ends inside a record.
+        BagFormatError: If the file does not start with the MCAP magic.
+    """
     magic = f.read(8)
     if len(magic) < 8:
-        raise _Truncated(0)
+        raise TruncatedRecord(0)
     if magic != _MCAP_MAGIC:
         raise BagFormatError(f'{f.name} is not an MCAP file (bad magic {magic!r})')
     pos = 8
     while True:
         head = f.read(9)
         if len(head) < 9:
-            raise _Truncated(pos)
+            raise TruncatedRecord(pos)
         op, length = struct.unpack('<BQ', head)
         if pos + 9 + length > size:
-            raise _Truncated(pos)
+            raise TruncatedRecord(pos)
         body = f.read(length)
         yield pos, op, body
         pos += 9 + length
@@ -696,7 +700,7 @@ class _McapFile:
                 closed = False
             chunk_index = 0
             try:
-                for offset, op, body in _mcap_records(f, size):  # type: ignore[arg-type]
+                for offset, op, body in mcap_records(f, size):  # type: ignore[arg-type]
                     if op == _OP_CHUNK:
                         self._chunk(body, chunk_index, offset)
                         chunk_index += 1
@@ -706,7 +710,7 @@ class _McapFile:
                         self._channel(body)
                     elif op == _OP_MESSAGE:
                         self._messages(np.frombuffer(b'\0' * 9 + body, np.uint8), [(0, len(body))])
-            except _Truncated as t:
+            except TruncatedRecord as t:
                 if closed:
                     # A complete file that still overruns: a corrupt length, not a crash.
                     raise BagFormatError(

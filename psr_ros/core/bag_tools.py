@@ -39,7 +39,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from psr_ros.core.bag_columns import BagColumnsError, read_columns
+from psr_ros.core.bag_columns import (
+    BagColumnsError,
+    BagFormatError,
+    TruncatedRecord,
+    mcap_records,
+    read_columns,
+)
 from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
 from psr_ros.core.bag_writer import ROS_DISTRO
 from psr_ros.errors import AnalysisError, InputError
@@ -498,10 +504,6 @@ def _scan_sqlite(path: Path) -> _FileScan:
     return scan
 
 
-class _Truncated(Exception):
-    """The file ended inside a record (args: the record's byte offset)."""
-
-
 _OP_FOOTER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_DATA_END = 0x02, 0x06, 0x07, 0x0F
 _FOOTER_SIZE = 9 + 20
 
@@ -509,28 +511,14 @@ _FOOTER_SIZE = 9 + 20
 def _walk_mcap(f: io.BufferedReader, path: Path) -> Iterator[tuple[int, int, bytes, bytes]]:
     """Top-level records of an MCAP file: (offset, opcode, 9-byte head, body).
 
-    Stops after the Footer; raises _Truncated where the file ends inside a record.
+    The reader's own walk (``bag_columns.mcap_records``), with the record head the MCAP CRCs
+    cover; stops after the Footer and raises TruncatedRecord where the file ends in a record.
     """
-    size = os.fstat(f.fileno()).st_size
-    magic = f.read(8)
-    if len(magic) < 8:
-        raise _Truncated(0)
-    if magic != _MCAP_MAGIC:
-        raise InputError(f'{path} is not an MCAP file (it does not start with the MCAP magic)')
-    pos = 8
-    while True:
-        head = f.read(9)
-        if len(head) < 9:
-            raise _Truncated(pos)
-        op = head[0]
-        length = int.from_bytes(head[1:], 'little')
-        if pos + 9 + length > size:
-            raise _Truncated(pos)
-        body = f.read(length)
-        yield pos, op, head, body
-        pos += 9 + length
-        if op == _OP_FOOTER:
-            return
+    try:
+        for offset, op, body in mcap_records(f, os.fstat(f.fileno()).st_size):
+            yield offset, op, bytes([op]) + len(body).to_bytes(8, 'little'), body
+    except BagFormatError as err:
+        raise InputError(str(err)) from None
 
 
 def _decompress(chunk: Any, path: Path) -> bytes:
@@ -733,7 +721,7 @@ def _scan_mcap(path: Path) -> _FileScan:
                     scan.complete = True
                     _check_summary(scan, body, bytes(summary[: -len(head) - len(body)]),
                                    summary_at, head)
-        except _Truncated as cut:
+        except TruncatedRecord as cut:
             if _ends_with_magic(path):
                 # A complete file that overruns: a corrupted length field, not a crash.
                 scan.damage.append(Damage(
@@ -1077,7 +1065,7 @@ def _rewrite_mcap(source: Path, target: Path, scan: _FileScan) -> _FileScan:
                             rec = raw[o + 9 : o + 9 + length]
                             copy(Message.read(ReadDataStream(io.BytesIO(rec)), length))
                         o += 9 + length
-            except _Truncated:
+            except TruncatedRecord:
                 pass  # the crash point: everything before it is copied
         writer.finish()
         out.flush()

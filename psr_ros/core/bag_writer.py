@@ -370,10 +370,7 @@ class _McapCrcs:
         backend.close = self.close
 
     def _unexpected(self, what: str) -> BagBackendError:
-        try:
-            have = _dist_version('rosbags')
-        except Exception:  # metadata missing in odd installs: still give the advice
-            have = 'unknown'
+        have = _rosbags_version()
         return BagBackendError(
             f'rosbags {have} wrote {what} in {self.backend.path}; BagRecorder fills in MCAP CRCs '
             f'for rosbags 0.11.9: install rosbags==0.11.9 or update psr_ros/core/bag_writer.py '
@@ -616,10 +613,7 @@ class _CheckpointAdapter:
 
     @staticmethod
     def _unsupported(what: str) -> None:
-        try:
-            have = _dist_version('rosbags')
-        except Exception:  # metadata missing in odd installs: still give the advice
-            have = 'unknown'
+        have = _rosbags_version()
         raise BagBackendError(
             f'rosbags {have} does not provide {what}, which BagRecorder uses to checkpoint '
             f'(not public rosbags API; written for rosbags 0.11.9): install rosbags==0.11.9 or '

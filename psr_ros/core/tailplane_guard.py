@@ -48,6 +48,10 @@ class GuardFlag(IntFlag):
     CLAMPED = 64
 
 
+_GUARD_BITS = sum(flag.value for flag in GuardFlag)
+"""The status bits the guard knows (the host-only SEQ_GAP and STALE_LINK are not among them)."""
+
+
 class RigOrder(enum.StrEnum):
     """A frame the host must send to bring the rig to the guard's state."""
 
@@ -294,7 +298,7 @@ class TailplaneGuard:
             self.estop()
             return 'the rig reports a latched emergency stop; clear it with rig/reset_estop'
         if self.armed and not rig_status & GuardFlag.ARMED:
-            reason = (f'the rig disarmed itself (status {GuardFlag(rig_status & 0x5F)!r}); '
+            reason = (f'the rig disarmed itself (status {GuardFlag(rig_status & _GUARD_BITS)!r}); '
                       'arm again when safe')
             self.disarm(reason)
             return reason
