@@ -1,4 +1,4 @@
-"""Errors that the `psr` tool maps to exit codes: bad input is 2, a failed analysis is 1."""
+"""Errors that the `psr` tool maps to exit codes (bad input 2, failed analysis 1); its warnings."""
 
 from __future__ import annotations
 
@@ -19,3 +19,10 @@ class AnalysisError(PsrError, RuntimeError):
     """Valid input, but the analysis could not reach a result (the message says why)."""
 
     exit_code = 1
+
+
+class PsrWarning(UserWarning):
+    """Input accepted with a default the user should know of; the message says how to state it.
+
+    The `psr` tool prints each distinct one once per run on stderr.
+    """

@@ -10,7 +10,25 @@ Between rows the paper interpolates linearly, which is wrong wherever a cycle en
 cycles of adjacent rows are matched into *branches*; a branch ends either at a row at the edge
 of the table, at a Hopf bifurcation (amplitude -> 0 continuously) or at a cyclic fold (two
 branches meet at a common amplitude and vanish; nothing is interpolated across it). The
-locations of these events are listed in the YAML under ``bifurcations``.
+locations of these events are listed in the YAML under ``bifurcations`` (optional).
+
+Where the number of cycles changes between two consecutive rows and no event is declared
+between them, the loader infers the one event that explains the change alone, places it at the
+midpoint of the two rows' delta_e (the table only says it lies between them; the midpoint
+halves the worst-case error), and warns (``TableWarning``, naming both rows, the event and the
+``bifurcations`` entry that declares it and silences the warning):
+
+- one cycle more on one side: a Hopf bifurcation of the fixed point; the innermost cycle of the
+  row with more cycles ends there at amplitude 0 and the fixed point changes stability.
+  Supercritical if that cycle is stable (the fixed point is unstable beside it), subcritical
+  if it is unstable;
+- two cycles more on one side and none on the other: a cyclic fold; the inner (unstable) and
+  outer (stable) cycle meet midway between their amplitudes at that row and vanish.
+
+Any other change (two cycles more with cycles on both sides, so which pair folds is open; three
+or more, so several events in an unknown order) is refused with a message naming both rows and
+the ``bifurcations`` entries to add. Rows with declared events between them are never
+completed: the declared events must explain the change themselves.
 
 YAML format (degrees only in keys ending in ``_deg``; every value returned is SI / radians)::
 
@@ -28,6 +46,8 @@ from __future__ import annotations
 
 import bisect
 import math
+import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -36,7 +56,7 @@ import numpy as np
 import yaml
 
 from psr_ros.core.yaml_strict import load_yaml
-from psr_ros.errors import InputError
+from psr_ros.errors import InputError, PsrWarning
 
 if TYPE_CHECKING:
     from collections.abc import Mapping, Sequence
@@ -46,12 +66,14 @@ if TYPE_CHECKING:
 __all__ = [
     'Bifurcation',
     'Branch',
+    'InferredBifurcation',
     'InvariantSets',
     'LimitCycleTable',
     'ModelParameters',
     'TableError',
     'TableGrid',
     'TableRow',
+    'TableWarning',
     'load_table',
     'stability_from_count',
 ]
@@ -72,6 +94,14 @@ class TableError(InputError):
 
     The message names the file, the row (by delta_e in degrees) and the field, and says how to
     fix it. Subclass of ``ValueError`` (through ``InputError``).
+    """
+
+
+class TableWarning(PsrWarning):
+    """A limit-cycle table was completed by an inferred bifurcation.
+
+    The message names the file, the two rows, the inferred event and its delta_e, and the
+    ``bifurcations`` entry that declares it explicitly (which silences the warning).
     """
 
 
@@ -133,6 +163,25 @@ class Bifurcation:
     amplitude: float = math.nan
     pair: int = 1
     provenance: str = ''
+
+
+@dataclass(frozen=True)
+class InferredBifurcation:
+    """A bifurcation the loader inferred between two rows that declare none.
+
+    Attributes:
+        bifurcation: The event, as if declared (it is also in ``LimitCycleTable.bifurcations``).
+        lower_row: delta_e of the row below it (rad).
+        upper_row: delta_e of the row above it (rad).
+        description: ``'supercritical Hopf'``, ``'subcritical Hopf'`` or ``'cyclic fold'``.
+        message: The warning text.
+    """
+
+    bifurcation: Bifurcation
+    lower_row: float
+    upper_row: float
+    description: str
+    message: str
 
 
 @dataclass(frozen=True)
@@ -318,6 +367,17 @@ class TableGrid:
         return ModelParameters(p.theta_trim[i], p.omega[i], p.k[i], sets)
 
 
+def _caller_stacklevel() -> int:
+    # The warning points at the first frame outside this module (load_table's caller, or the
+    # caller of from_mapping or of the constructor), whichever way the table was built.
+    frame = sys._getframe(1)
+    level = 1
+    while frame.f_back is not None and frame.f_code.co_filename == __file__:
+        frame = frame.f_back
+        level += 1
+    return level
+
+
 def _check_range(x: NDArray[np.float64], lo: float, hi: float, source: str) -> None:
     tol = 1e-12
     bad = ~((x >= lo - tol) & (x <= hi + tol))
@@ -342,7 +402,8 @@ class LimitCycleTable:
         source: File name (or a label) used in error messages.
         a_max: Amplitude of the bounding unstable cycle (rad).
         rows: Rows sorted by delta_e.
-        bifurcations: Events between rows, sorted by delta_e.
+        bifurcations: Events between rows, declared and inferred, sorted by delta_e.
+        inferred: The events the loader inferred (see the module docstring), sorted by delta_e.
         branches: The limit-cycle branches.
         extrapolation: ``'error'`` or ``'clamp'``.
         interpolation: ``'linear'`` or ``'sqrt_at_bifurcations'``.
@@ -360,7 +421,9 @@ class LimitCycleTable:
         source: str = '<table>',
         provenance: str = '',
     ) -> None:
-        """Validate the rows and events and build the branches.
+        """Validate the rows and events, infer missing events, and build the branches.
+
+        Each inferred event is reported by one ``TableWarning`` once the table is valid.
 
         Args:
             rows: Table rows (any order).
@@ -399,7 +462,10 @@ class LimitCycleTable:
                             'duplicate delta_e', 'merge or remove one of the rows')
         for row in self.rows:
             self._validate_row(row)
-        self.bifurcations = tuple(sorted(bifurcations, key=lambda b: b.delta_e))
+        declared = tuple(bifurcations)
+        self.inferred = self._infer_bifurcations(declared)
+        events = [*declared, *(i.bifurcation for i in self.inferred)]
+        self.bifurcations = tuple(sorted(events, key=lambda b: b.delta_e))
         self.branches = self._build_branches()
         self._row_delta_e = np.array([r.delta_e for r in self.rows])
         self._trim = np.array([r.theta_trim for r in self.rows])
@@ -410,6 +476,8 @@ class LimitCycleTable:
                            [r.k for r in self.rows])
         self._fill_fold_amplitudes()
         self._check_branch_order()
+        for item in self.inferred:
+            warnings.warn(TableWarning(item.message), stacklevel=_caller_stacklevel())
 
     # -- construction ------------------------------------------------------------------------
 
@@ -493,6 +561,68 @@ class LimitCycleTable:
         if not row.stable[-1]:
             raise _fail(src, where, 'sets', 'the largest set must be S because the bounding '
                         'cycle a_max is U', 'add the missing stable cycle or correct the flag')
+
+    def _infer_bifurcations(
+        self, declared: Sequence[Bifurcation]
+    ) -> tuple[InferredBifurcation, ...]:
+        found = []
+        for lower, upper in zip(self.rows, self.rows[1:]):
+            if lower.n_cycles == upper.n_cycles:
+                continue
+            if any(lower.delta_e < b.delta_e < upper.delta_e for b in declared):
+                continue  # declared events must explain the change; _build_branches checks
+            found.append(self._infer_between(lower, upper))
+        return tuple(found)
+
+    def _infer_between(self, lower: TableRow, upper: TableRow) -> InferredBifurcation:
+        lo, hi = math.degrees(lower.delta_e), math.degrees(upper.delta_e)
+        where = f'rows delta_e_deg={lo:g} and delta_e_deg={hi:g}'
+        change = upper.n_cycles - lower.n_cycles
+        more, fewer = (upper, lower) if change > 0 else (lower, upper)
+        side = 'higher' if change > 0 else 'lower'
+        mid = 0.5 * (lower.delta_e + upper.delta_e)
+        mid_deg = f'{math.degrees(mid):g}'
+        at_more = f'delta_e_deg={math.degrees(more.delta_e):g}'
+        seen = (f'{lower.n_cycles} cycle(s) at delta_e_deg={lo:g} and {upper.n_cycles} at '
+                f'delta_e_deg={hi:g}, and no bifurcation is declared between them')
+        amps = [math.degrees(a) for a in more.amplitudes]
+        if abs(change) == 1:
+            stable = more.stable[1]
+            description = f'{"supercritical" if stable else "subcritical"} Hopf'
+            entry = f'{{delta_e_deg: {mid_deg}, kind: hopf, cycles_on: {side}}}'
+            what = (f'the {amps[1]:g} deg {"S" if stable else "U"} cycle of the row at '
+                    f'{at_more} shrinks to amplitude 0 on the fixed point, which is '
+                    f'{"S" if stable else "U"} beyond it')
+            bif = Bifurcation(mid, 'hopf', side, provenance=f'inferred midway between {where}')
+        elif abs(change) == 2 and fewer.n_cycles == 0:
+            description = 'cyclic fold'
+            entry = f'{{delta_e_deg: {mid_deg}, kind: fold, cycles_on: {side}}}'
+            what = (f'the {amps[1]:g} deg U and {amps[2]:g} deg S cycles of the row at '
+                    f'{at_more} meet at {0.5 * (amps[1] + amps[2]):g} deg and vanish')
+            bif = Bifurcation(mid, 'fold', side, provenance=f'inferred midway between {where}')
+        else:
+            raise self._ambiguous(where, seen, change, fewer.n_cycles, mid_deg, side)
+        message = (f'{self.source}: {where}: {seen}; inferred a {description} at '
+                   f'delta_e_deg={mid_deg} (midway between the rows): {what}. To place it '
+                   f'yourself and silence this warning, add under bifurcations: {entry}')
+        return InferredBifurcation(bif, lower.delta_e, upper.delta_e, description, message)
+
+    def _ambiguous(self, where: str, seen: str, change: int, n_fewer: int, mid_deg: str,
+                   side: str) -> TableError:
+        if abs(change) == 2:
+            problem = (f'{seen}; a cyclic fold explains it, but not which pair of the '
+                       f'{n_fewer + 2} cycles folds')
+            fix = (f'add under bifurcations {{delta_e_deg: {mid_deg}, kind: fold, cycles_on: '
+                   f'{side}, pair: P}} at the real fold location between the rows, P = 1 to '
+                   f'{n_fewer + 1} the pair that folds (1 = innermost), or two hopf entries '
+                   f'if it is not a fold')
+        else:
+            problem = (f'{seen}; that takes at least {(abs(change) + 1) // 2} events (a Hopf '
+                       f'adds or removes one cycle, a fold two) in an order the rows do not fix')
+            fix = (f'add the events under bifurcations between the rows, e.g. {{delta_e_deg: '
+                   f'{mid_deg}, kind: hopf, cycles_on: {side}}} and {{delta_e_deg: ..., kind: '
+                   f'fold, cycles_on: {side}, pair: P}}')
+        return _fail(self.source, where, 'bifurcations', problem, fix)
 
     def _build_branches(self) -> tuple[Branch, ...]:
         src = self.source

@@ -22,7 +22,12 @@ from psr_ros.core.limit_cycle_model import (
     solve_envelope,
     vector_field,
 )
-from psr_ros.core.limit_cycle_table import LimitCycleTable, TableError, load_table
+from psr_ros.core.limit_cycle_table import (
+    LimitCycleTable,
+    TableError,
+    TableWarning,
+    load_table,
+)
 
 HAWK = Path(__file__).resolve().parents[2] / 'config' / 'models' / 'hawk_table1.yaml'
 d = math.radians
@@ -126,6 +131,34 @@ def test_tailplane_step_follows_new_attractor(hawk: LimitCycleTable) -> None:
     res = simulate(hawk, TRIM_20 + d(6.4), 0.0, de, 0.01, n)
     assert np.degrees(np.abs(res.theta[-100:] - d(25.6)).max()) < 0.05
     assert res.delta_e[-1] == pytest.approx(d(-25.0))
+
+
+def test_fig10_through_a_rows_only_table() -> None:
+    # Fig. 10 as a table whose rows alone say A = 5 deg at delta_e = 0 and the fixed point alone
+    # at -1 deg: the loader infers a supercritical Hopf at -0.5 deg. A step of the tailplane
+    # to -1 deg decays the cycle to the fixed point; to -0.25 deg, inside the Hopf, it settles
+    # on the smaller cycle (2.5 deg, interpolated from 0 at the Hopf), with no hysteresis.
+    def row(delta_e_deg: float, sets: list[list[object]]) -> dict[str, object]:
+        return {'delta_e_deg': delta_e_deg, 'trim_deg': 0.0, 'omega': 6.0, 'k': 1.0,
+                'sets': sets}
+
+    doc = {'limit_cycle_model': {'a_max_deg': 20.0, 'rows': [
+        row(0.0, [[0.0, 'U'], [5.0, 'S']]), row(-1.0, [[0.0, 'S']])]}}
+    with pytest.warns(TableWarning, match='supercritical Hopf at delta_e_deg=-0.5'):
+        table = LimitCycleTable.from_mapping(doc)
+    dt, n = 0.01, 2000
+    t = np.arange(n + 1) * dt
+    for after_deg, late_amplitude_deg in ((-1.0, 0.0), (-0.25, 2.5), (-0.6, 0.0)):
+        de = np.where(t < 5.0, 0.0, d(after_deg))
+        res = simulate(table, d(15.0), 0.0, de, dt, n)
+        assert np.all(res.valid)
+        on_cycle = np.degrees(np.abs(res.theta[(res.t > 4.0) & (res.t < 5.0)]).max())
+        assert on_cycle == pytest.approx(5.0, abs=0.05)
+        late = np.degrees(np.abs(res.theta[res.t > 17.0]).max())
+        assert late == pytest.approx(late_amplitude_deg, abs=0.05)
+    kinds = [(a.kind, round(math.degrees(a.amplitude), 9)) for a in attractors(table, d(-0.25))]
+    assert kinds == [('limit_cycle', 2.5)]
+    assert [a.kind for a in attractors(table, d(-0.75))] == ['fixed_point']
 
 
 def test_delta_e_as_function_of_time(hawk: LimitCycleTable) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,12 @@ import numpy as np
 import pytest
 import yaml
 
-from psr_ros.core.limit_cycle_table import LimitCycleTable, TableError, load_table
+from psr_ros.core.limit_cycle_table import (
+    LimitCycleTable,
+    TableError,
+    TableWarning,
+    load_table,
+)
 
 HAWK = Path(__file__).resolve().parents[2] / 'config' / 'models' / 'hawk_table1.yaml'
 d = math.radians
@@ -185,11 +191,16 @@ def test_error_duplicate_delta_e(doc: dict[str, Any]) -> None:
 
 
 def test_error_events_inconsistent_with_rows(doc: dict[str, Any]) -> None:
-    doc['limit_cycle_model']['bifurcations'] = [
-        b for b in doc['limit_cycle_model']['bifurcations'] if b['delta_e_deg'] != -19.5
-    ]
-    msg = _error(doc)
+    # A declared event keeps its meaning: a fold between the -20 and -15 rows removes both
+    # cycles, which the -15 row contradicts; nothing is inferred to make up the difference.
+    for b in doc['limit_cycle_model']['bifurcations']:
+        if b['delta_e_deg'] == -19.5:
+            b['kind'] = 'fold'
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        msg = _error(doc)
     assert "'bifurcations'" in msg and 'row delta_e_deg=-15' in msg
+    assert 'leave 0, but this row has 1' in msg
 
 
 def test_error_missing_file(tmp_path: Path) -> None:
@@ -210,3 +221,130 @@ def test_fold_amplitude_inferred_midway(doc: dict[str, Any]) -> None:
     table = LimitCycleTable.from_mapping(doc)
     amps, _ = sets_deg(table, -20.5)
     assert amps[1] == pytest.approx(4.3) and amps[2] == pytest.approx(5.7)
+
+
+# -- events the table does not declare --------------------------------------------------------
+
+
+def fig10_doc(*bifurcations: dict[str, Any]) -> dict[str, Any]:
+    """Fig. 10 of the paper as a table: A = 5 deg at delta_e = 0, the fixed point alone at -1."""
+    def row(delta_e_deg: float, sets: list[list[Any]]) -> dict[str, Any]:
+        return {'delta_e_deg': delta_e_deg, 'trim_deg': 0.0, 'omega': 6.0, 'k': 1.0,
+                'sets': sets}
+
+    model: dict[str, Any] = {'a_max_deg': 20.0,
+                             'rows': [row(0.0, [[0.0, 'U'], [5.0, 'S']]), row(-1.0, [[0.0, 'S']])]}
+    if bifurcations:
+        model['bifurcations'] = list(bifurcations)
+    return {'limit_cycle_model': model}
+
+
+def _declared_entry(message: str) -> dict[str, Any]:
+    return yaml.safe_load(message.split('add under bifurcations: ')[1])
+
+
+def test_warning_free_tables(hawk: LimitCycleTable) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        table = load_table(HAWK)
+        flat = LimitCycleTable.from_mapping({'limit_cycle_model': {'a_max_deg': 20.0, 'rows': [
+            {'delta_e_deg': d, 'trim_deg': 1.0, 'omega': 6.0, 'k': 1.0, 'sets': [[0.0, 'S']]}
+            for d in (-1.0, 0.0)]}})
+    assert table.inferred == () and len(table.bifurcations) == 4
+    assert flat.inferred == () and flat.bifurcations == () and flat.branches == ()
+
+
+def test_fig10_rows_only_infers_supercritical_hopf(tmp_path: Path) -> None:
+    path = tmp_path / 'fig10.yaml'
+    path.write_text(yaml.safe_dump(fig10_doc()), encoding='utf-8')
+    with pytest.warns(TableWarning) as record:
+        table = load_table(path)
+    assert len(record) == 1
+    # The warning points at the caller, not into the loader.
+    assert record[0].filename == __file__
+    msg = str(record[0].message)
+    assert msg.startswith(f'{path}: rows delta_e_deg=-1 and delta_e_deg=0: ')
+    assert 'supercritical Hopf at delta_e_deg=-0.5' in msg
+    assert _declared_entry(msg) == {'delta_e_deg': -0.5, 'kind': 'hopf', 'cycles_on': 'higher'}
+    (event,) = table.inferred
+    assert event.description == 'supercritical Hopf' and event.message == msg
+    assert (event.lower_row, event.upper_row) == (d(-1.0), 0.0)
+    assert event.bifurcation.kind == 'hopf' and event.bifurcation.cycles_on == 'higher'
+    assert event.bifurcation.delta_e == pytest.approx(d(-0.5), abs=1e-15)
+    assert table.bifurcations == (event.bifurcation,)
+    # The stable cycle grows from the fixed point at -0.5 deg, which is stable below it.
+    for x in (-1.0, -0.75, -0.5):
+        assert sets_deg(table, x) == ([0.0, 20.0], 'SU')
+    amps, flags = sets_deg(table, -0.25)
+    assert flags == 'USU' and amps[1] == pytest.approx(2.5)
+    assert sets_deg(table, -0.5 + 1e-9)[0][1] < 1e-6
+
+
+def test_inferred_event_declared_as_suggested_is_the_same_table() -> None:
+    with pytest.warns(TableWarning) as record:
+        inferred = LimitCycleTable.from_mapping(fig10_doc())
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        declared = LimitCycleTable.from_mapping(
+            fig10_doc(_declared_entry(str(record[0].message))))
+    assert declared.inferred == ()
+    x = np.linspace(d(-1.0), 0.0, 201)
+    np.testing.assert_allclose(declared.sets_at(x).amplitudes, inferred.sets_at(x).amplitudes,
+                               atol=1e-15)
+
+
+def test_hawk_rows_only_infers_every_event(doc: dict[str, Any]) -> None:
+    del doc['limit_cycle_model']['bifurcations']
+    with pytest.warns(TableWarning) as record:
+        table = LimitCycleTable.from_mapping(doc, source='rows.yaml')
+    got = [(e.description, e.bifurcation.kind, e.bifurcation.cycles_on,
+            round(math.degrees(e.bifurcation.delta_e), 9)) for e in table.inferred]
+    assert got == [('cyclic fold', 'fold', 'higher', -22.5),
+                   ('subcritical Hopf', 'hopf', 'lower', -17.5),
+                   ('supercritical Hopf', 'hopf', 'lower', -7.5),
+                   ('supercritical Hopf', 'hopf', 'higher', -2.5)]
+    assert [str(w.message) for w in record] == [e.message for e in table.inferred]
+    assert 'rows delta_e_deg=-25 and delta_e_deg=-20' in table.inferred[0].message
+    assert 'meet at 5 deg' in table.inferred[0].message
+    # The fold is not interpolated across; its cycles meet midway between 3.6 and 6.4 deg.
+    assert sets_deg(table, -23.0) == ([0.0, 50.0], 'SU')
+    amps, flags = sets_deg(table, -22.5 + 1e-7)
+    assert flags == 'SUSU' and amps[1:3] == pytest.approx([5.0, 5.0], abs=0.01)
+    # The 3.6-deg unstable cycle ends on the fixed point, which is unstable above -17.5.
+    assert sets_deg(table, -17.5 - 1e-6)[0][1] < 0.01
+    assert sets_deg(table, -17.0)[1] == 'USU'
+
+
+def test_hopf_inferred_where_one_declared_event_was_removed(doc: dict[str, Any]) -> None:
+    doc['limit_cycle_model']['bifurcations'] = [
+        b for b in doc['limit_cycle_model']['bifurcations'] if b['delta_e_deg'] != -19.5
+    ]
+    with pytest.warns(TableWarning, match=r'rows delta_e_deg=-20 and delta_e_deg=-15: .*'
+                      r'subcritical Hopf at delta_e_deg=-17\.5') as record:
+        table = LimitCycleTable.from_mapping(doc)
+    assert len(record) == 1 and len(table.bifurcations) == 4
+    assert 'the 3.6 deg U cycle' in str(record[0].message)
+
+
+THREE_CYCLES = [[0.0, 'U'], [1.0, 'S'], [2.0, 'U'], [5.0, 'S']]
+
+
+@pytest.mark.parametrize(('lower_sets', 'problem', 'fix'), [
+    # One cycle below, three above: a fold, but of which pair of the three cycles?
+    ([[0.0, 'U'], [5.0, 'S']], 'not which pair of the 3 cycles folds',
+     '{delta_e_deg: -0.5, kind: fold, cycles_on: higher, pair: P}'),
+    # Three cycles appear at once: a Hopf and a fold in an order the rows do not fix.
+    ([[0.0, 'S']], 'at least 2 events', '{delta_e_deg: -0.5, kind: hopf, cycles_on: higher}'),
+])
+def test_error_change_no_default_explains(lower_sets: list[list[Any]], problem: str,
+                                          fix: str) -> None:
+    doc = fig10_doc()
+    doc['limit_cycle_model']['rows'][0]['sets'] = THREE_CYCLES
+    doc['limit_cycle_model']['rows'][1]['sets'] = lower_sets
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        msg = _error(doc)
+    assert msg.startswith("bad.yaml: rows delta_e_deg=-1 and delta_e_deg=0: field "
+                          "'bifurcations': ")
+    assert 'no bifurcation is declared between them' in msg and problem in msg
+    assert fix in msg.split('fix: ')[1] and 'add' in msg.split('fix: ')[1]
