@@ -6,6 +6,7 @@ import csv
 import json
 import subprocess
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from psr_ros.cli import model
+from psr_ros.errors import PsrWarning
 
 CM_PER_THETA_DDOT = 0.0343 / (0.5 * 1.225 * 20.0**2 * 0.078 * 0.135)
 Run = Callable[..., tuple[int, str, str]]
@@ -54,6 +56,7 @@ def test_schedule_steps_delta_e_at_each_row_time(psr: Run, tmp_path: Path) -> No
     code, _, err = psr('model', 'simulate', '--delta-e', '-20', '--delta-e-schedule', schedule,
                        '--theta0', '25', '--t-end', '2', '--dt', '0.05', '--out', out)
     assert code == 0, err
+    assert 'warning' not in err   # the shipped table declares every event
     _, data = read_csv(out)
     t, de = data[:, 0], data[:, 1]
     expected = np.where(t < 0.5 - 1e-9, -20.0, np.where(t < 1.25 - 1e-9, -15.0, -22.5))
@@ -78,6 +81,50 @@ def test_attractors_at_minus_20_and_minus_15(psr: Run) -> None:
     code, out, _ = psr('model', 'attractors', '--delta-e', '-20')
     assert code == 0
     assert 'fixed_point' in out and 'limit_cycle' in out and '6.400' in out
+
+
+FIG10_TABLE = """\
+limit_cycle_model:
+  a_max_deg: 20.0
+  rows:
+    - {delta_e_deg: 0.0, trim_deg: 0.0, omega: 6.0, k: 1.0, sets: [[0.0, U], [5.0, S]]}
+    - {delta_e_deg: -1.0, trim_deg: 0.0, omega: 6.0, k: 1.0, sets: [[0.0, S]]}
+"""
+
+
+def test_fig10_rows_only_table_warns_once_per_run(psr: Run, tmp_path: Path) -> None:
+    table = tmp_path / 'fig10.yaml'
+    table.write_text(FIG10_TABLE)
+    schedule = tmp_path / 'schedule.csv'
+    schedule.write_text('t,delta_e\n5,-1\n')
+    out = tmp_path / 'sim.csv'
+    code, _, err = psr('model', 'simulate', '--table', table, '--delta-e', '0',
+                       '--delta-e-schedule', schedule, '--theta0', '15', '--t-end', '20',
+                       '--out', out)
+    assert code == 0, err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f'psr model: warning: {table}: rows '
+                                                   'delta_e_deg=-1 and delta_e_deg=0: ')
+    assert 'supercritical Hopf at delta_e_deg=-0.5' in err
+    assert 'add under bifurcations: {delta_e_deg: -0.5, kind: hopf, cycles_on: higher}' in err
+    _, data = read_csv(out)
+    t, theta = data[:, 0], data[:, 2]
+    assert np.abs(theta[(t > 4.0) & (t < 5.0)]).max() == pytest.approx(5.0, abs=0.05)
+    assert np.abs(theta[t > 17.0]).max() < 0.05
+    # Every run says it again, once, in the same process too.
+    for _ in range(2):
+        code, stdout, err = psr('model', 'attractors', '--table', table, '--delta-e', '-0.25')
+        assert code == 0 and '2.500' in stdout
+        assert err.count('warning:') == 1 and 'supercritical Hopf' in err
+
+
+def test_each_distinct_warning_once_per_run(capsys: pytest.CaptureFixture[str]) -> None:
+    from psr_ros.cli.main import _warnings_once
+
+    with _warnings_once('psr model'):
+        for text in ('a', 'a', 'b', 'a'):
+            warnings.warn(PsrWarning(text), stacklevel=1)
+    assert capsys.readouterr().err == 'psr model: warning: a\npsr model: warning: b\n'
 
 
 def test_cm_surface_writes_png(psr: Run, tmp_path: Path) -> None:
@@ -150,3 +197,9 @@ def test_psr_model_as_a_subprocess(tmp_path: Path) -> None:
     bad = subprocess.run([*command, 'model', 'attractors', '--delta-e', '12'],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and '--delta-e' in bad.stderr
+    table = tmp_path / 'fig10.yaml'
+    table.write_text(FIG10_TABLE)
+    warned = subprocess.run([*command, 'model', 'attractors', '--table', str(table),
+                             '--delta-e', '-1'], capture_output=True, text=True, timeout=60)
+    assert warned.returncode == 0, warned.stderr
+    assert warned.stderr.startswith('psr model: warning: ') and warned.stderr.count('\n') == 1

@@ -1,17 +1,21 @@
 """`psr` entry point: builds the subcommand tree and maps errors to exit codes.
 
-Exit codes: 0 ok, 1 failed analysis (or a failed graph), 2 bad input.
+Exit codes: 0 ok, 1 failed analysis (or a failed graph), 2 bad input. Warnings of psr_ros
+(``PsrWarning``) are printed as ``psr COMMAND: warning: ...`` on stderr, each distinct one once
+per run however often the command meets it.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from types import ModuleType
 
 from psr_ros import __version__
-from psr_ros.errors import PsrError
+from psr_ros.errors import PsrError, PsrWarning
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -46,17 +50,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextmanager
+def _warnings_once(prefix: str) -> Iterator[None]:
+    # Python's own filters show a warning once per code location and process, so a second run
+    # in the same process (tests, a shell) would hide it, and its format carries a source line.
+    shown: set[str] = set()
+    other = warnings.showwarning
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: object = None, line: str | None = None) -> None:
+        if not issubclass(category, PsrWarning):
+            other(message, category, filename, lineno, file, line)  # type: ignore[arg-type]
+            return
+        text = str(message)
+        if text not in shown:
+            shown.add(text)
+            print(f'{prefix}: warning: {text}', file=sys.stderr, flush=True)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('always', PsrWarning)
+        warnings.showwarning = show
+        yield
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Handler = args.handler
-    try:
-        return handler(args)
-    except PsrError as error:
-        print(f'psr {args.command}: {error}', file=sys.stderr)
-        return error.exit_code
-    except KeyboardInterrupt:
-        return 130
+    with _warnings_once(f'psr {args.command}'):
+        try:
+            return handler(args)
+        except PsrError as error:
+            print(f'psr {args.command}: {error}', file=sys.stderr)
+            return error.exit_code
+        except KeyboardInterrupt:
+            return 130
 
 
 if __name__ == '__main__':
