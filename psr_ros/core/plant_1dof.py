@@ -144,13 +144,8 @@ class Plant1DofParams:
         p = _Reader(source)
         p.keys(data, ('delta_e_deg', 'trim_deg', 'omega', 'damping_gain', 'damping_limit',
                       'root_scale_deg2', 'small_cycle', 'large_cycle', 'stops'), _PATH)
-        knots = p.vector(data, 'delta_e_deg', _PATH, 'deg')
+        knots, trim, omega = p.knots(data, _PATH)
         n = len(knots)
-        if n < 2 or any(b <= a for a, b in zip(knots[1:], knots[:-1])):
-            raise p.error(f'{_PATH}.delta_e_deg', 'knots are not strictly decreasing',
-                          '>= 2 distinct tailplane angles, largest first [deg]')
-        trim = p.vector(data, 'trim_deg', _PATH, 'deg', n)
-        omega = p.vector(data, 'omega', _PATH, 'rad/s', n, positive=True)
         gain = p.vector(data, 'damping_gain', _PATH, '1/s', n, positive=True)
         d_max = p.number(data, 'damping_limit', _PATH, '1/s', positive=True)
         rho_c = p.number(data, 'root_scale_deg2', _PATH, 'deg^2', positive=True)
@@ -264,6 +259,17 @@ class _Reader:
         if positive and v <= 0:
             raise self.error(f'{path}.{key}', f'{v!r} is not positive', want)
         return float(v)
+
+    def knots(self, data: Mapping[str, Any], path: str,
+              ) -> tuple[list[float], list[float], list[float]]:
+        """``delta_e_deg`` (strictly decreasing), ``trim_deg`` and ``omega`` at those knots."""
+        knots = self.vector(data, 'delta_e_deg', path, 'deg')
+        n = len(knots)
+        if n < 2 or any(b <= a for a, b in zip(knots[1:], knots[:-1])):
+            raise self.error(f'{path}.delta_e_deg', 'knots are not strictly decreasing',
+                             '>= 2 distinct tailplane angles, largest first [deg]')
+        return (knots, self.vector(data, 'trim_deg', path, 'deg', n),
+                self.vector(data, 'omega', path, 'rad/s', n, positive=True))
 
     def vector(self, data: Mapping[str, Any], key: str, path: str, unit: str,
                size: int | None = None, positive: bool = False) -> list[float]:
@@ -405,7 +411,15 @@ class Plant1Dof:
             raise RigConfigError(_PATH, 'missing', source=cfg.source,
                                  expected='a plant_1dof: section (1-DOF rigs)',
                                  fix='see config/rigs/hawk_1dof.yaml')
-        params = Plant1DofParams.from_mapping(cfg.plant, cfg.source)
+        # ``structure`` selects the plant of the family (psr_ros.core.plant_family); this one
+        # is the default.
+        structure = cfg.plant.get('structure', 'energy_radius')
+        if structure != 'energy_radius':
+            raise RigConfigError(f'{_PATH}.structure', f'{structure!r} is not this plant',
+                                 source=cfg.source, expected='energy_radius (Plant1Dof)',
+                                 fix='build it with plant_family.plant_from_config')
+        params = Plant1DofParams.from_mapping(
+            {k: v for k, v in cfg.plant.items() if k != 'structure'}, cfg.source)
         return cls(params, pitch_inertia=cfg.model.pitch_inertia, wing_area=cfg.model.wing_area,
                    chord=cfg.model.chord, density=cfg.air.density, speed=cfg.air.speed,
                    theta_stop=cfg.limits.theta, source=cfg.source)

@@ -1,6 +1,8 @@
 """The emulator's physics: each rig's equations of motion wrapped as a RigPlant.
 
-1-DOF: the Hawk pitch plant (plant_1dof) with tunnel turbulence and the rig's sensors.
+1-DOF: the pitch plant the rig's ``plant_1dof.structure`` selects (plant_family: the Hawk
+twin ``Plant1Dof``, or a Stuart-Landau or tanh-envelope test plant with its own process noise)
+with tunnel turbulence and the rig's sensors.
 2-DOF: Gatto's heave + pitch equations (psr2dof), the same implementation the identification
 uses, with the rig's sensors. Tunnel turbulence is not applied to the 2-DOF equations (they
 take no gust input); its records are therefore cleaner than a real tunnel's.
@@ -10,7 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from psr_ros.core.plant_1dof import Plant1Dof, SensorModel, TunnelTurbulence
+from psr_ros.core.plant_1dof import SensorModel, TunnelTurbulence
+from psr_ros.core.plant_family import plant_from_config, plant_structure
+from psr_ros.core.plant_oscillator import OscillatorPlant
 from psr_ros.core.psr2dof import Psr2DofModel
 from psr_ros.core.rig_config import RigConfig
 from psr_ros.core.rig_firmware import FirmwareSettings, RigFirmware, RigPlant
@@ -23,7 +27,7 @@ class HawkPitchPlant:
     dof = 1
 
     def __init__(self, rig: RigConfig, seed: int) -> None:
-        self.plant = Plant1Dof.from_config(rig)
+        self.plant = plant_from_config(rig)
         self.turbulence = TunnelTurbulence.from_config(rig.turbulence, seed=seed)
         self.sensors = SensorModel(rig.sensors, seed=seed + 17)
         self.speed = rig.air.speed
@@ -41,6 +45,25 @@ class HawkPitchPlant:
         reading = self.sensors.measure(state[0], state[1])
         return (float(reading.theta), float(reading.q), 0.0, 0.0,
                 self.speed * self._airspeed_ratio)
+
+
+class OscillatorPitchPlant(HawkPitchPlant):
+    """1-DOF pitch rig on an amplitude-phase test plant: state [θ, q, y], seeded process noise."""
+
+    def __init__(self, rig: RigConfig, seed: int) -> None:
+        super().__init__(rig, seed)
+        assert isinstance(self.plant, OscillatorPlant), 'build_plant checks the structure'
+        self.oscillator: OscillatorPlant = self.plant
+        self._noise = np.random.default_rng(seed + 29)
+
+    def initial_state(self, delta_e: float) -> np.ndarray:
+        return self.oscillator.initial_state(delta_e)
+
+    def advance(self, state: np.ndarray, delta_e: float, dt: float) -> np.ndarray:
+        gust = self.turbulence.advance(dt)
+        self._airspeed_ratio = float(gust.airspeed_ratio)
+        return self.oscillator.step(state, delta_e, dt, gust,
+                                    noise=float(self._noise.standard_normal()))
 
 
 class PendulumSupportPlant:
@@ -69,8 +92,12 @@ class PendulumSupportPlant:
 
 
 def build_plant(rig: RigConfig, seed: int = 0) -> RigPlant:
-    """The plant of a rig configuration (by its degrees of freedom)."""
-    return HawkPitchPlant(rig, seed) if rig.dof == 1 else PendulumSupportPlant(rig, seed)
+    """The plant of a rig configuration (by its degrees of freedom and plant structure)."""
+    if rig.dof == 2:
+        return PendulumSupportPlant(rig, seed)
+    if plant_structure(rig) == 'energy_radius':
+        return HawkPitchPlant(rig, seed)
+    return OscillatorPitchPlant(rig, seed)
 
 
 def build_firmware(rig: RigConfig, seed: int = 0, time_scale: float = 1.0) -> RigFirmware:

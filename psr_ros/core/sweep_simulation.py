@@ -14,6 +14,10 @@ and ``Plant1Dof.coefficients`` is evaluated once, vectorised, for all of them. T
 is generated vectorised too (the exact discrete AR(1) update, like ``TunnelTurbulence``), and
 the sensors read the whole trajectory at once. ``engine='plant'`` runs ``Plant1Dof.step``
 instead (reference; the tests check that both agree).
+
+The rig's ``plant_1dof.structure`` selects the plant (``plant_family``); the Stuart-Landau and
+tanh-envelope test plants bring their own fast path (``OscillatorPlant.integrate``) and a white
+acceleration disturbance, drawn here after the turbulence from the same seeded generator.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from psr_ros.core.bag_types import (
     psr_typestore,
 )
 from psr_ros.core.plant_1dof import Gust, Plant1Dof, SensorModel
+from psr_ros.core.plant_family import plant_from_config
+from psr_ros.core.plant_oscillator import OscillatorPlant
 from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.servo import Servo, ServoDynamics
 from psr_ros.errors import InputError
@@ -311,7 +317,8 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
                     sample_rate: float | None = None, turbulence: bool = True,
                     sensors: bool = True, servo: bool = True,
                     initial_state: tuple[float, float] | None = None,
-                    engine: Literal['fast', 'plant'] = 'fast') -> SweepRecord:
+                    engine: Literal['fast', 'plant'] = 'fast',
+                    process_noise: bool = True) -> SweepRecord:
     """Emulate the rig recording the commanded schedule.
 
     Per sample (as ``RigFirmware.sample``): the servo steps with the command in force, the
@@ -320,7 +327,8 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
 
     Args:
         profile: Commanded tailplane schedule.
-        rig: Rig configuration (default: the shipped Hawk rig); must have ``plant_1dof``.
+        rig: Rig configuration (default: the shipped Hawk rig); must have ``plant_1dof``
+            (any structure of ``plant_family``).
         seed: Seed of the turbulence and sensor noise.
         sample_rate: Hz (default: the rig's).
         turbulence: Apply the rig's tunnel turbulence.
@@ -328,13 +336,14 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
         servo: Pass the command through the servo model (else the surface follows exactly).
         initial_state: [θ, q] at t = 0 (rad, rad/s); default the trim at the first command
             (a held release when θ is elsewhere).
-        engine: ``'fast'`` (plain-float RK4) or ``'plant'`` (``Plant1Dof.step``, slow).
+        engine: ``'fast'`` (plain-float RK4) or ``'plant'`` (the plant's ``step``, slow).
+        process_noise: Apply the plant's own acceleration disturbance (test plants only).
 
     Returns:
         The record, one sample per period from t = 1/sample_rate to the profile's end.
     """
     rig = rig or default_rig()
-    plant = Plant1Dof.from_config(rig)
+    plant = plant_from_config(rig)
     fs = float(sample_rate or rig.sample_rate_hz)
     dt = 1.0 / fs
     n = int(math.floor(profile.duration * fs + 1e-9))
@@ -363,8 +372,13 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
         ratio = np.ones(n)
         alpha = np.zeros(n)
     x0 = initial_state or (float(plant.trim(eff[0])), 0.0)
-    integrate = _integrate_fast if engine == 'fast' else _integrate_plant
-    th, q = integrate(plant, (float(x0[0]), float(x0[1])), eff, ratio, alpha, dt)
+    if isinstance(plant, OscillatorPlant):
+        noise = rng.standard_normal(n)  # drawn either way: the sensor seed stays the same
+        th, q = plant.integrate(plant.state_from(x0[0], x0[1], eff[0]), eff, ratio, alpha,
+                                noise if process_noise else None, dt, engine)
+    else:
+        integrate = _integrate_fast if engine == 'fast' else _integrate_plant
+        th, q = integrate(plant, (float(x0[0]), float(x0[1])), eff, ratio, alpha, dt)
     if sensors:
         reading = SensorModel(rig.sensors, seed=rng.integers(1 << 31)).measure(th, q)
         th_m, q_m = reading.theta, reading.q

@@ -1,0 +1,54 @@
+# 1-DOF pitch rig with a Stuart-Landau test plant: a supercritical Hopf at -9.5 deg.
+#
+# A test plant of the sweep analysis (psr_ros.core.plant_stuart_landau): the Hopf normal form
+#   z' = (mu + i omega) z - l |z|^2 z,   theta = trim(delta_e) + Re z,
+#   mu = m (delta_e_H - delta_e)  (cycles below the Hopf),
+# driven by a white pitch-acceleration disturbance and the Hawk rig's tunnel turbulence.
+# Exact ground truth: the Hopf at hopf_deg, cycle amplitude A = sqrt(mu / l), i.e.
+# A^2 = onset_gain (delta_e_H - delta_e); fixed-point decay rate -mu, cycle rate 2 mu.
+#
+# Units: SI, angles in radians, except keys ending in _deg (degrees) or _per_deg.
+rig:
+  name: stuart_landau_super
+  dof: 1
+  sample_rate_hz: 100
+
+  # Geometry, servo, sensors, stops and turbulence of the Hawk rig, copied from hawk_1dof.yaml
+  # (documented there; the rig loader has no include mechanism, and a test checks that these
+  # sections stay equal to the Hawk rig's). aero is the Hawk plant's linearisation, kept only
+  # for tools that need a complete set; it does not describe this plant.
+  air: {density: 1.225, speed: 20.0}
+  model: {mass: 1.8, pitch_inertia: 0.0343, wing_area: 0.078, chord: 0.135}
+  aero: {CL0: 0.95, CLV: 0.0, CLa: 4.0, CLq: 5.0, CLe: 0.4, Cm0: 0.0, CmV: 0.0, Cma: -0.5111,
+         Cmq: -8.76, Cme: -0.669, CD0: 0.03, k: 0.083, alpha_ref: 0.21817,
+         delta_e_ref: -0.087266}
+  servo: {delay: 0.02, rate_limit: 5.0, min: -0.523599, max: 0.174533, safe: -0.087266,
+          overshoot: 0.003, time_constant: 0.03}
+  sensors: {theta_noise: 0.00087266, q_noise: 0.0043633, gamma_noise: 0.0, adc_bits: 16,
+            theta_range: 0.785398, q_range: 3.490659, gamma_range: 0.785398}
+  limits: {theta: 0.698132, gamma: 0.0}
+  turbulence: {intensity: 0.02, bandwidth: 1.0, alpha_gust: 0.003}
+
+  plant_1dof:
+    structure: stuart_landau
+    criticality: supercritical
+    # Trim and omega of Table 1 of the Hawk rig (the knots of hawk_1dof.yaml), PCHIP.
+    delta_e_deg:  [10.0, 5.0, 0.0, -5.0, -10.0, -15.0, -20.0, -25.0, -30.0]
+    trim_deg:     [-9.1, -1.9, 5.3, 12.5, 18.5, 20.9, 22.8, 25.6, 28.4]
+    omega:        [5.0, 5.4, 5.8, 6.2, 7.7, 8.6, 8.6, 8.6, 8.6]          # rad/s
+    hopf_deg: -9.5
+    cycles_on: lower             # the fixed point is stable above -9.5 deg, cycles below
+    # m = 0.4 1/s per deg: fixed-point rate 0.1 1/s and cycle rate 0.2 1/s at 0.25 deg from
+    # the Hopf, so the quasi-static limit (3 e-folds per 0.25-deg bin) is 1.2x the paper's
+    # 25 deg / 60 min, close to the Hawk plant's 1.34x; 3.8 1/s at 0 deg, 6.2 1/s at -25 deg.
+    growth_slope_per_deg: 0.4
+    # A = 0.7 sqrt(delta_e_H - delta_e) deg (the Hawk plant's onset: 0.57 sqrt(...)): 0.49 deg
+    # at 0.5 deg beyond the Hopf, 0.70 deg at 1 deg, 2.76 deg at -25 deg.
+    onset_gain_deg2_per_deg: 0.49
+    # sigma_a, rad s^-2 Hz^-1/2. Alone it makes the trim wander by sigma_a/(2 omega sqrt|mu|)
+    # rms: 0.06 deg at 0 deg, 0.1 deg at -5 deg, 0.2 deg at -9 deg (simulated). The Hawk
+    # turbulence alone gives 0.14-0.17 deg away from the Hopf; together 0.15 deg at 0 deg,
+    # 0.2 deg at -5 deg and 0.3-0.4 deg within 1 deg of the Hopf, as on the Hawk rig (0.19 deg
+    # at -5 deg, 0.28 deg at 0.5 deg before its onset). The cycle (rms A/sqrt 2 = 0.35 deg at
+    # 0.5 deg, 0.5 deg at 1 deg beyond) stands out of that wander within 0.5-1 deg of the Hopf.
+    acceleration_noise: 0.03
