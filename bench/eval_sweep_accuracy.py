@@ -1,17 +1,23 @@
-"""Accuracy of the sweep analysis against the emulator's ground truth, over seeds and rates.
+"""Accuracy and error-bar calibration of the sweep analysis, per plant, point and sweep rate.
 
-For each sweep rate (multiples of the paper's 25 deg per 60 min) and seed, emulates a round
-trip 0 -> -25 -> 0 deg of a 1-DOF rig (``simulate_record``; the Hawk rig unless ``--rig``
-names another, e.g. a test plant of config/rigs/), runs ``analyze_sweep`` and compares the
-located bifurcations with the ground truth of the rig's plant (``plant_from_config(rig)
-.ground_truth()``): supercritical onsets in both directions (tolerance 0.5 deg), the
-subcritical Hopf on the increasing leg and the cyclic fold on the decreasing leg (0.3 deg) and
-the hysteresis edges (0.3 deg). A point that is not found counts as a miss. Prints per-point
-errors and the pass fraction per point type.
+For each rig (``--rigs``: the Hawk rig and the test plants of config/rigs/ by default), sweep
+rate (multiples of the paper's 25 deg per 60 min) and seed, emulates a round trip
+0 -> -25 -> 0 deg (``simulate_record``), runs ``analyze_sweep`` and compares every located
+bifurcation with the ground truth of the rig's plant (``plant_from_config(rig)
+.ground_truth()``): supercritical onsets in both directions, the subcritical Hopf on the
+increasing leg, the cyclic fold on the decreasing leg. ``--pool K`` analyses K records of
+consecutive seeds together (``analyze_sweep`` of several records), to measure how the error
+falls with the number of records.
 
-Run: python bench/eval_sweep_accuracy.py [--rig PATH] [--seeds 1 2 3] [--rates 1 2]
-[--cache DIR] (``--cache`` keeps the simulated records as .npz, per rig name, so repeated runs
-only re-analyse).
+Per rig x rate x pool x point it prints: points found, bias and spread of the error (deg), the
+median reported standard error, the root mean square of the z-scores (error / standard error,
+about zero so that a bias counts; 1 when the error bars are calibrated), the coverage of the
+reported 95 % interval, and the fraction within 3.3 standard errors (the demo's verdict).
+With ``--markdown`` the table is printed as Markdown (the README carries it).
+
+Run: python bench/eval_sweep_accuracy.py [--rigs PATH ...] [--seeds 1 ... 30] [--rates 1 2]
+[--pool 1 2 4] [--cache DIR] [--markdown] (``--cache`` keeps the simulated records as .npz,
+per rig name, so repeated runs only re-analyse).
 """
 
 from __future__ import annotations
@@ -19,7 +25,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -33,7 +38,6 @@ from psr_ros.core.rig_config import RigConfig, load_rig_config  # noqa: E402
 from psr_ros.core.sweep_analysis import SweepAnalysis, analyze_sweep  # noqa: E402
 from psr_ros.core.sweep_simulation import (  # noqa: E402
     SweepProfile,
-    default_rig,
     simulate_record,
 )
 
@@ -42,8 +46,7 @@ PAPER_RATE = 25.0 * DEG / 3600.0
 COLUMNS = ('stamp', 'theta', 'q', 'delta_e', 'delta_e_cmd', 'status')
 JSON_TYPE = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
              'cyclic_fold': 'cyclic_fold'}
-TOL = {'supercritical_hopf': 0.5, 'subcritical_hopf': 0.3, 'cyclic_fold': 0.3,
-       'hysteresis': 0.3}
+VERDICT_Z = 3.3  # the demo's verdict: the truth within 3.3 standard errors
 SEARCH = 3.0  # deg: an event further than this from the truth is not a match
 
 
@@ -51,8 +54,8 @@ def expected_points(gt: GroundTruth1Dof) -> list[tuple[str, str, int, float]]:
     """(label, ground-truth kind, direction, δe deg) of every point a round trip must show.
 
     Derived from the ground truth alone: a supercritical Hopf in both directions, a
-    subcritical Hopf on the increasing leg and a fold on the decreasing one, each of these two
-    also an edge of a hysteresis band. Labels carry the branch where a kind occurs twice.
+    subcritical Hopf on the increasing leg and a fold on the decreasing one. Labels carry the
+    branch where a kind occurs twice.
     """
     out = []
     count = {k: sum(1 for p in gt.points if p.kind == k)
@@ -65,10 +68,8 @@ def expected_points(gt: GroundTruth1Dof) -> list[tuple[str, str, int, float]]:
                 out.append((f'sup_{p.branch} {d:+d}', p.kind, d, x))
         elif p.kind == 'subcritical_hopf':
             out.append((f'subcritical{tag} +1', p.kind, 1, x))
-            out.append((f'hyst_high{tag}', 'hysteresis', 0, x))
         elif p.kind == 'cyclic_fold':
             out.append((f'cyclic_fold{tag} -1', p.kind, -1, x))
-            out.append((f'hyst_low{tag}', 'hysteresis', 0, x))
     return out
 
 
@@ -89,62 +90,89 @@ def record_columns(rig: RigConfig, rate_mult: float, seed: int,
 
 
 def errors(res: SweepAnalysis, points: list[tuple[str, str, int, float]],
-           ) -> dict[str, float]:
-    """Signed error (deg) of the nearest recovered point per expected point, nan if none."""
-    out: dict[str, float] = {}
+           ) -> dict[str, tuple[float, float]]:
+    """(signed error, standard error) in deg of the nearest located point per expected point.
+
+    (nan, nan) if none lies within SEARCH of the truth.
+    """
+    out: dict[str, tuple[float, float]] = {}
     for label, kind, d, x in points:
-        if kind == 'hysteresis':
-            edges = [(h.delta_e_high if label.startswith('hyst_high') else h.delta_e_low) / DEG
-                     for h in res.hysteresis]
-        else:
-            edges = [e.delta_e / DEG for e in res.bifurcations
-                     if e.type == JSON_TYPE[kind] and e.direction == d]
-        cand = [v - x for v in edges if abs(v - x) <= SEARCH]
-        out[label] = min(cand, key=abs) if cand else math.nan
+        cand = [(e.delta_e / DEG - x, e.error.standard_error / DEG if e.error else math.nan)
+                for e in res.bifurcations if e.type == JSON_TYPE[kind] and e.direction == d
+                and abs(e.delta_e / DEG - x) <= SEARCH]
+        out[label] = min(cand, key=lambda c: abs(c[0])) if cand else (math.nan, math.nan)
     return out
+
+
+def summary(rows: list[tuple[float, float]]) -> dict[str, float]:
+    """Bias, spread, median standard error, z-score SD, 95 % coverage and 3.3-SE pass rate."""
+    v = np.array(rows, float).reshape(-1, 2)
+    found = np.isfinite(v[:, 0])
+    err, se = v[found, 0], v[found, 1]
+    z = err / se
+    ok = np.isfinite(z)
+    return {'n': float(v.shape[0]), 'found': float(found.sum()),
+            'bias': float(err.mean()) if err.size else math.nan,
+            'sd': float(err.std(ddof=1)) if err.size > 1 else math.nan,
+            'se': float(np.median(se[np.isfinite(se)])) if np.isfinite(se).any() else math.nan,
+            'z_sd': float(np.sqrt(np.mean(z[ok] ** 2))) if ok.any() else math.nan,
+            'cover95': float(np.mean(np.abs(z[ok]) <= 1.96)) if ok.any() else math.nan,
+            'pass33': float(np.sum(np.abs(z[ok]) <= VERDICT_Z) / v.shape[0])}
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the evaluation; return 0."""
+    root = Path(__file__).resolve().parents[1] / 'config' / 'rigs'
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--rig', type=Path, default=None,
-                    help='rig YAML of a 1-DOF rig (default: config/rigs/hawk_1dof.yaml)')
-    ap.add_argument('--seeds', type=int, nargs='+', default=list(range(1, 11)))
+    ap.add_argument('--rigs', type=Path, nargs='+',
+                    default=[root / f for f in ('hawk_1dof.yaml', 'hawk_tanh_envelope.yaml',
+                                                'stuart_landau_super.yaml',
+                                                'stuart_landau_sub.yaml')],
+                    help='rig YAMLs of 1-DOF rigs (default: the Hawk rig and the test plants)')
+    ap.add_argument('--seeds', type=int, nargs='+', default=list(range(1, 31)))
     ap.add_argument('--rates', type=float, nargs='+', default=[1.0, 2.0],
                     help="multiples of the paper's rate (25 deg per 60 min)")
+    ap.add_argument('--pool', type=int, nargs='+', default=[1],
+                    help='records per analysis (consecutive seeds pooled)')
     ap.add_argument('--cache', type=Path, default=None)
+    ap.add_argument('--markdown', action='store_true', help='print the table as Markdown')
     args = ap.parse_args(argv)
-    rig = load_rig_config(args.rig) if args.rig is not None else default_rig()
-    points = expected_points(plant_from_config(rig).ground_truth())
-    print(f'rig {rig.name}: ' + ', '.join(f'{label} {x:.2f}' for label, _, _, x in points),
-          flush=True)
-    kinds = {label: kind for label, kind, _, _ in points}
-    for rate in args.rates:
-        print(f'== rate {rate:g}x ({rate * 25.0 / 3600.0:.5f} deg/s)', flush=True)
-        print('seed  t_an  ' + ' '.join(f'{label:>15}' for label, *_ in points))
-        table: dict[str, list[float]] = {label: [] for label, *_ in points}
-        for seed in args.seeds:
-            cols = record_columns(rig, rate, seed, args.cache)
-            t0 = time.perf_counter()
-            res = analyze_sweep(cols)  # type: ignore[arg-type]
-            t_an = time.perf_counter() - t0
-            err = errors(res, points)
-            cells = []
-            for label, *_ in points:
-                e = err[label]
-                table[label].append(e)
-                mark = ' ' if math.isfinite(e) and abs(e) <= TOL[kinds[label]] else '*'
-                cells.append(f'{e:+14.2f}{mark}' if math.isfinite(e) else f'{"miss":>14}*')
-            print(f'{seed:4d} {t_an:5.1f}  ' + ' '.join(cells), flush=True)
-        print('pass fraction (|error| <= tol; * = fail):')
-        for label, *_ in points:
-            v = np.array(table[label])
-            ok = np.isfinite(v) & (np.abs(np.nan_to_num(v, nan=99.0)) <= TOL[kinds[label]])
-            fin = v[np.isfinite(v)]
-            rms = float(np.sqrt(np.mean(fin ** 2))) if fin.size else math.nan
-            print(f'  {label:<16} tol {TOL[kinds[label]]:.1f} deg  {int(ok.sum()):2d}/{v.size}'
-                  f'  rms {rms:5.2f}  max {np.max(np.abs(fin)) if fin.size else math.nan:5.2f}'
-                  f'  missing {int(np.count_nonzero(~np.isfinite(v)))}')
+    header = ('rig', 'rate', 'records', 'point', 'found', 'bias', 'spread', 'median SE',
+              'z RMS', '95 % cover', 'within 3.3 SE')
+    lines = []
+    for rig_path in args.rigs:
+        rig = load_rig_config(rig_path)
+        points = expected_points(plant_from_config(rig).ground_truth())
+        print(f'rig {rig.name}: ' + ', '.join(f'{label} {x:.2f}' for label, _, _, x in points),
+              file=sys.stderr, flush=True)
+        for rate in args.rates:
+            for pool in args.pool:
+                table: dict[str, list[tuple[float, float]]] = {label: [] for label, *_ in points}
+                groups = [args.seeds[i:i + pool] for i in range(0, len(args.seeds), pool)]
+                for group in groups:
+                    if len(group) < pool:
+                        continue
+                    recs = [record_columns(rig, rate, seed, args.cache) for seed in group]
+                    res = analyze_sweep(recs)  # type: ignore[arg-type]
+                    for label, val in errors(res, points).items():
+                        table[label].append(val)
+                for label, *_ in points:
+                    s = summary(table[label])
+                    lines.append((rig.name, f'{rate:g}x', str(pool), label,
+                                  f'{int(s["found"])}/{int(s["n"])}', f'{s["bias"]:+.3f}',
+                                  f'{s["sd"]:.3f}', f'{s["se"]:.3f}', f'{s["z_sd"]:.2f}',
+                                  f'{100 * s["cover95"]:.0f} %', f'{100 * s["pass33"]:.0f} %'))
+                    print('  '.join(lines[-1]), file=sys.stderr, flush=True)
+    if args.markdown:
+        print('| ' + ' | '.join(header) + ' |')
+        print('|' + '---|' * len(header))
+        for row in lines:
+            print('| ' + ' | '.join(row) + ' |')
+    else:
+        widths = [max(len(h), *(len(r[i]) for r in lines)) for i, h in enumerate(header)]
+        print('  '.join(h.ljust(w) for h, w in zip(header, widths)))
+        for row in lines:
+            print('  '.join(c.ljust(w) for c, w in zip(row, widths)))
     return 0
 
 

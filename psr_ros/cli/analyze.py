@@ -58,10 +58,14 @@ def handle_sweep(args: argparse.Namespace) -> int:
                                           encoding='utf-8')
     save(bifurcation_figure(analysis), out / 'bifurcation.png')
     for e in analysis.bifurcations:
-        se = e.fit.delta_e_se if e.fit is not None else math.nan
-        spread = f' ± {math.degrees(se):.2f}' if math.isfinite(se) else ''
+        se = e.error.standard_error if e.error is not None else math.nan
+        spread = ''
+        if math.isfinite(se) and e.error is not None:
+            low, high = (math.degrees(v) for v in e.error.ci95)
+            spread = f' ± {math.degrees(se):.2f} (95 % {low:.2f} .. {high:.2f})'
+        pooled = f'  from {e.n_records} records' if e.n_records > 1 else ''
         print(f'  {e.type:<19} direction {e.direction:+d}  delta_e {math.degrees(e.delta_e):7.2f}'
-              f'{spread} deg  theta {math.degrees(e.theta):6.2f} deg')
+              f'{spread} deg  theta {math.degrees(e.theta):6.2f} deg{pooled}')
     for h in analysis.hysteresis:
         print(f'  hysteresis {math.degrees(h.delta_e_low):.2f} .. '
               f'{math.degrees(h.delta_e_high):.2f} deg')

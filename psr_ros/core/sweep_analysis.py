@@ -62,6 +62,7 @@ from scipy.optimize import least_squares
 from scipy.signal import butter, hilbert, sosfiltfilt
 from scipy.special import ndtr
 
+from psr_ros.core.onset_fit import NORMAL_FORM, OnsetCurve, block_resamples, fit_curve
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
@@ -71,6 +72,7 @@ __all__ = [
     'BifurcationEvent',
     'BinSummary',
     'HysteresisBand',
+    'LocationError',
     'OnlineOrbitDiagram',
     'OrbitPoint',
     'PhasePortrait',
@@ -100,6 +102,7 @@ _TRACE_RATE = 10.0  # Hz: decimated envelope trace kept per bin for locating jum
 _FLOOR_BAND = (1.75 * _DEG, 3.5 * _DEG)
 _ONSET_ITERATIONS = 4
 _ONSET_MAX_SHIFT = 1.0 * _DEG
+_Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
 class SweepColumns(Protocol):
@@ -137,6 +140,13 @@ class SweepAnalysisOptions:
         onset_fixed_window: Extent of the onset fit on the fixed-point side, rad.
         onset_rounding_max: Largest rounding width w of the onset fit, rad (``OnsetFit``):
             a wider rounding would trade against the onset's location.
+        onset_bootstrap: Bootstrap replicates of each onset fit for its statistical error
+            (0: none; the onset then has no standard error).
+        bootstrap_block: Consecutive bins per bootstrap block.
+        bootstrap_seed: Seed of the bootstrap, so that an analysis is reproducible.
+        jump_transit_fraction: The part of a jump's transit (the δe the envelope takes from
+            a quarter to three quarters of the way between the attractors) that is its
+            standard error; see ``LocationError``.
     """
 
     q_tol: float = 2.0 * _DEG
@@ -153,6 +163,10 @@ class SweepAnalysisOptions:
     onset_cycle_window: float = 2.0 * _DEG
     onset_fixed_window: float = 2.5 * _DEG
     onset_rounding_max: float = 1.25 * _DEG
+    onset_bootstrap: int = 100
+    bootstrap_block: int = 2
+    bootstrap_seed: int = 0
+    jump_transit_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         """Validate.
@@ -166,6 +180,13 @@ class SweepAnalysisOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise InputError(f'sweep analysis option {name} must be > 0, got {v!r}')
+        if self.onset_bootstrap < 0 or self.bootstrap_block < 1:
+            raise InputError('sweep analysis options onset_bootstrap must be >= 0 and '
+                             f'bootstrap_block >= 1, got {self.onset_bootstrap!r}, '
+                             f'{self.bootstrap_block!r}')
+        if not (math.isfinite(self.jump_transit_fraction) and self.jump_transit_fraction > 0):
+            raise InputError('sweep analysis option jump_transit_fraction must be > 0, got '
+                             f'{self.jump_transit_fraction!r}')
         lo, hi = self.band
         if not 0.0 < lo < hi:
             raise InputError(f'sweep analysis band must be 0 < low < high Hz, got {self.band}')
@@ -233,6 +254,9 @@ class BinSummary:
         theta_min: Median θ at the oscillation minima, rad (nan if none).
         kind: ``fixed_point`` or ``cycle`` (after the majority filter).
         trace: Decimated time series (not compared or printed).
+        records: Sweep passes the bin holds: one per record, more when records are pooled
+            (their bins of the same direction and index are merged) or a record repeats a
+            sweep.
     """
 
     direction: int
@@ -253,6 +277,7 @@ class BinSummary:
     theta_min: float
     kind: str
     trace: BinTrace = field(compare=False, repr=False)
+    records: int = 1
 
     def points(self) -> list[OrbitPoint]:
         """The bin's orbit-diagram points: one fixed point, or the cycle's max and min."""
@@ -290,8 +315,11 @@ class OnsetFit:
         n_bins: Bins used.
         delta_e_range: (low, high) of the bins used, rad.
         width: w, rad.
-        delta_e_se: Standard error of δe_H from the fit, rad (bins taken as independent).
+        delta_e_se: Standard error of δe_H from the fit's curvature, rad (bins taken as
+            independent; it does not describe the onset's error: see ``LocationError``).
         joint: Fitted to both sweep directions together.
+        alternative: The noisy-normal-form shape fitted to the same window (``onset_fit``),
+            whose onset sets the model error; None until the error is computed.
     """
 
     delta_e: float
@@ -304,6 +332,7 @@ class OnsetFit:
     width: float
     delta_e_se: float
     joint: bool = False
+    alternative: OnsetCurve | None = None
 
     def amplitude(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fitted cycle amplitude √(g max(0, s (δe − δe_H))), rad."""
@@ -313,6 +342,52 @@ class OnsetFit:
         """The fitted mean squared envelope (rounded ramp + floor), rad²."""
         u = self.side * (np.asarray(delta_e, float) - self.delta_e)
         return self.gain * _rounded_ramp(u, self.width) + self.floor
+
+
+@dataclass(frozen=True)
+class LocationError:
+    """Uncertainty of a located bifurcation.
+
+    Supercritical Hopf (``method='bootstrap+model'``): the statistical error is the standard
+    deviation of the onset over a moving-block bootstrap of the bins of each sweep direction,
+    the whole fit (window re-centring included) repeated on each resample; the model error is
+    half the distance between the rounded-ramp onset and the noisy normal form's on the same
+    window (``onset_fit``: the two shapes bracket the test plants, and no record tells them
+    apart). Jumps (``method='bins+transit'``): a noise-driven escape makes the jump early or late
+    by up to about a bin (0.1-0.16 deg spread on the Hawk plant, 0.01 deg on the tanh-envelope
+    plant, whose fixed point does not slow down), taken as uniform over the two bins around
+    it (w/√3), with the part ``jump_transit_fraction`` of the δe the envelope took to cross
+    between the attractors in quadrature. No record measures the escape's spread itself, so
+    this rule is conservative where the noise is weak. Folds of the fixed-point branch
+    (``method='bins'``): uniform over the two bins around it.
+
+    ``bench/eval_sweep_accuracy.py`` measures the calibration of both (z-scores, coverage)
+    over emulated records of every test plant; the README carries the table.
+
+    Attributes:
+        standard_error: √(statistical² + model²), rad (nan if it could not be estimated).
+        ci95: δe ∓ 1.96 standard errors, rad.
+        statistical: Statistical part, rad.
+        model: Model part, rad (0 for jumps).
+        method: ``bootstrap+model``, ``bins+transit`` or ``bins``.
+        replicates: Bootstrap resamples that located the onset (0 for jumps).
+    """
+
+    standard_error: float
+    ci95: tuple[float, float]
+    statistical: float
+    model: float
+    method: str
+    replicates: int = 0
+
+    @classmethod
+    def combine(cls, delta_e: float, statistical: float, model: float, method: str,
+                replicates: int = 0) -> LocationError:
+        """The error of a location from its two parts."""
+        se = math.hypot(statistical, model)
+        ci = (delta_e - _Z95 * se, delta_e + _Z95 * se) if math.isfinite(se) else \
+            (math.nan, math.nan)
+        return cls(se, ci, statistical, model, method, replicates)
 
 
 @dataclass(frozen=True)
@@ -330,6 +405,8 @@ class BifurcationEvent:
         fit: The square-root fit (supercritical Hopf), else None.
         t: Time of the jump, s (nan for a fitted onset).
         fit_single: This direction's own fit when ``fit`` is the joint one, else None.
+        error: The location's uncertainty (None until ``analyze_bins`` computes it).
+        n_records: Records whose bins located the event (several when records are pooled).
     """
 
     type: str
@@ -342,6 +419,8 @@ class BifurcationEvent:
     fit: OnsetFit | None = None
     t: float = math.nan
     fit_single: OnsetFit | None = None
+    error: LocationError | None = None
+    n_records: int = 1
 
 
 @dataclass(frozen=True)
@@ -407,6 +486,20 @@ class SweepAnalysis:
         def deg(x: float) -> float:
             return round(math.degrees(x), 4)
 
+        def deg_or_none(x: float) -> float | None:
+            return deg(x) if math.isfinite(x) else None
+
+        def error(e: BifurcationEvent) -> dict[str, Any]:
+            err = e.error
+            if err is None:
+                return {'standard_error_deg': None, 'ci95_deg': None, 'n_records': e.n_records}
+            return {'standard_error_deg': deg_or_none(err.standard_error),
+                    'ci95_deg': [deg_or_none(err.ci95[0]), deg_or_none(err.ci95[1])]
+                    if math.isfinite(err.standard_error) else None,
+                    'error_parts_deg': {'statistical': deg_or_none(err.statistical),
+                                        'model': deg_or_none(err.model)},
+                    'error_method': err.method, 'n_records': e.n_records}
+
         return {
             'points': [{'delta_e_deg': deg(p.delta_e), 'theta_deg': deg(p.theta),
                         'kind': p.kind, 'direction': p.direction} for p in self.points],
@@ -416,9 +509,11 @@ class SweepAnalysis:
                  'amplitude_before_deg': deg(e.amplitude_before),
                  'amplitude_after_deg': deg(e.amplitude_after),
                  **({'cycles_on': e.cycles_on} if e.cycles_on else {}),
+                 **error(e),
                  **({'onset_gain_deg2_per_deg': round(e.fit.gain / _DEG, 5),
-                     'onset_standard_error_deg': deg(e.fit.delta_e_se)
-                     if math.isfinite(e.fit.delta_e_se) else None,
+                     'onset_standard_error_deg': error(e)['standard_error_deg'],
+                     'onset_normal_form_deg': deg(e.fit.alternative.delta_e)
+                     if e.fit.alternative is not None else None,
                      'fit_range_deg': [deg(e.fit.delta_e_range[0]),
                                        deg(e.fit.delta_e_range[1])]} if e.fit else {})}
                 for e in self.bifurcations],
@@ -668,13 +763,23 @@ def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int
         xh, lg, lw = p
         return (math.exp(lg) * _rounded_ramp(side * (x - xh), math.exp(lw)) + floor - y) / scale
 
+    def jac(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        # dR/du = Φ(u/w) and dR/dw = φ(u/w) for the rounded ramp R(u; w).
+        xh, lg, lw = p
+        g, w = math.exp(lg), math.exp(lw)
+        u = side * (x - xh)
+        z = u / w
+        return np.column_stack([-side * g * ndtr(z), g * _rounded_ramp(u, w),
+                                g * w * np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)]) / scale
+
     lg0 = math.log(gain)
     lower = np.array([x0 - _ONSET_MAX_SHIFT, lg0 - math.log(4.0), math.log(0.1 * _DEG)])
     upper = np.array([x0 + _ONSET_MAX_SHIFT, lg0 + math.log(4.0), math.log(max_width)])
     best = None
     for w0 in (0.3 * _DEG, 0.8 * _DEG):
         p0 = np.clip([x0, lg0, math.log(w0)], lower + 1e-9, upper - 1e-9)
-        r = least_squares(res, p0, bounds=(lower, upper), x_scale=np.array([_DEG, 1.0, 1.0]))
+        r = least_squares(res, p0, jac=jac, bounds=(lower, upper),
+                          x_scale=np.array([_DEG, 1.0, 1.0]))
         if best is None or r.cost < best.cost:
             best = r
     assert best is not None
@@ -722,7 +827,9 @@ def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, h
                 np.count_nonzero(sel) < 6:
             return fit
         floor = float(np.median(ys[far]))
-        slope = abs(float(np.polyfit(xs[cyc], ys[cyc], 1)[0]))
+        xc = xs[cyc] - xs[cyc].mean()
+        # (a resample may repeat one bin: no spread in δe, no slope)
+        slope = abs(float(np.dot(xc, ys[cyc]) / np.dot(xc, xc))) if np.dot(xc, xc) > 0 else 0.0
         new = _fit_rounded_onset(xs[sel], ys[sel], side, x, max(slope, 0.05 * _DEG), floor,
                                  opts.onset_rounding_max)
         clipped = min(max(new.delta_e, start - _ONSET_MAX_SHIFT), start + _ONSET_MAX_SHIFT)
@@ -736,19 +843,23 @@ def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, h
 
 @dataclass(frozen=True)
 class _OnsetSearch:
-    """Where one direction's onset was searched (kept for the joint fit of both directions).
+    """How one onset fit was made (kept for the joint fit and to repeat it in the bootstrap).
 
     Attributes:
         x_t: Boundary between the bins where the class changed, rad.
         side: +1 if the cycles lie above the onset, −1 below.
         lo: Lowest δe the fit may use, rad.
         hi: Highest δe the fit may use, rad.
+        start: The first estimate the fit started from, rad.
+        bins: The bins it was fitted to (one direction, or both for a joint fit).
     """
 
     x_t: float
     side: int
     lo: float
     hi: float
+    start: float
+    bins: tuple[BinSummary, ...] = ()
 
 
 def _onset(bins: Sequence[BinSummary], k: int, direction: int,
@@ -789,7 +900,7 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
     ev = BifurcationEvent('hopf_supercritical', fit.delta_e, _trim_at(bins, fit.delta_e),
                           direction, a_fix if entering else a_cyc,
                           a_cyc if entering else a_fix, 'higher' if side > 0 else 'lower', fit)
-    return ev, _OnsetSearch(x_t, side, lo, hi)
+    return ev, _OnsetSearch(x_t, side, lo, hi, x0, tuple(bins))
 
 
 def _joint_onsets(events: list[BifurcationEvent], searches: dict[int, _OnsetSearch],
@@ -822,11 +933,85 @@ def _joint_onsets(events: list[BifurcationEvent], searches: dict[int, _OnsetSear
                     not _located(fit, opts):
                 continue
             fit = _replace(fit, joint=True)
+            searches[id(fit)] = _OnsetSearch(0.5 * (si.x_t + sj.x_t), si.side,
+                                             max(si.lo, sj.lo), min(si.hi, sj.hi), guess,
+                                             tuple(both))
             for k in (i, j):
                 e = out[k]
                 th = _trim_at(bins_by_dir[e.direction], fit.delta_e)
                 out[k] = _replace(e, delta_e=fit.delta_e, theta=th, fit=fit, fit_single=e.fit)
             used |= {i, j}
+    return out
+
+
+def _normal_form_onset(bins: Sequence[BinSummary], fit: OnsetFit,
+                       opts: SweepAnalysisOptions) -> OnsetCurve | None:
+    """The noisy normal form fitted on the rounded ramp's final window (``onset_fit``)."""
+    xs = np.array([b.delta_e for b in bins])
+    ys = np.array([b.amplitude_rms for b in bins]) ** 2
+    u = fit.side * (xs - fit.delta_e)
+    window = (u >= -opts.onset_fixed_window) & (u <= opts.onset_cycle_window)
+    if np.count_nonzero(window) < 6:
+        return None
+    return fit_curve(NORMAL_FORM, xs[window], ys[window], fit.side, fit.delta_e,
+                     _ONSET_MAX_SHIFT)
+
+
+def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions,
+                 ) -> tuple[float, LocationError, OnsetCurve | None]:
+    """The reported onset, its error (``LocationError``) and the normal-form fit.
+
+    The onset is the midpoint of the rounded ramp's and the normal form's (``onset_fit``
+    explains why both); the bootstrap repeats both fits on each resample.
+    """
+    bins = sorted((b for b in search.bins if search.lo <= b.delta_e <= search.hi),
+                  key=lambda b: (b.direction, b.direction * b.delta_e))
+    alternative = _normal_form_onset(bins, fit, opts)
+    if alternative is None:
+        return fit.delta_e, LocationError.combine(fit.delta_e, math.nan, math.nan,
+                                                  'bootstrap+model'), None
+    onset = 0.5 * (fit.delta_e + alternative.delta_e)
+    model = 0.5 * abs(alternative.delta_e - fit.delta_e)
+    statistical = math.nan
+    found = 0
+    if opts.onset_bootstrap:
+        rng = np.random.default_rng(opts.bootstrap_seed)
+        strata = np.array([b.direction for b in bins])
+        located = []
+        for row in block_resamples(strata, opts.onset_bootstrap, opts.bootstrap_block, rng):
+            resample = [bins[i] for i in row]
+            again = _refine_onset(resample, search.start, fit.side, search.lo, search.hi, opts)
+            other = _normal_form_onset(resample, again, opts) if again is not None else None
+            if again is not None and other is not None:
+                located.append(0.5 * (again.delta_e + other.delta_e))
+        found = len(located)
+        # An onset the resamples mostly fail to find has no meaningful spread.
+        if found >= max(2, opts.onset_bootstrap // 2):
+            statistical = float(np.std(located, ddof=1))
+    return onset, LocationError.combine(onset, statistical, model, 'bootstrap+model',
+                                        found), alternative
+
+
+def _with_errors(events: list[BifurcationEvent], searches: dict[int, _OnsetSearch],
+                 opts: SweepAnalysisOptions) -> list[BifurcationEvent]:
+    """Locate every fitted onset at its shapes' midpoint with its error (a joint fit once)."""
+    done: dict[int, tuple[OnsetFit, float, float, LocationError, int]] = {}
+    out = []
+    for e in events:
+        if e.fit is None or id(e.fit) not in searches:
+            out.append(e)
+            continue
+        if id(e.fit) not in done:
+            search = searches[id(e.fit)]
+            onset, err, alternative = _onset_error(e.fit, search, opts)
+            u = e.fit.side * (np.array([b.delta_e for b in search.bins]) - onset)
+            near = [b.records for b, v in zip(search.bins, u)
+                    if -opts.onset_fixed_window <= v <= opts.onset_cycle_window]
+            done[id(e.fit)] = (_replace(e.fit, alternative=alternative), onset,
+                               _trim_at(search.bins, onset), err, max(near or [1]))
+        fit, onset, theta, err, records = done[id(e.fit)]
+        out.append(_replace(e, delta_e=onset, theta=theta, fit=fit, error=err,
+                            n_records=records))
     return out
 
 
@@ -844,7 +1029,7 @@ def _concat_trace(bins: Sequence[BinSummary]) -> BinTrace:
 
 
 def _locate_jump(bins: Sequence[BinSummary], k: int, a_old: float,
-                 a_new: float) -> tuple[float, float]:
+                 a_new: float) -> tuple[float, float, float]:
     """Where the state jumps between attractors, near the boundary of bins k, k+1.
 
     On the envelope trace (1-s moving average) of the bins around the jump: the first time the
@@ -855,7 +1040,9 @@ def _locate_jump(bins: Sequence[BinSummary], k: int, a_old: float,
     later (the transient), and the midpoint sits between both.
 
     Returns:
-        (δe, t) of the crossing; the bins' boundary and nan if the trace never crosses.
+        (δe, t) of the crossing and the transit: the δe between the crossings a quarter and
+        three quarters of the way (the bins' boundary, nan and a bin width if the trace
+        never crosses).
     """
     lo = max(0, k - 2)
     hi = min(len(bins), k + 4)
@@ -863,13 +1050,20 @@ def _locate_jump(bins: Sequence[BinSummary], k: int, a_old: float,
     order = np.argsort(tr.t)
     t, de, env = tr.t[order], tr.delta_e[order], tr.envelope[order]
     env_s = uniform_filter1d(env, size=max(1, int(round(_TRACE_RATE))), mode='nearest')
-    mid = 0.5 * (a_old + a_new)
-    past = env_s >= mid if a_new > a_old else env_s <= mid
-    cand = np.flatnonzero(past & (t >= bins[k].t_start))
-    if cand.size == 0:
-        return 0.5 * (bins[k].delta_e + bins[k + 1].delta_e), math.nan
-    i = int(cand[0])
-    return float(de[i]), float(t[i])
+    def crossing(fraction: float) -> int | None:
+        level = a_old + fraction * (a_new - a_old)
+        past = env_s >= level if a_new > a_old else env_s <= level
+        cand = np.flatnonzero(past & (t >= bins[k].t_start))
+        return int(cand[0]) if cand.size else None
+
+    i = crossing(0.5)
+    if i is None:
+        return 0.5 * (bins[k].delta_e + bins[k + 1].delta_e), math.nan, abs(
+            bins[k + 1].delta_e - bins[k].delta_e)
+    early, late = crossing(0.25), crossing(0.75)
+    transit = abs(float(de[late if late is not None else i] - de[early if early is not None
+                                                                else i]))
+    return float(de[i]), float(t[i]), transit
 
 
 def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
@@ -900,7 +1094,7 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
         # The bin at the boundary may hold part of the transient: use the quieter side bins.
         a_old = float(np.median([b.amplitude for b in before[:-1]] or [before[-1].amplitude]))
         a_new = float(np.median([b.amplitude for b in after[1:]] or [after[0].amplitude]))
-        x, t_j = _locate_jump(bins, k, a_old, a_new)
+        x, t_j, transit = _locate_jump(bins, k, a_old, a_new)
         old_cycle = before[0].kind == 'cycle' and a_old > opts.jump_min
         if a_new > a_old and not old_cycle:
             # The fixed point lost stability with no small cycle to take over: subcritical.
@@ -908,8 +1102,13 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             typ, side = 'hopf_subcritical', 'lower' if direction > 0 else 'higher'
         else:
             typ, side = 'cyclic_fold', ''
+        spread = math.hypot(opts.jump_transit_fraction * transit, opts.bin_width / math.sqrt(3.0))
+        records = max(b.records for b in bins[max(0, k - 1): k + 2])
         events.append(BifurcationEvent(typ, x, _trim_at(bins, x), direction, a_old, a_new,
-                                       side if typ == 'hopf_subcritical' else '', t=t_j))
+                                       side if typ == 'hopf_subcritical' else '', t=t_j,
+                                       error=LocationError.combine(x, spread, 0.0,
+                                                                   'bins+transit'),
+                                       n_records=records))
     # Folds of the fixed-point branch: θ jumps between consecutive fixed-point bins.
     for k in range(n - 2):
         b0, b2 = bins[k], bins[k + 2]
@@ -917,11 +1116,16 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             if abs(b2.theta_centre - b0.theta_centre) >= opts.fold_theta_min and \
                     not any(abs(j - k) <= 2 for j in jumps):
                 x = bins[k + 1].delta_e
+                # Somewhere within the bin either side of the middle one.
+                err = LocationError.combine(x, 2.0 * opts.bin_width / math.sqrt(12.0), 0.0,
+                                            'bins')
                 events.append(BifurcationEvent('fold', x, bins[k + 1].theta_centre, direction,
-                                               b0.amplitude, b2.amplitude))
+                                               b0.amplitude, b2.amplitude, error=err,
+                                               n_records=bins[k + 1].records))
     # Continuous transitions between fixed point and cycle. Classification flickers where
-    # small cycles sit in the turbulence, so transitions closer than onset_window are one
-    # onset (fitted from the first of them).
+    # small cycles sit in the turbulence, so transitions closer than onset_window to one that
+    # located an onset are that onset; a transition where none was found leaves the next one
+    # of the flicker to try.
     stops = [e.delta_e for e in events]
     last = -math.inf
     for k in range(n - 1):
@@ -930,16 +1134,17 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
         x_k = bins[k].delta_e
         if abs(x_k - last) <= opts.onset_window:
             continue
-        last = x_k
         found = _onset(bins, k, direction, opts, stops)
         if found is None:
             continue
+        last = x_k
         ev, search = found
         if not any(e.type == ev.type and abs(e.delta_e - ev.delta_e) <= opts.onset_window
                    for e in events):
             events.append(ev)
             if searches is not None:
                 searches[id(ev)] = search
+                searches[id(ev.fit)] = search
     return sorted(events, key=lambda e: -direction * e.delta_e)
 
 
@@ -1016,7 +1221,7 @@ def analyze_bins(bins: Iterable[BinSummary], opts: SweepAnalysisOptions | None =
         seq = classify(seq, opts)
         by_dir[d] = seq
         events += _events(seq, d, opts, searches)
-    events = _joint_onsets(events, searches, by_dir, opts)
+    events = _with_errors(_joint_onsets(events, searches, by_dir, opts), searches, opts)
     events.sort(key=lambda e: (e.direction, -e.direction * e.delta_e))
     hyst = _hysteresis(by_dir, events, opts)
     all_bins = tuple(by_dir[-1] + by_dir[1])
@@ -1046,7 +1251,7 @@ def _merge(group: list[BinSummary]) -> BinSummary:
         avg('stationary_fraction'), avg('amplitude'),
         math.sqrt(avg('amplitude_rms') ** 2), avg('steadiness'), avg('amplitude_periodic'),
         avg('omega'), avg('theta_max'),
-        avg('theta_min'), '', trace)
+        avg('theta_min'), '', trace, sum(b.records for b in group))
 
 
 # ---- offline ---------------------------------------------------------------------------------

@@ -92,8 +92,15 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
             xs = np.linspace(f.delta_e_range[0], f.delta_e_range[1], 200)
             ax2.plot(np.degrees(xs), np.degrees(np.degrees(f.mean_square(xs))), '-',
                      color=color, lw=1.0)
+            if f.alternative is not None:  # the normal-form shape: the onset's model error
+                ax2.plot(np.degrees(xs), np.degrees(np.degrees(f.alternative.mean_square(xs))),
+                         ':', color=color, lw=1.0)
+        if e.error is not None and math.isfinite(e.error.standard_error):
+            low, high = (math.degrees(v) for v in e.error.ci95)
+            ax.plot([low, high], [math.degrees(e.theta)] * 2, '-', color=color, lw=2.0,
+                    alpha=0.6)
     ax.set_ylabel('θ (deg)')
-    ax.set_title('Experimental orbit diagram (yellow: hysteresis)')
+    ax.set_title('Experimental orbit diagram (yellow: hysteresis; bars: 95 % intervals)')
     ax.legend(fontsize=7, loc='best', markerscale=1.5)
     ax.grid(alpha=0.3)
     ax2.set_xlabel('δe (deg)')

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis  # noqa: E402
 
 from psr_ros.core.bag_columns import read_columns  # noqa: E402
+from psr_ros.core.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape  # noqa: E402
 from psr_ros.core.plant_1dof import Plant1Dof  # noqa: E402
 from psr_ros.core.sweep_analysis import (  # noqa: E402
     BinSummary,
@@ -126,6 +128,31 @@ def test_json_document_contract() -> None:
     assert all(b['type'] in ('hopf_supercritical', 'hopf_subcritical', 'cyclic_fold', 'fold')
                and b['direction'] in (-1, 1) for b in doc['bifurcations'])
     assert set(doc['hysteresis'][0]) == {'delta_e_low_deg', 'delta_e_high_deg'}
+    # Every located point carries its error bar and the records it comes from.
+    for b in doc['bifurcations']:
+        assert b['standard_error_deg'] > 0.0 and b['n_records'] == 1
+        low, high = b['ci95_deg']
+        assert low < b['delta_e_deg'] < high
+        assert high - low == pytest.approx(2 * 1.96 * b['standard_error_deg'], abs=2e-4)
+        assert b['error_method'] in ('bootstrap+model', 'bins+transit', 'bins')
+
+
+def test_pooled_records_are_counted_and_narrow_the_onset() -> None:
+    one = _synthetic_onset_bins(-7.5 * DEG, 0.324 * DEG, 0.6 * DEG, 0.04 * DEG ** 2)
+    rng = np.random.default_rng(3)
+
+    def noisy(bins: list[BinSummary], sd: float) -> list[BinSummary]:
+        # 20 % scatter per record's bin, as the cycle side of a live record shows.
+        return [replace(b, amplitude_rms=b.amplitude_rms * math.sqrt(
+            max(0.05, 1.0 + sd * rng.standard_normal()))) for b in bins]
+
+    single = analyze_bins(noisy(one, 0.2))
+    pooled = analyze_bins([b for _ in range(4) for b in noisy(one, 0.2)])
+    e1 = next(e for e in single.bifurcations if e.type == 'hopf_supercritical')
+    e4 = next(e for e in pooled.bifurcations if e.type == 'hopf_supercritical')
+    assert e1.n_records == 1 and e4.n_records == 4
+    assert e1.error is not None and e4.error is not None
+    assert e4.error.statistical < e1.error.statistical
 
 
 def test_direction_from_command_trend() -> None:
@@ -193,17 +220,14 @@ def test_table_quasi_static_rate() -> None:
 
 
 def _synthetic_onset_bins(onset: float, gain: float, width: float, floor: float,
-                          ) -> list[BinSummary]:
-    """Bins of both directions whose mean squared envelope is the rounded square-root law."""
-    from scipy.special import ndtr
-
+                          shape: str = ROUNDED_RAMP, records: int = 1) -> list[BinSummary]:
+    """Bins of both directions whose mean squared envelope is one onset shape, exactly."""
     bins = []
     for direction in (-1, 1):
         for index in range(-44, -11):  # -11 .. -2.75 deg
             x = index * 0.25 * DEG
-            z = -(x - onset) / width  # cycles below the onset, as the Hawk's large cycle
-            ramp = width * (z * ndtr(z) + math.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi))
-            mean_square = gain * ramp + floor
+            # Cycles below the onset, as the Hawk's large cycle.
+            mean_square = gain * float(onset_shape(shape, np.array(-(x - onset)), width)) + floor
             skeleton = gain * max(0.0, -(x - onset))
             cycle = skeleton > 0.1 * DEG ** 2
             trace = BinTrace(*(np.zeros(2) for _ in range(4)))
@@ -212,7 +236,8 @@ def _synthetic_onset_bins(onset: float, gain: float, width: float, floor: float,
                 amplitude=math.sqrt(mean_square), amplitude_rms=math.sqrt(mean_square),
                 steadiness=0.8 if cycle else 0.4,
                 amplitude_periodic=math.sqrt(mean_square - 0.5 * floor), omega=7.0,
-                theta_max=math.nan, theta_min=math.nan, kind='', trace=trace))
+                theta_max=math.nan, theta_min=math.nan, kind='', trace=trace,
+                records=records))
     return bins
 
 
@@ -224,8 +249,27 @@ def test_onset_fit_is_not_pulled_by_the_rounding() -> None:
     assert {e.direction for e in onsets} == {-1, 1}
     for e in onsets:
         assert e.fit is not None and e.fit.joint
-        assert abs(e.delta_e / DEG + 7.5) < 0.05
+        assert abs(e.fit.delta_e / DEG + 7.5) < 0.05
         assert e.fit.gain / DEG == pytest.approx(0.324, rel=0.05)
         assert e.fit.width / DEG == pytest.approx(1.0, rel=0.1)
-        assert e.fit.delta_e_se < 0.01 * DEG
         assert e.cycles_on == 'lower'
+
+
+@pytest.mark.parametrize('shape', [ROUNDED_RAMP, NORMAL_FORM])
+def test_an_onset_of_either_shape_lies_inside_its_interval(shape: str) -> None:
+    # The two shapes bracket the plants' onsets: whichever the data follow, the reported onset
+    # (their fits' midpoint) holds the truth within its model error, and the fit of that
+    # shape finds it.
+    bins = _synthetic_onset_bins(-7.5 * DEG, 0.324 * DEG, 0.6 * DEG, 0.04 * DEG ** 2, shape)
+    onsets = [e for e in analyze_bins(bins).bifurcations if e.type == 'hopf_supercritical']
+    assert len(onsets) == 2
+    for e in onsets:
+        assert e.fit is not None and e.fit.alternative is not None and e.error is not None
+        own = e.fit.delta_e if shape == ROUNDED_RAMP else e.fit.alternative.delta_e
+        assert abs(own / DEG + 7.5) < 0.05
+        assert e.delta_e == pytest.approx(0.5 * (e.fit.delta_e + e.fit.alternative.delta_e))
+        assert e.error.model == pytest.approx(0.5 * abs(e.fit.delta_e - e.fit.alternative.delta_e))
+        low, high = e.error.ci95
+        assert low <= -7.5 * DEG <= high
+        assert e.error.standard_error == pytest.approx(math.hypot(e.error.statistical,
+                                                                  e.error.model))
