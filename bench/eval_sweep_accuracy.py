@@ -140,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     header = ('rig', 'rate', 'records', 'point', 'found', 'bias', 'spread', 'median SE',
               'z RMS', '95 % cover', 'within 3.3 SE')
     lines = []
+    passed: list[tuple[str, str, str, str]] = []
     for rig_path in args.rigs:
         rig = load_rig_config(rig_path)
         points = expected_points(plant_from_config(rig).ground_truth())
@@ -149,13 +150,18 @@ def main(argv: list[str] | None = None) -> int:
             for pool in args.pool:
                 table: dict[str, list[tuple[float, float]]] = {label: [] for label, *_ in points}
                 groups = [args.seeds[i:i + pool] for i in range(0, len(args.seeds), pool)]
+                verdicts = []
                 for group in groups:
                     if len(group) < pool:
                         continue
                     recs = [record_columns(rig, rate, seed, args.cache) for seed in group]
                     res = analyze_sweep(recs)  # type: ignore[arg-type]
-                    for label, val in errors(res, points).items():
+                    found = errors(res, points)
+                    for label, val in found.items():
                         table[label].append(val)
+                    # The demo's verdict on this analysis: every point found, each within
+                    # VERDICT_Z of its standard error.
+                    verdicts.append(all(abs(e) <= VERDICT_Z * se for e, se in found.values()))
                 for label, *_ in points:
                     s = summary(table[label])
                     lines.append((rig.name, f'{rate:g}x', str(pool), label,
@@ -163,16 +169,28 @@ def main(argv: list[str] | None = None) -> int:
                                   f'{s["sd"]:.3f}', f'{s["se"]:.3f}', f'{s["z_sd"]:.2f}',
                                   f'{100 * s["cover95"]:.0f} %', f'{100 * s["pass33"]:.0f} %'))
                     print('  '.join(lines[-1]), file=sys.stderr, flush=True)
+                passed.append((rig.name, f'{rate:g}x', str(pool),
+                               f'{sum(verdicts)}/{len(verdicts)}'))
+                print('  verdict passes', passed[-1][-1], file=sys.stderr, flush=True)
+    verdict_header = ('rig', 'rate', 'records', 'analyses passing the verdict')
     if args.markdown:
         print('| ' + ' | '.join(header) + ' |')
         print('|' + '---|' * len(header))
         for row in lines:
             print('| ' + ' | '.join(row) + ' |')
+        print()
+        print('| ' + ' | '.join(verdict_header) + ' |')
+        print('|' + '---|' * len(verdict_header))
+        for verdict in passed:
+            print('| ' + ' | '.join(verdict) + ' |')
     else:
         widths = [max(len(h), *(len(r[i]) for r in lines)) for i, h in enumerate(header)]
         print('  '.join(h.ljust(w) for h, w in zip(header, widths)))
         for row in lines:
             print('  '.join(c.ljust(w) for c, w in zip(row, widths)))
+        print('  '.join(verdict_header))
+        for verdict in passed:
+            print('  '.join(verdict))
     return 0
 
 

@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
@@ -103,6 +103,7 @@ _FLOOR_BAND = (1.75 * _DEG, 3.5 * _DEG)
 _ONSET_ITERATIONS = 4
 _ONSET_MAX_SHIFT = 1.0 * _DEG
 _Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+_MODEL_WINDOWS = (0.75, 1.25)  # cycle-side windows (× the option) of an onset's model error
 
 
 class SweepColumns(Protocol):
@@ -351,10 +352,11 @@ class LocationError:
     Supercritical Hopf (``method='bootstrap+model'``): the statistical error is the standard
     deviation of the onset over a moving-block bootstrap of the bins of each sweep direction,
     the whole fit (window re-centring included) repeated on each resample; the model error is
-    half the distance between the rounded-ramp onset and the noisy normal form's on the same
-    window (``onset_fit``: the two shapes bracket the test plants, and no record tells them
-    apart). Jumps (``method='bins+transit'``): a noise-driven escape makes the jump early or late
-    by up to about a bin (0.1-0.16 deg spread on the Hawk plant, 0.01 deg on the tanh-envelope
+    half the range of the onsets of the rounded ramp and the noisy normal form (``onset_fit``:
+    the two shapes bracket the test plants, and no record tells them apart), each on the
+    default, a shorter and a longer cycle-side window (``_onset_error``). Jumps
+    (``method='bins+transit'``): a noise-driven escape makes the jump early or late by up to
+    about a bin (0.1-0.16 deg spread on the Hawk plant, 0.01 deg on the tanh-envelope
     plant, whose fixed point does not slow down), taken as uniform over the two bins around
     it (w/√3), with the part ``jump_transit_fraction`` of the δe the envelope took to cross
     between the attractors in quadrature. No record measures the escape's spread itself, so
@@ -678,9 +680,7 @@ def classify(bins: Sequence[BinSummary], opts: SweepAnalysisOptions) -> list[Bin
     return [_replace(b, kind='cycle' if c > 0.5 else FIXED_POINT) for b, c in zip(bins, smooth)]
 
 
-def _replace(b: BinSummary, **changes: Any) -> BinSummary:
-    from dataclasses import replace
-
+def _replace(b: Any, **changes: Any) -> Any:
     return replace(b, **changes)
 
 
@@ -962,7 +962,10 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
     """The reported onset, its error (``LocationError``) and the normal-form fit.
 
     The onset is the midpoint of the rounded ramp's and the normal form's (``onset_fit``
-    explains why both); the bootstrap repeats both fits on each resample.
+    explains why both). The model error is half the range of the onsets both shapes give on
+    cycle-side windows of 0.75, 1 and 1.25 times ``onset_cycle_window``: how far the cycle
+    branch keeps to the square-root law is a property of the rig that one record does not
+    settle. The bootstrap repeats both default fits on each resample.
     """
     bins = sorted((b for b in search.bins if search.lo <= b.delta_e <= search.hi),
                   key=lambda b: (b.direction, b.direction * b.delta_e))
@@ -971,7 +974,13 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
         return fit.delta_e, LocationError.combine(fit.delta_e, math.nan, math.nan,
                                                   'bootstrap+model'), None
     onset = 0.5 * (fit.delta_e + alternative.delta_e)
-    model = 0.5 * abs(alternative.delta_e - fit.delta_e)
+    variants = [fit.delta_e, alternative.delta_e]
+    for factor in _MODEL_WINDOWS:
+        varied = replace(opts, onset_cycle_window=factor * opts.onset_cycle_window)
+        again = _refine_onset(bins, search.start, fit.side, search.lo, search.hi, varied)
+        other = _normal_form_onset(bins, again, varied) if again is not None else None
+        variants += [v.delta_e for v in (again, other) if v is not None]
+    model = 0.5 * (max(variants) - min(variants))
     statistical = math.nan
     found = 0
     if opts.onset_bootstrap:
