@@ -16,8 +16,9 @@ reported 95 % interval, and the fraction within 3.3 standard errors (the demo's 
 With ``--markdown`` the table is printed as Markdown (the README carries it).
 
 Run: python bench/eval_sweep_accuracy.py [--rigs PATH ...] [--seeds 1 ... 30] [--rates 1 2]
-[--pool 1 2 4] [--cache DIR] [--markdown] (``--cache`` keeps the simulated records as .npz,
-per rig name, so repeated runs only re-analyse).
+[--pool 1 2 4] [--cache DIR] [--markdown] [--bags BAG ...] (``--cache`` keeps the simulated
+records as .npz, per rig name, so repeated runs only re-analyse; ``--bags`` analyses
+recordings of the first rig, e.g. the live demo's ``demo_output/*/sweep_bag``, instead).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from psr_ros.core.bag_columns import read_columns  # noqa: E402
 from psr_ros.core.plant_1dof import GroundTruth1Dof  # noqa: E402
 from psr_ros.core.plant_family import plant_from_config  # noqa: E402
 from psr_ros.core.rig_config import RigConfig, load_rig_config  # noqa: E402
@@ -120,6 +122,10 @@ def summary(rows: list[tuple[float, float]]) -> dict[str, float]:
             'pass33': float(np.sum(np.abs(z[ok]) <= VERDICT_Z) / v.shape[0])}
 
 
+def _rate(rate: float | str) -> str:
+    return rate if isinstance(rate, str) else f'{rate:g}x'
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the evaluation; return 0."""
     root = Path(__file__).resolve().parents[1] / 'config' / 'rigs'
@@ -136,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                     help='records per analysis (consecutive seeds pooled)')
     ap.add_argument('--cache', type=Path, default=None)
     ap.add_argument('--markdown', action='store_true', help='print the table as Markdown')
+    ap.add_argument('--bags', type=Path, nargs='+', default=None,
+                    help='analyse these recordings (e.g. demo_output/*/sweep_bag) of the first '
+                         'rig instead of emulated records')
     args = ap.parse_args(argv)
     header = ('rig', 'rate', 'records', 'point', 'found', 'bias', 'spread', 'median SE',
               'z RMS', '95 % cover', 'within 3.3 SE')
@@ -146,15 +155,17 @@ def main(argv: list[str] | None = None) -> int:
         points = expected_points(plant_from_config(rig).ground_truth())
         print(f'rig {rig.name}: ' + ', '.join(f'{label} {x:.2f}' for label, _, _, x in points),
               file=sys.stderr, flush=True)
-        for rate in args.rates:
+        for rate in (args.rates if args.bags is None else ['live']):
             for pool in args.pool:
                 table: dict[str, list[tuple[float, float]]] = {label: [] for label, *_ in points}
-                groups = [args.seeds[i:i + pool] for i in range(0, len(args.seeds), pool)]
+                seeds = args.seeds if args.bags is None else list(range(len(args.bags)))
+                groups = [seeds[i:i + pool] for i in range(0, len(seeds), pool)]
                 verdicts = []
                 for group in groups:
                     if len(group) < pool:
                         continue
-                    recs = [record_columns(rig, rate, seed, args.cache) for seed in group]
+                    recs = [record_columns(rig, rate, seed, args.cache) if args.bags is None
+                            else read_columns(args.bags[seed]) for seed in group]
                     res = analyze_sweep(recs)  # type: ignore[arg-type]
                     found = errors(res, points)
                     for label, val in found.items():
@@ -164,12 +175,12 @@ def main(argv: list[str] | None = None) -> int:
                     verdicts.append(all(abs(e) <= VERDICT_Z * se for e, se in found.values()))
                 for label, *_ in points:
                     s = summary(table[label])
-                    lines.append((rig.name, f'{rate:g}x', str(pool), label,
+                    lines.append((rig.name, _rate(rate), str(pool), label,
                                   f'{int(s["found"])}/{int(s["n"])}', f'{s["bias"]:+.3f}',
                                   f'{s["sd"]:.3f}', f'{s["se"]:.3f}', f'{s["z_sd"]:.2f}',
                                   f'{100 * s["cover95"]:.0f} %', f'{100 * s["pass33"]:.0f} %'))
                     print('  '.join(lines[-1]), file=sys.stderr, flush=True)
-                passed.append((rig.name, f'{rate:g}x', str(pool),
+                passed.append((rig.name, _rate(rate), str(pool),
                                f'{sum(verdicts)}/{len(verdicts)}'))
                 print('  verdict passes', passed[-1][-1], file=sys.stderr, flush=True)
     verdict_header = ('rig', 'rate', 'records', 'analyses passing the verdict')

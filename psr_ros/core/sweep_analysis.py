@@ -102,6 +102,7 @@ _TRACE_RATE = 10.0  # Hz: decimated envelope trace kept per bin for locating jum
 _FLOOR_BAND = (1.75 * _DEG, 3.5 * _DEG)
 _ONSET_ITERATIONS = 4
 _ONSET_MAX_SHIFT = 1.0 * _DEG
+_ONSET_FALLBACK_START = 0.5 * _DEG  # behind the transition, when the line finds no start
 _Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 _MODEL_WINDOWS = (0.75, 1.25)  # cycle-side windows (× the option) of an onset's model error
 
@@ -881,19 +882,27 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
             lo = max(lo, s + opts.bin_width)
         elif s > x_t + 0.5 * opts.bin_width:
             hi = min(hi, s - opts.bin_width)
-    x0 = _onset_data(bins, x_t, side, opts, lo, hi)
-    if x0 is None:  # no fixed-point floor or no branch rising out of it: no onset here
-        return None
-    # The onset lies behind where the cycles became visible, as far back as the line looks;
-    # a line through flickering bins can extrapolate far outside that, and then the fit
-    # starts midway instead.
+    # The onset lies behind where the cycles became visible, as far back as the line through
+    # A² looks; a line through flickering bins can extrapolate far outside that, and then the
+    # fit starts midway instead. Where the line finds no branch, or its start leads to no
+    # located onset, the fit starts half a degree behind the transition (the small cycles of
+    # a turbulent record are often visible only from there).
     back = _onset_lookback(opts)
-    if not -back <= side * (x0 - x_t) <= opts.bin_width:
-        x0 = x_t - side * 0.5 * back
-    if not lo <= x0 <= hi:
-        return None
-    fit = _refine_onset(bins, x0, side, lo, hi, opts)
-    if fit is None or not lo <= fit.delta_e <= hi or not _located(fit, opts):
+    line = _onset_data(bins, x_t, side, opts, lo, hi)
+    starts = []
+    if line is not None:
+        starts.append(line if -back <= side * (line - x_t) <= opts.bin_width
+                      else x_t - side * 0.5 * back)
+    starts.append(x_t - side * _ONSET_FALLBACK_START)
+    fit = x0 = None
+    for x0 in starts:
+        if not lo <= x0 <= hi:
+            continue
+        fit = _refine_onset(bins, x0, side, lo, hi, opts)
+        if fit is not None and lo <= fit.delta_e <= hi and _located(fit, opts):
+            break
+        fit = None
+    if fit is None or x0 is None:
         return None
     a_cyc = bins[k + 1].amplitude if entering else bins[k].amplitude
     a_fix = bins[k].amplitude if entering else bins[k + 1].amplitude
