@@ -73,6 +73,24 @@ rig:
                                # make the model jump across the unstable cycle well inside the
                                # hysteresis band, as the paper reports, and blur its edges)
 
+  # Optional: the tailplane doublets of damping-dwell plans (StartSweep dwell_delta_e; the
+  # analysis is psr_ros.core.damping_dwells). At each level: spacing, then per doublet
+  # +amplitude for half_period, -amplitude for half_period, and spacing of free response.
+  damping_dwells:
+    amplitude_deg: 0.5         # deg: a ~1.2 deg free response near the onsets, 3.5x the
+                               # turbulence-driven wander there (0.3-0.37 deg); the damping's
+                               # growth with amplitude is in the fitted (Landau) decay, and
+                               # 0.25 deg left the responses in the wander. Linear pitch bound
+                               # 8 |Cme/Cma| a = 5.2 deg, far inside the 40 deg stops
+    half_period: 0.5           # s: ~pi/omega (omega 6.0-6.7 rad/s on the fixed-point range), so
+                               # the doublet's three steps add in phase; the servo slews and
+                               # settles an edge in 0.09 s
+    spacing: 8.0               # s of free response: near both onsets the responses decay at
+                               # >= 0.4 1/s in this tunnel (turbulence adds damping), so 8 s is
+                               # > 3 e-folds, down to the turbulence level
+    doublets_per_dwell: 25     # the error of a level's damping falls as 1/sqrt(count); 25 take
+                               # 3.8 min per level
+
   # Optional, dof 1 only: the physics twin (psr_ros.core.plant_1dof) and its bifurcation
   # structure; the single source of its numbers. See docs/emulator_ground_truth.md.
   #   theta'' = (V/Vo)^2 [-omega^2 (theta - trim) - D(rho) theta'],

@@ -25,6 +25,8 @@ Layout (all keys under a single top-level ``rig:``)::
       limits: {theta, gamma}                               # rad, gimbal stops (±)
       turbulence: {intensity, bandwidth, [alpha_gust]}     # optional
       plant_1dof: {...}                                    # optional, dof 1 only
+      damping_dwells: {amplitude_deg, half_period, spacing,
+                       doublets_per_dwell}                 # optional; deg, s, s, count
       site:   {gravity}                                    # optional; m/s^2 (9.80665 if absent)
 
 Keys in brackets are optional. Any other key, a missing key, a value of the wrong type or a
@@ -53,6 +55,7 @@ __all__ = [
     'AeroConfig',
     'AirConfig',
     'CounterbalanceConfig',
+    'DampingDwellsConfig',
     'LimitsConfig',
     'ModelConfig',
     'RigConfig',
@@ -328,6 +331,33 @@ class TurbulenceConfig:
 
 
 @dataclass(frozen=True)
+class DampingDwellsConfig:
+    """Tailplane doublets of a damping-dwell plan (``psr_ros.core.sweep_plan``).
+
+    At each held level the plan waits ``spacing``, then repeats ``doublets_per_dwell`` times: a
+    doublet (+amplitude for ``half_period``, -amplitude for ``half_period``, back to the level)
+    and ``spacing`` of free response, whose decay ``psr_ros.core.damping_dwells`` measures.
+
+    Attributes:
+        amplitude: Doublet amplitude about the held level, rad.
+        half_period: Duration of each of the two excursions, s.
+        spacing: Hold at the level after each doublet (and before the first), s: the free
+            response, long enough for it to decay to the turbulence level.
+        doublets_per_dwell: Doublets at each level.
+    """
+
+    amplitude: float
+    half_period: float
+    spacing: float
+    doublets_per_dwell: int
+
+    @property
+    def duration(self) -> float:
+        """Time at one level: the first settle and every doublet with its free response, s."""
+        return self.spacing + self.doublets_per_dwell * (2.0 * self.half_period + self.spacing)
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """A validated rig configuration.
 
@@ -348,6 +378,7 @@ class RigConfig:
         plant: The ``plant_1dof`` section as a read-only mapping (dof 1 only), or None; its
             contents are validated by ``psr_ros.core.plant_1dof``.
         site: Where the rig stands (its gravity).
+        damping_dwells: Doublets of the damping-dwell plans, or None (no such plans).
     """
 
     name: str
@@ -365,6 +396,7 @@ class RigConfig:
     source: Path | None = None
     plant: Mapping[str, Any] | None = None
     site: SiteConfig = SiteConfig()
+    damping_dwells: DampingDwellsConfig | None = None
 
     @property
     def sample_period(self) -> float:
@@ -471,8 +503,17 @@ _TURBULENCE = {
                        required=False, default=0.0),
 }
 
+_DWELLS = {
+    'amplitude_deg': _positive('deg'),
+    'half_period': _positive('s'),
+    'spacing': _positive('s'),
+    'doublets_per_dwell': _Num('count', lambda v: v >= 3, 'an integer >= 3 [count] (the '
+                               'analysis estimates each level\'s error from its doublets)',
+                               integer=True),
+}
+
 _SECTIONS = ('name', 'dof', 'sample_rate_hz', 'air', 'model', 'strut', 'counterbalance', 'aero',
-             'servo', 'sensors', 'limits', 'turbulence', 'plant_1dof', 'site')
+             'servo', 'sensors', 'limits', 'turbulence', 'plant_1dof', 'site', 'damping_dwells')
 
 
 class _Ctx:
@@ -653,10 +694,16 @@ def rig_config_from_dict(data: Mapping[str, Any], source: Path | str | None = No
         plant = freeze(ctx.mapping(rig['plant_1dof'], 'rig.plant_1dof',
                                    'the 1-DOF plant parameters'))
 
+    dwells: DampingDwellsConfig | None = None
+    if rig.get('damping_dwells') is not None:
+        dwells = _damping_dwells(ctx, ctx.mapping(rig['damping_dwells'], 'rig.damping_dwells',
+                                                  'the doublets of damping-dwell plans'),
+                                 servo, aero, limits, rate)
+
     return RigConfig(name=name, dof=int(dof), sample_rate_hz=rate, air=air, model=model,
                      strut=strut, counterbalance=counterbalance, aero=aero, servo=servo,
                      sensors=sensors, limits=limits, turbulence=turbulence, source=src,
-                     plant=plant, site=site)
+                     plant=plant, site=site, damping_dwells=dwells)
 
 
 def _counterbalance(ctx: _Ctx, data: Mapping[str, Any], gravity: float) -> CounterbalanceConfig:
@@ -673,6 +720,47 @@ def _counterbalance(ctx: _Ctx, data: Mapping[str, Any], gravity: float) -> Count
     load = ctx.number(data, key, _COUNTERBALANCE_LOAD[key], path)
     mass = load if key == 'mass' else load / gravity
     return CounterbalanceConfig(mass=mass, x=place['x'], z=place['z'], weight=mass * gravity)
+
+
+def _damping_dwells(ctx: _Ctx, data: Mapping[str, Any], servo: ServoConfig, aero: AeroConfig,
+                    limits: LimitsConfig, rate: float) -> DampingDwellsConfig:
+    """The doublets, checked against the servo envelope and the gimbal stops."""
+    path = 'rig.damping_dwells'
+    v = ctx.section(data, _DWELLS, path)
+    amplitude = math.radians(v['amplitude_deg'])
+    half = v['half_period']
+    travel = servo.max - servo.min
+    if 2.0 * amplitude >= travel:
+        raise ctx.error(f'{path}.amplitude_deg', f'{v["amplitude_deg"]!r} deg spans the whole '
+                        'servo travel', f'2 amplitude below max - min = '
+                        f'{math.degrees(travel):.1f} [deg]', 'use a small perturbation')
+    # The guard rate-limits every command: the servo must slew each edge (the middle one is
+    # 2 amplitude) and settle well inside an excursion, or the doublet is the servo's shape.
+    slew = 2.0 * amplitude / servo.rate_limit + 3.0 * servo.time_constant
+    if slew > 0.25 * half:
+        raise ctx.error(f'{path}.half_period', f'{half!r} s is too short for the servo',
+                        f'>= 4 x (2 amplitude / rate_limit + 3 time_constant) = '
+                        f'{4.0 * slew:.3f} [s]', 'lengthen it or reduce amplitude_deg')
+    if half < 5.0 / rate:
+        raise ctx.error(f'{path}.half_period', f'{half!r} s is under 5 sample periods',
+                        f'>= {5.0 / rate:g} [s]', 'lengthen it')
+    if v['spacing'] < 8.0 * half:
+        raise ctx.error(f'{path}.spacing', f'{v["spacing"]!r} s is not long against the doublet',
+                        f'>= 4 doublet lengths = {8.0 * half:g} [s]',
+                        'give the free response time to decay to the turbulence level')
+    # Linear bound on the pitch excursion: the three steps of a doublet (a, -2a, a) each move
+    # the trim by |Cme/Cma| times the step, and an undamped oscillator's step response peaks at
+    # twice the step, so |Δθ| <= 8 |Cme/Cma| a. It must stay well inside the gimbal stops.
+    if aero.Cma < 0.0:
+        bound = 8.0 * abs(aero.Cme / aero.Cma) * amplitude
+        if bound > 0.5 * limits.theta:
+            raise ctx.error(f'{path}.amplitude_deg', f'{v["amplitude_deg"]!r} deg could drive '
+                            f'the model {math.degrees(bound):.1f} deg in pitch',
+                            f'8 |Cme/Cma| amplitude below half the gimbal stop '
+                            f'({math.degrees(0.5 * limits.theta):.1f} deg)',
+                            'reduce amplitude_deg')
+    return DampingDwellsConfig(amplitude=amplitude, half_period=half, spacing=v['spacing'],
+                               doublets_per_dwell=int(v['doublets_per_dwell']))
 
 
 def load_rig_config(path: Path | str) -> RigConfig:

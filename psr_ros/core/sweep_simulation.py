@@ -1,4 +1,5 @@
-"""Offline emulated rig records: tailplane sweeps, dwells and steps on the 1-DOF Hawk plant.
+"""Offline emulated rig records: tailplane sweeps, dwells, doublets and steps on the 1-DOF Hawk
+plant.
 
 Generates what the rig would record (RigSample columns, or a bag) for a commanded tailplane
 schedule, from the emulator's own physics: ``Plant1Dof`` (pitch dynamics), tunnel turbulence
@@ -37,10 +38,13 @@ from psr_ros.core.bag_types import (
 from psr_ros.core.plant_1dof import Gust, Plant1Dof, SensorModel
 from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.servo import Servo, ServoDynamics
+from psr_ros.core.sweep_plan import DOUBLET, SweepPlan, SweepRequest
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
+
+    from psr_ros.core.rig_config import DampingDwellsConfig
 
 __all__ = [
     'STATUS_ARMED',
@@ -168,6 +172,56 @@ class SweepProfile:
             t.append(now)
             d.append(float(lev))
         return cls(tuple(t), tuple(d), 'steps ' + ', '.join(f'{x / _DEG:g}' for x in levels))
+
+    @classmethod
+    def from_plan(cls, plan: SweepPlan, label: str = '') -> SweepProfile:
+        """The schedule the sweep node commands for a plan, exactly (ramps, holds, doublets)."""
+        t: list[float] = [0.0]
+        d: list[float] = [plan.segments[0].delta_e_from]
+        for seg in plan.segments:
+            if seg.state == DOUBLET:
+                mid = seg.t_start + 0.5 * seg.duration
+                lo, hi = seg.delta_e_from - seg.amplitude, seg.delta_e_from + seg.amplitude
+                t += [seg.t_start, seg.t_start, mid, mid, seg.t_end, seg.t_end]
+                d += [seg.delta_e_from, hi, hi, lo, lo, seg.delta_e_to]
+            else:
+                t += [seg.t_start, seg.t_end]
+                d += [seg.delta_e_from, seg.delta_e_to]
+        return cls(tuple(t), tuple(d), label)
+
+    @classmethod
+    def damping_dwells(cls, levels: Sequence[float], doublets: DampingDwellsConfig, *,
+                       rate: float, start: float | None = None, end: float | None = None,
+                       settle: float = 0.0) -> SweepProfile:
+        """A damping-dwell plan: each level held while the doublets are superposed on it.
+
+        Built through ``SweepPlan``, so it is the node's schedule for the same request.
+
+        Args:
+            levels: Held deflections, in order, rad.
+            doublets: Doublet amplitude, half-period, spacing and count (rig config
+                ``damping_dwells``).
+            rate: Ramp rate between levels, rad/s.
+            start: Deflection held for ``settle`` first, rad (default: the first level).
+            end: Deflection ramped to at the end, rad (default: the last level).
+            settle: Hold at start, s.
+
+        Returns:
+            The profile.
+        """
+        if not levels:
+            raise InputError('SweepProfile.damping_dwells: need at least one level')
+        first = float(levels[0]) if start is None else float(start)
+        last = float(levels[-1]) if end is None else float(end)
+        try:
+            plan = SweepPlan(SweepRequest(first, last, rate, settle,
+                                          dwell_delta_e=tuple(float(x) for x in levels),
+                                          doublets=doublets))
+        except ValueError as error:
+            raise InputError(f'SweepProfile.damping_dwells: {error}') from error
+        return cls.from_plan(plan, 'damping dwells ' + ', '.join(f'{x / _DEG:g}' for x in levels)
+                             + f' deg, {doublets.doublets_per_dwell} doublets of '
+                             f'{doublets.amplitude / _DEG:g} deg each')
 
 
 @dataclass

@@ -263,3 +263,65 @@ def test_counterbalance_as_mass_or_weight(m2370_raw: dict[str, Any]) -> None:
     del no_site['rig']['site']
     cb = rig_config_from_dict(no_site).counterbalance
     assert cb is not None and cb.mass == 40.0 / 9.80665
+
+
+def test_hawk_damping_dwells_load_in_si() -> None:
+    dwells = load_rig_config(HAWK).damping_dwells
+    assert dwells is not None
+    assert dwells.amplitude == pytest.approx(0.5 * DEG)
+    assert (dwells.half_period, dwells.spacing, dwells.doublets_per_dwell) == (0.5, 8.0, 25)
+    assert isinstance(dwells.doublets_per_dwell, int)
+    assert dwells.duration == pytest.approx(8.0 + 25 * (1.0 + 8.0))
+
+
+def test_damping_dwells_are_optional(hawk_raw: dict[str, Any]) -> None:
+    data = copy.deepcopy(hawk_raw)
+    del data['rig']['damping_dwells']
+    assert rig_config_from_dict(data).damping_dwells is None
+
+
+# (mutation, key path that must be named, text that must appear)
+DWELLS_BROKEN = [
+    (_delete('rig.damping_dwells.spacing'), 'rig.damping_dwells.spacing', 'missing'),
+    (_set('rig.damping_dwells.amplitude', 0.5), 'rig.damping_dwells.amplitude', 'unknown key'),
+    (_set('rig.damping_dwells.amplitude_deg', -0.5), 'rig.damping_dwells.amplitude_deg',
+     'deg'),
+    # 2 x 25 deg spans the 40 deg servo travel.
+    (_set('rig.damping_dwells.amplitude_deg', 25.0), 'rig.damping_dwells.amplitude_deg',
+     'servo travel'),
+    # 8 |Cme/Cma| 3 deg = 31 deg of pitch: more than half the 40 deg stops.
+    (_set('rig.damping_dwells.amplitude_deg', 3.0), 'rig.damping_dwells.amplitude_deg',
+     'gimbal stop'),
+    # The servo needs 0.09 s (3 time constants) to settle an edge: a 0.2 s excursion is short.
+    (_set('rig.damping_dwells.half_period', 0.2), 'rig.damping_dwells.half_period',
+     'rate_limit'),
+    (_set('rig.damping_dwells.spacing', 3.0), 'rig.damping_dwells.spacing', 'doublet lengths'),
+    (_set('rig.damping_dwells.doublets_per_dwell', 2), 'rig.damping_dwells.doublets_per_dwell',
+     '>= 3'),
+    (_set('rig.damping_dwells.doublets_per_dwell', 7.5),
+     'rig.damping_dwells.doublets_per_dwell', 'integer'),
+    (_set('rig.damping_dwells', [0.5, 0.5]), 'rig.damping_dwells', 'mapping'),
+]
+
+
+@pytest.mark.parametrize(('mutate', 'key', 'text'), DWELLS_BROKEN,
+                         ids=[f'{b[1]}:{b[2]}' for b in DWELLS_BROKEN])
+def test_broken_damping_dwells_name_the_field_and_fix(
+        mutate: Callable[[dict[str, Any]], None], key: str, text: str,
+        hawk_raw: dict[str, Any]) -> None:
+    data = copy.deepcopy(hawk_raw)
+    mutate(data)
+    with pytest.raises(RigConfigError) as info:
+        rig_config_from_dict(data, source='/tmp/rigs/broken.yaml')
+    msg = str(info.value)
+    assert info.value.key_path == key, msg
+    assert text in msg and 'expected' in msg, msg
+
+
+def test_a_slower_servo_needs_longer_doublets(hawk_raw: dict[str, Any]) -> None:
+    # The check follows the servo: the same doublets are refused on a servo 20x slower.
+    data = copy.deepcopy(hawk_raw)
+    rig_config_from_dict(data)
+    data['rig']['servo']['rate_limit'] = 0.25
+    with pytest.raises(RigConfigError, match='half_period'):
+        rig_config_from_dict(data)
