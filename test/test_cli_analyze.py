@@ -110,3 +110,46 @@ def test_model_build_takes_the_sweep_managers_word(tmp_path: Path) -> None:
         AnalysisError.exit_code
     assert run(['model', 'build', str(told), '--out', str(tmp_path / 'told.yaml')]) == 0
     assert load_table(tmp_path / 'told.yaml').bifurcations
+
+
+@pytest.fixture(scope='module')
+def dwell_plan_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A damping-dwell plan on both sides of the stable range, in a quiet tunnel."""
+    from psr_ros.core.rig_config import DampingDwellsConfig
+
+    doublets = DampingDwellsConfig(amplitude=0.25 * DEG, half_period=0.5, spacing=8.0,
+                                   doublets_per_dwell=3)
+    levels = [x * DEG for x in (-3.0, -3.25, -3.5, -6.5, -6.75, -7.0)]
+    profile = SweepProfile.damping_dwells(levels, doublets, rate=0.25 * DEG)
+    record = simulate_record(profile, seed=5, turbulence=False)
+    return write_bag(record, tmp_path_factory.mktemp('dwells') / 'plan')
+
+
+def test_analyze_dwells_writes_json_and_png(dwell_plan_bag: Path, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / 'out'
+    assert run(['analyze', 'dwells', str(dwell_plan_bag), '--out', str(out)]) == 0
+    doc = json.loads((out / 'damping.json').read_text())
+    assert (out / 'damping.png').stat().st_size > 10_000
+    assert [round(d['level_deg'], 3) for d in doc['dwells']] == [-7.0, -6.75, -6.5, -3.5,
+                                                                  -3.25, -3.0]
+    assert all(d['doublets'] == 3 and d['sigma'] > 0 for d in doc['dwells'])
+    large, small = doc['onsets']
+    # Quiet tunnel: only the bend of σ(δe) across the levels is left (a line misses by ~0.1).
+    assert large['delta_e_deg'] == pytest.approx(-7.5, abs=0.15)
+    assert small['delta_e_deg'] == pytest.approx(-2.5, abs=0.15)
+    assert small['stable_side'] == 'below' and small['success']
+    assert small['interval_deg'][0] < small['delta_e_deg'] < small['interval_deg'][1]
+    assert doc['sources'] == [str(dwell_plan_bag)]
+    printed = capsys.readouterr().out
+    assert 'onset' in printed and 'damping.json' in printed
+
+
+def test_analyze_dwells_refuses_what_it_cannot_use(bags: dict[str, Path],
+                                                   dwell_plan_bag: Path, tmp_path: Path) -> None:
+    # A dwell record without doublets is a failed analysis (1); a file as --out is bad input (2).
+    assert run(['analyze', 'dwells', str(bags['dwell']), '--out', str(tmp_path / 'x')]) == 1
+    (tmp_path / 'file').write_text('')
+    assert run(['analyze', 'dwells', str(dwell_plan_bag), '--out', str(tmp_path / 'file')]) == 2
+    assert run(['analyze', 'dwells', str(dwell_plan_bag), '--out', str(tmp_path / 'y'),
+                '--window', '-1']) == 2

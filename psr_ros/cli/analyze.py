@@ -3,9 +3,11 @@
 ``psr analyze sweep BAG [BAG ...] --out DIR`` writes ``DIR/bifurcation.json`` (orbit-diagram
 points, located bifurcations, hysteresis bands; degrees) and ``DIR/bifurcation.png`` (both
 sweep directions overlaid). ``psr analyze phase BAG --delta-e DEG --out FILE.png`` draws the
-phase-plane density and time history at one deflection. Bags are read with
-``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep_analysis`` and
-rendered from its result.
+phase-plane density and time history at one deflection. ``psr analyze dwells BAG [BAG ...]
+--out DIR`` writes ``DIR/damping.json`` (per-level decay rates and the Hopf onsets where they
+extrapolate to zero; degrees) and ``DIR/damping.png``. Bags are read with
+``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep_analysis`` or
+``psr_ros.core.damping_dwells`` and rendered from its result.
 """
 
 from __future__ import annotations
@@ -13,12 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from psr_ros.cli.arguments import finite_float
 from psr_ros.errors import InputError
 
-__all__ = ['handle_phase', 'handle_sweep', 'read_bag', 'register']
+__all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'read_bag', 'register']
 
 
 def read_bag(path: Path, topic: str | None = None) -> object:
@@ -42,21 +46,32 @@ def _options(args: argparse.Namespace) -> object:
     return SweepAnalysisOptions(**kw)
 
 
-def handle_sweep(args: argparse.Namespace) -> int:
-    from psr_ros.core.sweep_analysis import analyze_sweep
-    from psr_ros.figures.sweep import bifurcation_figure, save
-
-    opts = _options(args)
-    out: Path = args.out
+def _output_folder(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise InputError(f'--out {out} exists and is not a folder')
+    return out
+
+
+def _write(out: Path, stem: str, analysis: Any, figure: Callable[[Any], Any]) -> None:
+    """DIR/<stem>.json from the result's to_dict() and DIR/<stem>.png from its figure."""
+    from psr_ros.figures.sweep import save
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f'{stem}.json').write_text(json.dumps(analysis.to_dict(), indent=1) + '\n',
+                                      encoding='utf-8')
+    save(figure(analysis), out / f'{stem}.png')
+
+
+def handle_sweep(args: argparse.Namespace) -> int:
+    from psr_ros.core.sweep_analysis import analyze_sweep
+    from psr_ros.figures.sweep import bifurcation_figure
+
+    opts = _options(args)
+    out = _output_folder(args.out)
     records = [read_bag(b, args.topic) for b in args.bags]
     analysis = analyze_sweep(records, opts, progress=args.progress,  # type: ignore[arg-type]
                              sources=[str(b) for b in args.bags])
-    out.mkdir(parents=True, exist_ok=True)
-    (out / 'bifurcation.json').write_text(json.dumps(analysis.to_dict(), indent=1) + '\n',
-                                          encoding='utf-8')
-    save(bifurcation_figure(analysis), out / 'bifurcation.png')
+    _write(out, 'bifurcation', analysis, bifurcation_figure)
     for e in analysis.bifurcations:
         se = e.fit.delta_e_se if e.fit is not None else math.nan
         spread = f' ± {math.degrees(se):.2f}' if math.isfinite(se) else ''
@@ -67,6 +82,41 @@ def handle_sweep(args: argparse.Namespace) -> int:
               f'{math.degrees(h.delta_e_high):.2f} deg')
     print(f'psr analyze sweep: {len(analysis.points)} points -> {out / "bifurcation.json"}, '
           f'{out / "bifurcation.png"}')
+    return 0
+
+
+def handle_dwells(args: argparse.Namespace) -> int:
+    from psr_ros.core.damping_dwells import DwellOptions, analyze_dwells
+    from psr_ros.figures.damping import damping_figure
+
+    kw: dict[str, object] = {'model': args.model, 'hopf_model': args.hopf_model}
+    if args.window is not None:
+        if not args.window > 0:
+            raise InputError(f'--window must be > 0 s, got {args.window:g}')
+        kw['window'] = args.window
+    if args.max_gap is not None:
+        if not args.max_gap > 0:
+            raise InputError(f'--max-gap must be > 0 deg, got {args.max_gap:g}')
+        kw['max_gap'] = math.radians(args.max_gap)
+    opts = DwellOptions(**kw)  # type: ignore[arg-type]
+    out = _output_folder(args.out)
+    records = [read_bag(b, args.topic) for b in args.bags]
+    analysis = analyze_dwells(records, opts,  # type: ignore[arg-type]
+                              sources=[str(b) for b in args.bags])
+    _write(out, 'damping', analysis, damping_figure)
+    for d in analysis.dwells:
+        print(f'  dwell {math.degrees(d.delta_e):7.2f} deg  sigma {d.sigma:6.3f} ± '
+              f'{d.sigma_se:.3f} 1/s  omega {d.omega:5.2f} rad/s  ({d.n_doublets} doublets)')
+    for h in analysis.onsets:
+        if h.success:
+            lo, hi = (f'{math.degrees(v):.2f}' for v in h.interval)
+            print(f'  onset {math.degrees(h.delta_e):7.2f} ± {math.degrees(h.delta_e_se):.2f} '
+                  f'deg  (95 % [{lo}, {hi}], {h.model} fit of {len(h.levels)} levels)')
+        else:
+            print(f'  no onset from levels {", ".join(f"{math.degrees(v):.2f}" for v in h.levels)}'
+                  f' deg: {h.message}')
+    print(f'psr analyze dwells: {len(analysis.dwells)} levels, {len(analysis.onsets)} onsets -> '
+          f'{out / "damping.json"}, {out / "damping.png"}')
     return 0
 
 
@@ -90,9 +140,10 @@ def handle_phase(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``analyze`` group to the ``psr`` parser."""
     parser = subparsers.add_parser(
-        'analyze', help='experimental bifurcation analysis of recorded sweeps',
+        'analyze', help='experimental bifurcation analysis of recorded sweeps and dwells',
         description='Orbit diagrams, bifurcation points and phase planes from RigSample bags '
-                    '(Davidson, Lowenberg & di Bernardo 2003, Sec. IV). Angles in degrees.')
+                    '(Davidson, Lowenberg & di Bernardo 2003, Sec. IV), and Hopf onsets from '
+                    'damping dwells. Angles in degrees.')
     group = parser.add_subparsers(dest='analyze_command', metavar='SUBCOMMAND', required=True)
     sweep = group.add_parser(
         'sweep', help='orbit diagram and bifurcations of quasi-static sweeps',
@@ -120,3 +171,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     phase.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
     phase.add_argument('--out', type=Path, required=True, metavar='FILE.png')
     phase.set_defaults(handler=handle_phase)
+    dwells = group.add_parser(
+        'dwells', help='Hopf onsets from the damping of doublet responses at held levels',
+        description='Analyse bags of damping-dwell plans (tailplane doublets superposed on '
+                    'held levels, StartSweep dwell_delta_e): the decay rate of the free '
+                    'responses per level, extrapolated to zero. Writes DIR/damping.json and '
+                    'DIR/damping.png.')
+    dwells.add_argument('bags', nargs='+', type=Path, metavar='BAG',
+                        help='bag(s); doublets at the same level are pooled')
+    dwells.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
+    dwells.add_argument('--model', choices=('landau', 'linear'), default='landau',
+                        help='free-response decay: landau (damping growing with amplitude, '
+                             'default) or linear (damped sinusoid)')
+    dwells.add_argument('--hopf-model', choices=('auto', 'linear', 'quadratic'),
+                        default='auto', help='sigma(delta_e) model (default: lower AICc)')
+    dwells.add_argument('--window', type=finite_float, metavar='S',
+                        help='free response fitted, s (default: 3 decay times)')
+    dwells.add_argument('--max-gap', type=finite_float, metavar='DEG',
+                        help='levels further apart belong to different onsets (default 0.75)')
+    dwells.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
+    dwells.set_defaults(handler=handle_dwells)
