@@ -1,28 +1,52 @@
-"""sweep_node: refusals, a sweep on the emulated rig, abort, and holding through a lost driver."""
+"""sweep_node: refusals, a sweep and a damping-dwell plan on the emulated rig, abort, and holding
+through a lost driver."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
+import yaml
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 from test_daq_node import Emulator, make_node
 
+from psr_ros.core.damping_dwells import find_doublets
 from psr_ros.core.rig_config import load_rig_config
 from psr_ros.nodes.sweep_node import SweepNode
 
 REPO = Path(__file__).resolve().parent.parent
-HAWK = load_rig_config(REPO / 'config' / 'rigs' / 'hawk_1dof.yaml')
+HAWK_PATH = REPO / 'config' / 'rigs' / 'hawk_1dof.yaml'
+HAWK = load_rig_config(HAWK_PATH)
 DEG = math.radians(1.0)
 
 
 def sweep_node(ros, **parameters: object) -> SweepNode:
+    parameters.setdefault('rig_config', str(HAWK_PATH))
     overrides = [Parameter(name, value=value) for name, value in parameters.items()]
     return ros.add(SweepNode(context=ros.context, parameter_overrides=overrides))
+
+
+def short_dwells_rig(tmp_path: Path, **dwells: object) -> Path:
+    """The Hawk rig with a short damping_dwells section (3 doublets, 4 s spacing)."""
+    data = yaml.safe_load(HAWK_PATH.read_text(encoding='utf-8'))
+    data['rig']['damping_dwells'] = {'amplitude_deg': 0.5, 'half_period': 0.5, 'spacing': 4.0,
+                                     'doublets_per_dwell': 3, **dwells}
+    path = tmp_path / 'hawk_short_dwells.yaml'
+    path.write_text(yaml.safe_dump(data), encoding='utf-8')
+    return path
+
+
+def start_dwells(ros, levels_deg: list[float], start_deg: float = -5.0,
+                 rate_deg: float = 1.0, settle: float = 1.0) -> StartSweep.Response:
+    return ros.call(StartSweep, 'sweep/start', StartSweep.Request(
+        delta_e_start=start_deg * DEG, delta_e_end=start_deg * DEG, rate=rate_deg * DEG,
+        settle_time=settle, dwell_delta_e=[x * DEG for x in levels_deg]), timeout=15)
 
 
 def start(ros, start_deg: float, end_deg: float, rate_deg: float, settle: float = 0.0,
@@ -198,3 +222,70 @@ def test_status_and_command_rates_take_effect_when_set(ros) -> None:
     count = len(commands)
     ros.spin_for(0.5)
     assert len(commands) - count >= 40, 'a keep-alive timer left at 40 Hz sends at most 20'
+
+
+def test_dwell_plan_refusals_name_the_reason(ros, tmp_path: Path) -> None:
+    sweep_node(ros, arm_rig=False, rig_config=str(short_dwells_rig(tmp_path)))
+    # +9.8 deg is inside the +10 deg travel; its 0.5 deg doublets are not.
+    edge = start_dwells(ros, [9.8], start_deg=5.0)
+    assert not edge.accepted and 'doublets' in edge.message and 'servo limits' in edge.message
+    fast = start_dwells(ros, [-4.0], rate_deg=math.degrees(HAWK.servo.rate_limit) * 2)
+    assert not fast.accepted and 'rate limit' in fast.message
+    trip = ros.call(StartSweep, 'sweep/start', StartSweep.Request(
+        delta_e_start=-5 * DEG, delta_e_end=-5 * DEG, rate=DEG, round_trip=True,
+        dwell_delta_e=[-4 * DEG]), timeout=15)
+    assert not trip.accepted and 'round_trip' in trip.message
+    ok = start_dwells(ros, [9.4], start_deg=5.0)
+    assert ok.accepted and 'dwell plan' in ok.message, ok.message
+
+
+def test_dwell_plan_needs_the_rig_configs_doublets(ros, tmp_path: Path) -> None:
+    data = yaml.safe_load(HAWK_PATH.read_text(encoding='utf-8'))
+    del data['rig']['damping_dwells']
+    bare = tmp_path / 'bare.yaml'
+    bare.write_text(yaml.safe_dump(data), encoding='utf-8')
+    sweep_node(ros, arm_rig=False, rig_config=str(bare))
+    response = start_dwells(ros, [-4.0])
+    assert not response.accepted and 'damping_dwells' in response.message
+    assert start(ros, -5.0, -6.0, 0.005).accepted, 'sweeps need no doublets'
+
+
+def test_dwell_plan_on_the_emulated_rig(ros, tmp_path: Path) -> None:
+    config = short_dwells_rig(tmp_path)
+    rig = Emulator(tmp_path / 'rig', config=config, time_scale=4.0)
+    rig.start()
+    try:
+        samples = ros.collect(RigSample, 'rig/sample', depth=100000)
+        status = ros.collect(SweepStatus, 'sweep/status')
+        commands = ros.collect(TailplaneCommand, 'tailplane/command', depth=100000)
+        make_node(ros, rig.port, config=config)
+        sweep_node(ros, rig_config=str(config), status_rate=20.0)
+        assert ros.wait_for_messages(samples, 10, timeout=15)
+        response = start_dwells(ros, [-4.0, -4.5])
+        assert response.accepted, response.message
+        assert ros.spin_until(lambda: status and status[-1].state == 'done', timeout=120)
+        assert ros.spin_until(lambda: samples and not samples[-1].status & RigSample.STATUS_ARMED,
+                              timeout=10), 'the plan disarms the rig at its end'
+    finally:
+        rig.stop()
+    run = [m for m in status if m.run_id == response.run_id]
+    seen = {(m.state, m.dwell_index, m.doublet_index) for m in run}
+    for level in (0, 1):
+        assert ('dwelling', level, -1) in seen
+        for k in range(3):
+            assert ('free_response', level, k) in seen, (level, k)
+    assert {m.dwell_index for m in run if m.state == 'doublet'} <= {0, 1}
+    assert run[-1].dwell_index == -1 and run[-1].doublet_index == -1
+    assert all(HAWK.servo.min <= c.delta_e <= HAWK.servo.max for c in commands)
+    sent = {round(c.delta_e / DEG, 6) for c in commands}
+    assert {-3.5, -4.5, -4.0, -5.0} <= sent, 'levels and doublet excursions were commanded'
+    # The record's command shows every doublet, as the analysis finds them.
+    cols = SimpleNamespace(
+        stamp=np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in samples]),
+        theta=np.array([m.theta for m in samples]), q=np.array([m.q for m in samples]),
+        delta_e=np.array([m.delta_e for m in samples]),
+        delta_e_cmd=np.array([m.delta_e_cmd for m in samples]),
+        status=np.array([m.status for m in samples]))
+    found = find_doublets(cols)
+    assert [round(d.level / DEG, 4) for d in found] == [-4.0] * 3 + [-4.5] * 3
+    assert all(d.amplitude == pytest.approx(0.5 * DEG) for d in found)

@@ -1,13 +1,17 @@
-"""Sweep manager node: quasi-static tailplane sweeps on rig time, with online orbit points.
+"""Sweep manager node: quasi-static tailplane sweeps and damping-dwell plans on rig time, with
+online orbit points.
 
 The schedule (psr_ros.core.sweep_plan) advances only with the rig samples' own clock, so it is
 exact under any time scale and simply pauses when samples stop. Commands go out at a steady
-rate of rig time from the sample callback, and a wall-clock timer repeats the latest one when
-samples are sparse, so the driver's watchdog stays fed; every command is inside the servo
-envelope of the rig config. If the driver goes away mid-sweep the node holds, then resumes
-(only if the rig stayed armed) or aborts, as the `on_driver_restart` parameter says. The sweep
-never re-arms the rig: an e-stop, or a disarm it did not ask for (a link loss, the rig's
-watchdog, a gimbal stop, an operator), aborts it; when it ends, it disarms the rig.
+rate of rig time from the sample callback, and at once when the schedule steps (a doublet's
+edges); a wall-clock timer repeats the latest one when samples are sparse, so the driver's
+watchdog stays fed; every command is inside the servo envelope of the rig config. A request
+with ``dwell_delta_e`` runs a damping-dwell plan: the levels held in order with the rig
+config's doublets (``damping_dwells:``) superposed; SweepStatus names the level and doublet.
+If the driver goes away mid-sweep the node holds, then resumes (only if the rig stayed armed)
+or aborts, as the `on_driver_restart` parameter says. The sweep never re-arms the rig: an
+e-stop, or a disarm it did not ask for (a link loss, the rig's watchdog, a gimbal stop, an
+operator), aborts it; when it ends, it disarms the rig.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from psr_ros.core.sweep_analysis import (
     SweepAnalysisOptions,
     max_quasi_static_rate,
 )
-from psr_ros.core.sweep_plan import DONE, SweepPlan, SweepRequest
+from psr_ros.core.sweep_plan import DONE, DOUBLET, SweepPlan, SweepRequest
 from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
@@ -171,10 +175,18 @@ class SweepNode(ParameterizedNode):
         except ValueError as error:
             return str(error)
         low, high = plan.extremes()
+        what = 'the dwell plan with its doublets' if request.is_dwell_plan else 'the sweep'
         if low < servo.min or high > servo.max:
-            return (f'refused: the sweep spans [{math.degrees(low):.2f}, '
+            return (f'refused: {what} spans [{math.degrees(low):.2f}, '
                     f'{math.degrees(high):.2f}] deg, outside the servo limits '
                     f'[{math.degrees(servo.min):.2f}, {math.degrees(servo.max):.2f}] deg')
+        if request.is_dwell_plan:
+            # The ramps between levels only move the rig between measurements (each level
+            # settles for the doublet spacing first): no quasi-static limit, the servo's.
+            if request.rate > servo.rate_limit:
+                return (f'refused: ramp rate {math.degrees(request.rate):.4g} deg/s exceeds the '
+                        f'servo rate limit {math.degrees(servo.rate_limit):.4g} deg/s')
+            return ''
         problem = self._rate_problem(request.rate, low, high)
         return f'refused: {problem} (not quasi-static for this model; see max_rate)' \
             if problem else ''
@@ -182,10 +194,21 @@ class SweepNode(ParameterizedNode):
     async def _on_start(self, request: StartSweep.Request,
                         response: StartSweep.Response) -> StartSweep.Response:
         dwell_time = self.param('dwell_time')
-        sweep = SweepRequest(request.delta_e_start, request.delta_e_end, request.rate,
-                             request.settle_time, request.round_trip,
-                             tuple(self.param('dwell_deflections')) if dwell_time > 0 else (),
-                             dwell_time)
+        levels = tuple(float(x) for x in request.dwell_delta_e)
+        if levels:
+            if self.rig.damping_dwells is None:
+                response.accepted = False
+                response.message = (f'refused: the rig config {self.rig.source} has no '
+                                    'damping_dwells: section (the doublets of a dwell plan)')
+                return response
+            sweep = SweepRequest(request.delta_e_start, request.delta_e_end, request.rate,
+                                 request.settle_time, request.round_trip,
+                                 dwell_delta_e=levels, doublets=self.rig.damping_dwells)
+        else:
+            sweep = SweepRequest(request.delta_e_start, request.delta_e_end, request.rate,
+                                 request.settle_time, request.round_trip,
+                                 tuple(self.param('dwell_deflections')) if dwell_time > 0
+                                 else (), dwell_time)
         with self._lock:
             if self.state not in (IDLE, ABORTED, DONE):
                 response.accepted = False
@@ -213,10 +236,18 @@ class SweepNode(ParameterizedNode):
                 q_tol=self.param('q_tolerance'), bin_width=self.param('bin_width')))
             self.state = self._point.state
         response.accepted, response.run_id = True, self.run_id
-        response.message = (f'sweep {self.run_id}: {math.degrees(sweep.delta_e_start):.2f} -> '
-                            f'{math.degrees(sweep.delta_e_end):.2f} deg at '
-                            f'{math.degrees(sweep.rate):.4f} deg/s, '
-                            f'{self.plan.duration:.0f} rig s')
+        if sweep.doublets is not None:
+            spec = sweep.doublets
+            response.message = (
+                f'dwell plan {self.run_id}: {len(levels)} levels '
+                f'({", ".join(f"{math.degrees(x):.2f}" for x in levels)} deg) x '
+                f'{spec.doublets_per_dwell} doublets of {math.degrees(spec.amplitude):g} deg, '
+                f'{self.plan.duration:.0f} rig s')
+        else:
+            response.message = (f'sweep {self.run_id}: {math.degrees(sweep.delta_e_start):.2f} '
+                                f'-> {math.degrees(sweep.delta_e_end):.2f} deg at '
+                                f'{math.degrees(sweep.rate):.4f} deg/s, '
+                                f'{self.plan.duration:.0f} rig s')
         self.get_logger().info(response.message)
         return response
 
@@ -307,6 +338,10 @@ class SweepNode(ParameterizedNode):
                 self._plan_time += min(stamp - self._last_stamp, 0.1)
             self._last_stamp = stamp
             self._point = self.plan.at(self._plan_time)
+            # A doublet's edges are steps (a ramp moves a little every sample): each goes out
+            # on the sample it falls on, not at the next command_rate tick.
+            stepped = (self._point.delta_e != self._command
+                       and DOUBLET in (self._point.state, self.state))
             self._command = self._point.delta_e
             points = []
             if self._point.state == DONE:
@@ -320,7 +355,7 @@ class SweepNode(ParameterizedNode):
                 if self.diagram is not None and direction:
                     points = self.diagram.update(stamp, sample.theta, sample.q, sample.delta_e,
                                                  direction)
-        if stamp - self._last_command_stamp >= 1.0 / self.param('command_rate'):
+        if stepped or stamp - self._last_command_stamp >= 1.0 / self.param('command_rate'):
             self._last_command_stamp = stamp
             self._publish_command()
         for point in points:
@@ -353,11 +388,14 @@ class SweepNode(ParameterizedNode):
     def _publish_status(self) -> None:
         with self._lock:
             point, state = self._point, self.state
-            message = SweepStatus(state=state, delta_e=self._command, run_id=self.run_id)
+            message = SweepStatus(state=state, delta_e=self._command, run_id=self.run_id,
+                                  dwell_index=-1, doublet_index=-1)
             if point is not None:
                 message.delta_e_target = point.target
                 message.direction = point.direction if state not in (DONE, ABORTED) else 0
                 message.progress = float(point.progress if state != DONE else 1.0)
+                if state not in (DONE, ABORTED, IDLE):
+                    message.dwell_index, message.doublet_index = point.dwell, point.doublet
         message.header.stamp = self.get_clock().now().to_msg()
         self.status_pub.publish(message)
 

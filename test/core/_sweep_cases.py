@@ -68,7 +68,8 @@ def write_bag_with_sweep_status(columns: RigSampleColumns, path: Path,
                 t, state = pending.pop(0)
                 header = rig_sample(t).header  # the same stamp layout as the samples'
                 msg = status_type(header=header, state=state, delta_e=0.0, delta_e_target=0.0,
-                                  direction=0, progress=0.0, run_id='test')
+                                  direction=0, progress=0.0, run_id='test', dwell_index=-1,
+                                  doublet_index=-1)
                 writer.write(status, t, store.serialize_cdr(msg, SWEEP_STATUS))
             writer.write(samples, ts_ns, row.tobytes())
     return path
