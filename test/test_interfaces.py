@@ -15,11 +15,11 @@ MESSAGE_FIELDS = {
                         'innovation_theta', 'innovation_q'},
     msg.BifurcationPoint: {'header', 'delta_e', 'theta', 'kind', 'direction'},
     msg.SweepStatus: {'header', 'state', 'delta_e', 'delta_e_target', 'direction', 'progress',
-                      'run_id'},
+                      'run_id', 'dwell_index', 'doublet_index'},
 }
 SERVICE_FIELDS = {
-    srv.StartSweep: ({'delta_e_start', 'delta_e_end', 'rate', 'settle_time', 'round_trip'},
-                     {'accepted', 'message', 'run_id'}),
+    srv.StartSweep: ({'delta_e_start', 'delta_e_end', 'rate', 'settle_time', 'round_trip',
+                      'dwell_delta_e'}, {'accepted', 'message', 'run_id'}),
     srv.FitDerivatives: ({'bag_path', 't_start', 't_end', 'rig_config', 'delay_min', 'delay_max'},
                          {'success', 'message', 'names', 'values', 'std_errors', 'delay',
                           'delay_std_error', 'cost', 'report_path'}),
