@@ -796,13 +796,13 @@ def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int
                     (float(x.min()), float(x.max())), math.exp(lw), se)
 
 
-def _located(fit: OnsetFit, opts: SweepAnalysisOptions) -> bool:
-    """Whether the fit places the onset within onset_window (one standard error).
+def _located(fit: OnsetFit, opts: SweepAnalysisOptions, tightness: float = 1.0) -> bool:
+    """Whether the fit places the onset within tightness × onset_window (one standard error).
 
     A class flicker in turbulence (no onset at all) gives a fit whose rounding trades freely
     against its location; real onsets of the emulated Hawk have standard errors of 0.1-1.6 deg.
     """
-    return fit.delta_e_se <= opts.onset_window  # False for nan
+    return fit.delta_e_se <= tightness * opts.onset_window  # False for nan
 
 
 def _refine_onset(bins: Sequence[BinSummary], x0: float, side: int, lo: float, hi: float,
@@ -886,20 +886,22 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
     # A² looks; a line through flickering bins can extrapolate far outside that, and then the
     # fit starts midway instead. Where the line finds no branch, or its start leads to no
     # located onset, the fit starts half a degree behind the transition (the small cycles of
-    # a turbulent record are often visible only from there).
+    # a turbulent record are often visible only from there); an onset the line did not point
+    # to must then be located twice as tightly, so that a class flicker far from any onset
+    # (a fast sweep's lagging transient) does not become one.
     back = _onset_lookback(opts)
     line = _onset_data(bins, x_t, side, opts, lo, hi)
     starts = []
     if line is not None:
-        starts.append(line if -back <= side * (line - x_t) <= opts.bin_width
-                      else x_t - side * 0.5 * back)
-    starts.append(x_t - side * _ONSET_FALLBACK_START)
+        starts.append((line if -back <= side * (line - x_t) <= opts.bin_width
+                       else x_t - side * 0.5 * back, 1.0))
+    starts.append((x_t - side * _ONSET_FALLBACK_START, 0.5))
     fit = x0 = None
-    for x0 in starts:
+    for x0, tightness in starts:
         if not lo <= x0 <= hi:
             continue
         fit = _refine_onset(bins, x0, side, lo, hi, opts)
-        if fit is not None and lo <= fit.delta_e <= hi and _located(fit, opts):
+        if fit is not None and lo <= fit.delta_e <= hi and _located(fit, opts, tightness):
             break
         fit = None
     if fit is None or x0 is None:
