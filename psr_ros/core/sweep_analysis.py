@@ -1147,6 +1147,7 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
     # located an onset are that onset; a transition where none was found leaves the next one
     # of the flicker to try.
     stops = [e.delta_e for e in events]
+    visible: list[tuple[BifurcationEvent, float]] = []  # onsets and where their cycles appeared
     last = -math.inf
     for k in range(n - 1):
         if bins[k].kind == bins[k + 1].kind or any(abs(j - k) <= 2 for j in jumps):
@@ -1159,9 +1160,13 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             continue
         last = x_k
         ev, search = found
+        # Two transitions whose fits land on one onset are that onset once; but transitions
+        # far apart are two onsets even when a poor fit of one strays towards the other.
         if not any(e.type == ev.type and abs(e.delta_e - ev.delta_e) <= opts.onset_window
-                   for e in events):
+                   and abs(x - search.x_t) <= 2.0 * opts.onset_window
+                   for e, x in visible):
             events.append(ev)
+            visible.append((ev, search.x_t))
             if searches is not None:
                 searches[id(ev)] = search
                 searches[id(ev.fit)] = search
