@@ -62,7 +62,14 @@ from scipy.optimize import least_squares
 from scipy.signal import butter, hilbert, sosfiltfilt
 from scipy.special import ndtr
 
-from psr_ros.core.onset_fit import NORMAL_FORM, OnsetCurve, block_resamples, fit_curve
+from psr_ros.core.onset_fit import (
+    NORMAL_FORM,
+    ROUNDED_RAMP,
+    OnsetCurve,
+    block_resamples,
+    fit_curve,
+    onset_shape,
+)
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
@@ -690,8 +697,7 @@ def _replace(b: Any, **changes: Any) -> Any:
 
 def _rounded_ramp(u: NDArray[np.float64], width: float) -> NDArray[np.float64]:
     """E[max(0, u + width·ε)] for ε ~ N(0, 1): the ramp max(0, u) rounded over ``width``."""
-    z = u / width
-    return width * (z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi))
+    return onset_shape(ROUNDED_RAMP, u, width)
 
 
 def _onset_lookback(opts: SweepAnalysisOptions) -> float:
