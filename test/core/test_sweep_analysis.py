@@ -273,3 +273,28 @@ def test_an_onset_of_either_shape_lies_inside_its_interval(shape: str) -> None:
         assert low <= -7.5 * DEG <= high
         assert e.error.standard_error == pytest.approx(math.hypot(e.error.statistical,
                                                                   e.error.model))
+
+
+def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A live record: the small cycle's own fit strayed to -3.97 deg, within onset_window of
+    # the large cycle's -6.39, though their cycles appeared 7 deg apart (-1.76, -8.76).
+    import psr_ros.core.sweep_analysis as sa
+
+    kinds = ['cycle'] * 8 + ['fixed_point'] * 28 + ['cycle'] * 8  # 0 .. -10.75 deg, sweep down
+    trace = BinTrace(*(np.zeros(2) for _ in range(4)))
+    bins = [BinSummary(-1, -i, -i * 0.25 * DEG, 1800, 18.0, 0.0, 0.0, 0.0, 0.5, 0.01, 0.01,
+                       0.8, 0.01, 7.0, math.nan, math.nan, kind, trace)
+            for i, kind in enumerate(kinds)]
+    fitted = {7: -3.97 * DEG, 35: -6.39 * DEG}  # transitions at -1.75 and -8.75 deg
+
+    def onset(bins: list, k: int, direction: int, opts: object, stops: object) -> tuple:
+        x = fitted[k]
+        fit = sa.OnsetFit(x, 0.3 * DEG, 0.0, 1 if k == 7 else -1, 0.0, 10, (x, x), 0.5 * DEG,
+                          0.1 * DEG)
+        event = sa.BifurcationEvent('hopf_supercritical', x, 0.0, direction, 0.0, 0.0,
+                                    fit=fit)
+        return event, sa._OnsetSearch(bins[k].delta_e, fit.side, -30 * DEG, 10 * DEG, x)
+
+    monkeypatch.setattr(sa, '_onset', onset)
+    found = sa._events(bins, -1, SweepAnalysisOptions())
+    assert sorted(round(e.delta_e / DEG, 2) for e in found) == [-6.39, -3.97]
