@@ -134,10 +134,13 @@ class LinkProxy:
                 observe: bool = False) -> bytes:
         out = bytearray()
         now = time.monotonic()
-        for frame in decoder.feed(data):
+        for k, frame in enumerate(decoder.feed(data)):
             message = frame.decode()
             if observe and isinstance(message, p.Sample):
-                self.timeline.wall.append(now)
+                # One read often holds several samples; a nanosecond apart, they keep their
+                # order in time, so the armed samples before a disarm in the same read do not
+                # count as "after" it.
+                self.timeline.wall.append(now + k * 1e-9)
                 self.timeline.status.append(message.status)
             if drop is not None and drop(message):
                 self._count(f'{direction}:{type(message).__name__}')
