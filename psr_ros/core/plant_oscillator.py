@@ -42,6 +42,7 @@ simulated hour at 100 Hz for the Stuart-Landau plants, 2 s for the tanh-envelope
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -75,7 +76,7 @@ PATH = 'rig.plant_1dof'
 FastGrowth = Callable[[float, int], float]
 
 
-class OscillatorPlant:
+class OscillatorPlant(ABC):
     """Base of the amplitude-phase plants (see the module docstring for the equations).
 
     Subclasses give the growth law (``coefficients``, ``growth``, ``fast_growth``) and the
@@ -97,33 +98,33 @@ class OscillatorPlant:
 
     # ---- what a growth law provides ------------------------------------------------------
 
+    @abstractmethod
     def trim(self, delta_e: ArrayLike) -> NDArray[np.float64]:
         """Trim (fixed-point) pitch angle θ_trim(δe), rad."""
-        raise NotImplementedError
 
+    @abstractmethod
     def omega(self, delta_e: ArrayLike) -> NDArray[np.float64]:
         """Pitch frequency ω(δe) of the fixed point and of every cycle, rad/s."""
-        raise NotImplementedError
 
+    @abstractmethod
     def coefficients(self, delta_e: ArrayLike) -> Any:
         """Parameter functions at δe (a NamedTuple with at least ``trim`` and ``omega``)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def growth(self, r2: ArrayLike, coef: Any) -> NDArray[np.float64]:
         """Growth rate g(|z|²) with the coefficients of ``coefficients``, 1/s (vectorised)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def fast_growth(self, coef: Any) -> FastGrowth:
         """g(|z|², i) in plain floats, for the coefficients of a 1-D array of steps."""
-        raise NotImplementedError
 
+    @abstractmethod
     def invariant_sets(self, delta_e: float) -> tuple[InvariantSet, ...]:
         """Fixed point and cycles at one δe, exact, sorted by amplitude."""
-        raise NotImplementedError
 
+    @abstractmethod
     def ground_truth(self) -> OscillatorGroundTruth:
         """The exact bifurcation structure a sweep analysis must recover."""
-        raise NotImplementedError
 
     # ---- states ------------------------------------------------------------------------------
 
