@@ -380,3 +380,24 @@ def test_estop_during_a_sweep_then_a_link_stall_never_rearms(rig: Rig, ros) -> N
     assert not rig.proxy.timeline.any_after(armed, rig_side), 'never re-armed'
     assert rig.node.guard.estop_latched, rig.node.guard.last_reason
     assert rig.samples[-1].status & p.Status.ESTOP, rig.samples[-1]
+
+
+def test_estop_during_a_damping_dwell_aborts_and_never_rearms(rig: Rig, ros) -> None:
+    # A dwell plan commands doublets on a held level; an e-stop in the middle of them is a
+    # sweep's e-stop: the rig disarms at once and the plan never arms it again.
+    sweep = ros.add(SweepNode(context=ros.context, parameter_overrides=[
+        Parameter('max_rate', value=1.0 * DEG), Parameter('rig_config', value=str(HAWK))]))
+    response = ros.call(StartSweep, 'sweep/start', StartSweep.Request(
+        delta_e_start=-5 * DEG, delta_e_end=-5 * DEG, rate=1.0 * DEG, settle_time=0.5,
+        dwell_delta_e=[-5.5 * DEG]), timeout=15)
+    assert response.accepted, response.message
+    assert ros.spin_until(lambda: sweep.state in ('doublet', 'free_response'), 30.0), sweep.state
+    start = time.monotonic()
+    assert ros.call(Trigger, 'rig/estop', Trigger.Request()).success
+    ros.spin_for(2.0)
+    rig_side = rig.rig_disarmed_at(start)
+    record('e-stop during a damping dwell', start, start, rig_side)
+    assert rig_side is not None and rig_side - start <= 0.1 + MARGIN
+    assert sweep.state == 'aborted', sweep.state
+    assert not rig.proxy.timeline.any_after(armed, rig_side), 'never re-armed'
+    assert rig.samples[-1].status & p.Status.ESTOP, rig.samples[-1]
