@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -78,6 +79,39 @@ def arm(ros, on: bool = True) -> SetBool.Response:
     return ros.call(SetBool, 'rig/arm', SetBool.Request(data=on))
 
 
+def test_header_stamps_are_ros_time_at_1_khz_and_rig_stamps_keep_the_spacing(
+        ros, tmp_path: Path) -> None:
+    emulator = Emulator(tmp_path / 'rig', REPO / 'config' / 'rigs' / 'm2370_2dof.yaml',
+                        time_scale=1.0)
+    emulator.start()
+    try:
+        received: list[tuple[RigSample, int]] = []
+        ros.probe.create_subscription(
+            RigSample, 'rig/sample',
+            lambda m: received.append((m, ros.probe.get_clock().now().nanoseconds)), 1000)
+        node = make_node(ros, emulator.port, REPO / 'config' / 'rigs' / 'm2370_2dof.yaml')
+        assert ros.wait_for_messages(received, 500, timeout=20)
+        ros.spin_for(2.0)   # the clock mapping settles on its first windows
+        first = len(received)
+        ros.spin_for(2.0)
+    finally:
+        emulator.stop()
+    window = received[first:]
+    assert len(window) > 1000
+    rig_ns = np.array([m.rig_stamp.sec * 10**9 + m.rig_stamp.nanosec for m, _ in window])
+    header_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                          for m, _ in window])
+    seen_ns = np.array([t for _, t in window])
+    assert set(np.diff(rig_ns)) == {1_000_000}, 'the rig clock: exactly 1 ms per sample'
+    assert np.all(np.diff(header_ns) > 0)
+    # ROS time of acquisition: before the subscriber saw it, and within 5 ms of it.
+    lag_ms = (seen_ns - header_ns) * 1e-6
+    assert lag_ms.min() >= 0.0
+    assert np.median(lag_ms) < 5.0
+    status = node.clock_map.status()
+    assert status.fitted and abs(status.drift_ppm) < 1e4 and status.resets == 0
+
+
 def test_samples_at_rig_rate_with_rig_time(ros, emulator: Emulator) -> None:
     samples = ros.collect(RigSample, 'rig/sample')
     joints = ros.collect(JointState, 'rig/joint_states', reliable=False)
@@ -90,8 +124,8 @@ def test_samples_at_rig_rate_with_rig_time(ros, emulator: Emulator) -> None:
     assert rate == pytest.approx(100 * TIME_SCALE, rel=0.2)
     seqs = [s.seq for s in samples]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), 'no gaps on a clean link'
-    stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in samples]
-    steps = [b - a for a, b in zip(stamps, stamps[1:])]
+    rig_stamps = [s.rig_stamp.sec + s.rig_stamp.nanosec * 1e-9 for s in samples]
+    steps = [b - a for a, b in zip(rig_stamps, rig_stamps[1:])]
     assert min(steps) == pytest.approx(0.01, abs=1e-6)
     assert max(steps) == pytest.approx(0.01, abs=1e-6)
     rig = load_rig_config(HAWK)

@@ -41,7 +41,10 @@ def sample(k: int, theta: float, q: float, dt: float, delta_e: float = DELTA_E,
     msg = RigSample(seq=k if seq is None else seq, theta=float(theta), q=float(q),
                     delta_e=float(delta_e), delta_e_cmd=float(delta_e), airspeed=20.0)
     t_ns = round(k * dt * 1e9) + 5_000_000_000
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    msg.rig_stamp.sec, msg.rig_stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    # The header is ROS time: the same spacing here, on another clock's origin.
+    ros_ns = t_ns + 1_765_000_000 * 1_000_000_000
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ros_ns, 1_000_000_000)
     msg.header.frame_id = 'psr_rig'
     return msg
 
@@ -160,6 +163,22 @@ def test_diagnostics_published_periodically(ros) -> None:
     last = diagnostics[-1].status[0]
     assert last.level == last.STALE and last.message == 'no samples'
     assert last.hardware_id == 'hawk_1dof'
+
+
+def test_sample_age_is_ros_time_since_acquisition(ros) -> None:
+    dt = 0.01
+    sim = stream(TRIM + math.radians(6.4), 0.0, dt, 20)
+    diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
+    rig = Rig(ros, diagnostics_period=60.0)
+    samples = [sample(k, sim.theta[k], sim.q[k], dt) for k in range(20)]
+    now_ns = ros.probe.get_clock().now().nanoseconds
+    for msg in samples:   # acquired "now" as the driver stamps it; rig time stays its own
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+    rig.send(samples, 20)
+    rig.node.publish_diagnostics()
+    assert ros.wait_for_messages(diagnostics)
+    values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
+    assert 0.0 <= float(values['sample_age_mean_ms']) < 2000.0
 
 
 def test_free_run_and_reanchor(ros) -> None:

@@ -14,15 +14,23 @@ from psr_ros.nodes.impulse_client import KEEPALIVE_PERIOD, ImpulseClient, Impuls
 TRIM, AMPLITUDE = math.radians(-1.6), math.radians(10.0)
 
 
+ROS_AT_RIG_ZERO_NS = 1_765_000_000 * 1_000_000_000  # the driver's clock mapping, here exact
+
+
 def _sample(t: float) -> RigSample:
+    """A sample at rig time ``t``, stamped as the driver would (ROS time of acquisition)."""
     sample = RigSample(delta_e=TRIM, status=RigSample.STATUS_ARMED)
-    sample.header.stamp.sec = int(t)
-    sample.header.stamp.nanosec = int(round((t % 1.0) * 1e9))
+    sample.rig_stamp.sec = int(t)
+    sample.rig_stamp.nanosec = int(round((t % 1.0) * 1e9))
+    ros_ns = ROS_AT_RIG_ZERO_NS + round(t * 1e9)
+    sample.header.stamp.sec, sample.header.stamp.nanosec = divmod(ros_ns, 1_000_000_000)
     return sample
 
 
 def _stamp(command: TailplaneCommand) -> float:
-    return command.header.stamp.sec + command.header.stamp.nanosec * 1e-9
+    """The rig time a command's ROS stamp stands for."""
+    ros_ns = command.header.stamp.sec * 1_000_000_000 + command.header.stamp.nanosec
+    return (ros_ns - ROS_AT_RIG_ZERO_NS) * 1e-9
 
 
 def test_edges_on_rig_time_and_keep_alives_at_their_period(ros) -> None:

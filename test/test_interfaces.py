@@ -7,7 +7,7 @@ from psr_interfaces import msg, srv
 from rclpy.serialization import deserialize_message, serialize_message
 
 MESSAGE_FIELDS = {
-    msg.RigSample: {'header', 'seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e',
+    msg.RigSample: {'header', 'rig_stamp', 'seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e',
                     'delta_e_cmd', 'airspeed', 'status'},
     msg.TailplaneCommand: {'header', 'delta_e', 'source'},
     msg.ModelEstimate: {'header', 'theta', 'q', 'theta_ddot', 'cm', 'delta_e', 'theta_trim',

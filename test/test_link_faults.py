@@ -315,6 +315,25 @@ def test_one_commander_at_a_time(rig: Rig) -> None:
     assert rig.node.guard.owner == 'sweep_a'
 
 
+def test_a_rate_drop_is_a_warning_and_its_end_clears_it(rig: Rig) -> None:
+    rig.ros.spin_for(1.0)
+    assert rig.diagnostics[-1].status[0].level == DiagnosticStatus.OK
+    # Every other sample lost on the way to the host: half the configured rate.
+    rig.proxy.faults.drop_to_host = lambda m: isinstance(m, p.Sample) and m.sample_seq % 2 == 0
+    seen = len(rig.diagnostics)
+    rig.ros.spin_for(1.5)
+    dropped = [d.status[0] for d in rig.diagnostics[seen + 1:]]
+    assert dropped and all(s.level == DiagnosticStatus.WARN and 'sample rate' in s.message
+                           for s in dropped), [(s.level, s.message) for s in dropped]
+    values = {kv.key: kv.value for kv in dropped[-1].values}
+    assert float(values['rig_rate_hz']) == pytest.approx(50.0, rel=0.15)
+    rig.proxy.faults.drop_to_host = None
+    seen = len(rig.diagnostics)
+    rig.ros.spin_for(1.5)
+    recovered = [d.status[0] for d in rig.diagnostics[seen + 1:]]
+    assert recovered and recovered[-1].level == DiagnosticStatus.OK, recovered[-1].message
+
+
 def test_stale_stamped_commands_are_refused(rig: Rig) -> None:
     rig.armed_and_following()
     stamp = rig.samples[-1].header.stamp

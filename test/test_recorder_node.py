@@ -38,7 +38,7 @@ def test_records_every_message_in_process(ros, tmp_path: Path) -> None:
     ros.spin_for(0.3)
     for i in range(500):
         message = RigSample(seq=i, theta=0.001 * i, delta_e=-0.1)
-        message.header.stamp.sec, message.header.stamp.nanosec = i // 100, (i % 100) * 10_000_000
+        message.rig_stamp.sec, message.rig_stamp.nanosec = i // 100, (i % 100) * 10_000_000
         samples.publish(message)
         if i % 50 == 0:
             commands.publish(TailplaneCommand(delta_e=-0.2, source='test'))

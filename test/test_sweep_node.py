@@ -60,7 +60,7 @@ def stamped(seq: int, dt: float, delta_e: float = -5 * DEG) -> RigSample:
     sample = RigSample(seq=seq, theta=math.radians(12.5), q=0.0, delta_e=delta_e,
                        status=RigSample.STATUS_ARMED)
     t = seq * dt
-    sample.header.stamp.sec, sample.header.stamp.nanosec = int(t), int(round((t % 1) * 1e9))
+    sample.rig_stamp.sec, sample.rig_stamp.nanosec = int(t), int(round((t % 1) * 1e9))
     return sample
 
 
@@ -281,7 +281,7 @@ def test_dwell_plan_on_the_emulated_rig(ros, tmp_path: Path) -> None:
     assert {-3.5, -4.5, -4.0, -5.0} <= sent, 'levels and doublet excursions were commanded'
     # The record's command shows every doublet, as the analysis finds them.
     cols = SimpleNamespace(
-        stamp=np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in samples]),
+        stamp=np.array([m.rig_stamp.sec + m.rig_stamp.nanosec * 1e-9 for m in samples]),
         theta=np.array([m.theta for m in samples]), q=np.array([m.q for m in samples]),
         delta_e=np.array([m.delta_e for m in samples]),
         delta_e_cmd=np.array([m.delta_e_cmd for m in samples]),

@@ -31,3 +31,6 @@
     publish_clock: false
     # wall seconds between /diagnostics reports; range ≥ 0.1
     diagnostics_period: 1.0
+    # relative band around rig_config's sample rate (counted in rig time) outside which /diagnostics
+    # WARNs; range 0.001 to 0.9
+    rate_tolerance: 0.1

@@ -47,7 +47,7 @@ set(interface_files
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   ${interface_files}
-  DEPENDENCIES std_msgs
+  DEPENDENCIES std_msgs builtin_interfaces
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -36,18 +36,23 @@ if TYPE_CHECKING:
 DEFAULT_TOPIC = '/psr/rig/sample'
 
 VALUE_COLUMNS = RIG_SAMPLE_VALUES
-"""RigSample fields read into columns, besides the header stamp."""
+"""RigSample fields read into columns, besides the stamps."""
 
 _COLUMN_DTYPES: dict[str, np.dtype] = {
     'sec': np.dtype('<i4'),
     'nanosec': np.dtype('<u4'),
+    'rig_sec': np.dtype('<i4'),
+    'rig_nanosec': np.dtype('<u4'),
     'seq': np.dtype('<u4'),
     'status': np.dtype('<u2'),
     **{c: np.dtype('<f8') for c in VALUE_COLUMNS if c not in ('seq', 'status')},
 }
-_FIELD_PATHS = {'sec': 'header.stamp.sec', 'nanosec': 'header.stamp.nanosec'} | {
+_FIELD_PATHS = {'sec': 'header.stamp.sec', 'nanosec': 'header.stamp.nanosec',
+                'rig_sec': 'rig_stamp.sec', 'rig_nanosec': 'rig_stamp.nanosec'} | {
     c: c for c in VALUE_COLUMNS
 }
+# Recordings made before RigSample carried rig_stamp had the rig time in header.stamp.
+_RIG_STAMP_FALLBACK = {'rig_sec': 'sec', 'rig_nanosec': 'nanosec'}
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
@@ -73,8 +78,9 @@ class RigSampleColumns:
     """A RigSample topic as numpy columns, one row per message, in receive-time order.
 
     Attributes:
-        stamp: header.stamp (rig sample time), s, float64.
-        stamp_ns: header.stamp, ns, int64 (exact).
+        stamp: Rig sample time (rig_stamp; header.stamp in recordings without it), s, float64.
+        stamp_ns: The same, ns, int64 (exact).
+        header_stamp_ns: header.stamp (ROS time of acquisition), ns, int64.
         seq: Rig frame counter, uint32.
         theta: Pitch angle, rad.
         q: Pitch rate, rad/s.
@@ -94,11 +100,14 @@ class RigSampleColumns:
         n_generic: Messages decoded by the generic deserializer.
         files: Storage files read.
         truncated: True if a storage file ended mid-record (crashed recording).
+        rig_stamped: False if the recording's RigSample has no rig_stamp (the stamps are then
+            its header stamps, which such recordings filled with rig time).
         warnings: Notes on anything recovered from (missing metadata, truncation, ...).
     """
 
     stamp: np.ndarray
     stamp_ns: np.ndarray
+    header_stamp_ns: np.ndarray
     seq: np.ndarray
     theta: np.ndarray
     q: np.ndarray
@@ -116,6 +125,7 @@ class RigSampleColumns:
     n_generic: int
     files: tuple[Path, ...] = ()
     truncated: bool = False
+    rig_stamped: bool = True
     warnings: tuple[str, ...] = ()
 
     def __len__(self) -> int:
@@ -192,7 +202,11 @@ class _Codec:
         # Only one string keeps the layout a function of one length read at a fixed offset.
         self.tokens = tokens if tokens is not None and len(strings) == 1 else None
         self._cache: dict[int, _Layout] = {}
-        missing = [p for p in _FIELD_PATHS.values() if p not in self._leaf_paths()]
+        leaves = self._leaf_paths()
+        self.rig_stamped = all(_FIELD_PATHS[c] in leaves for c in _RIG_STAMP_FALLBACK)
+        self.paths = {c: p for c, p in _FIELD_PATHS.items()
+                      if self.rig_stamped or c not in _RIG_STAMP_FALLBACK}
+        missing = [p for p in self.paths.values() if p not in leaves]
         if missing:
             raise BagColumnsError(
                 f'{msgtype} as defined in the bag has no field(s) {", ".join(missing)}: it is '
@@ -239,14 +253,21 @@ class _Codec:
 
     def decode_one(self, data: bytes) -> dict[str, float | int]:
         """Decode one payload with rosbags' generic deserializer."""
-        msg = self.store.deserialize_cdr(data, self.msgtype)
-        out: dict[str, float | int] = {}
-        for col, path in _FIELD_PATHS.items():
-            obj = msg
-            for part in path.split('.'):
-                obj = getattr(obj, part)
+        return _message_columns(self.store.deserialize_cdr(data, self.msgtype))
+
+
+def _message_columns(msg: object) -> dict[str, float | int]:
+    """The columns of one deserialized RigSample (rig stamp from the header if it has none)."""
+    out: dict[str, float | int] = {}
+    for col, path in _FIELD_PATHS.items():
+        obj = msg
+        for part in path.split('.'):
+            obj = getattr(obj, part, None)
+        if obj is not None:
             out[col] = obj  # type: ignore[assignment]
-        return out
+    for col, source in _RIG_STAMP_FALLBACK.items():
+        out.setdefault(col, out[source])
+    return out
 
 
 def _strided(buf: np.ndarray, start: int, count: int, stride: int, dtype: np.dtype) -> np.ndarray:
@@ -291,16 +312,18 @@ class _Acc:
             for n in lengths:
                 lay = codec.layout(int(n))
                 # rclpy's serializer pads a message to a multiple of 4 bytes (a RigSample
-                # with frame 'psr_rig': 86 bytes, recorded as 88); the padding holds no field.
+                # with frame 'psr_rig': 94 bytes, recorded as 96); the padding holds no field.
                 if payload_size not in (lay.size, lay.size + -lay.size % 4):
                     continue
                 rows = le & (strlen == n)
                 fit |= rows
                 cols = {}
-                for col, path in _FIELD_PATHS.items():
+                for col, path in codec.paths.items():
                     off, dt = lay.offsets[path]
                     v = _strided(buf, p0 + off, count, stride, dt)
                     cols[col] = v[rows] if not rows.all() else v.copy()
+                for col, source in _RIG_STAMP_FALLBACK.items():
+                    cols.setdefault(col, cols[source])
                 self.pieces.append((index[rows], log_time[rows], cols))
                 self.n_fixed += int(rows.sum())
         for i in np.flatnonzero(~fit):
@@ -882,14 +905,13 @@ def _read_anyreader(path: Path, bag: _Bag, topic: str | None) -> RigSampleColumn
         conns = [c for c in reader.connections if c.topic == chosen]
         log_time: list[int] = []
         cols: dict[str, list[float | int]] = {c: [] for c in _FIELD_PATHS}
+        rig_stamped = True
         for conn, t, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
+            rig_stamped = rig_stamped and hasattr(msg, 'rig_stamp')
             log_time.append(t)
-            for col, fpath in _FIELD_PATHS.items():
-                obj = msg
-                for part in fpath.split('.'):
-                    obj = getattr(obj, part)
-                cols[col].append(obj)  # type: ignore[arg-type]
+            for col, value in _message_columns(msg).items():
+                cols[col].append(value)
     finally:
         reader.close()
     arrays = {c: np.array(v, dtype=_COLUMN_DTYPES[c]) for c, v in cols.items()}
@@ -903,6 +925,7 @@ def _read_anyreader(path: Path, bag: _Bag, topic: str | None) -> RigSampleColumn
         len(log_time),
         False,
         str(path),
+        rig_stamped,
     )
 
 
@@ -919,14 +942,17 @@ def _result(
     n_generic: int,
     truncated: bool,
     where: str,
+    rig_stamped: bool,
 ) -> RigSampleColumns:
     if len(log_time) == 0:
         raise TopicError(f'topic {topic!r} in {where} has no messages')
-    stamp_ns = cols['sec'].astype(np.int64) * 1_000_000_000 + cols['nanosec'].astype(np.int64)
+    sec, nanosec = cols['rig_sec'], cols['rig_nanosec']
     return RigSampleColumns(
         # sec + nanosec * 1e-9, the usual ROS conversion; both are exact to float64's ulp.
-        stamp=cols['sec'].astype(np.float64) + cols['nanosec'].astype(np.float64) * 1e-9,
-        stamp_ns=stamp_ns,
+        stamp=sec.astype(np.float64) + nanosec.astype(np.float64) * 1e-9,
+        stamp_ns=sec.astype(np.int64) * 1_000_000_000 + nanosec.astype(np.int64),
+        header_stamp_ns=cols['sec'].astype(np.int64) * 1_000_000_000
+        + cols['nanosec'].astype(np.int64),
         **{c: cols[c] for c in VALUE_COLUMNS},
         log_time=log_time,
         topic=topic,
@@ -936,6 +962,7 @@ def _result(
         n_generic=n_generic,
         files=tuple(bag.files),
         truncated=truncated,
+        rig_stamped=rig_stamped,
         warnings=tuple(bag.warnings),
     )
 
@@ -983,7 +1010,9 @@ def read_columns(
         raise TopicError(f'topic {chosen!r} in {where} has no messages')
     cols, log_time, n_fixed, n_generic = acc.finish()
     kind = 'fixed-layout' if not n_generic else 'generic' if not n_fixed else 'fixed-layout+generic'
-    return _result(cols, log_time, chosen, bag, kind, n_fixed, n_generic, truncated, where)
+    assert acc.codec is not None
+    return _result(cols, log_time, chosen, bag, kind, n_fixed, n_generic, truncated, where,
+                   acc.codec.rig_stamped)
 
 
 def read_sweep_states(bag_path: str | Path) -> tuple[str, ...] | None:

@@ -60,6 +60,7 @@ _MAX_GAPS_LISTED = 10
 RIG_SAMPLE_UNITS = {
     'log_time': 's',
     'stamp': 's',
+    'rig_stamp': 's',
     'seq': '1',
     'theta': 'rad',
     'q': 'rad/s',
@@ -1353,8 +1354,9 @@ def _export_rig(path: Path, topic: str, files: dict[str, Path]) -> ExportedTopic
     names = list(RIG_SAMPLE_UNITS)
     data: dict[str, np.ndarray] = {
         'log_time': cols.log_time,
-        'stamp': cols.stamp_ns,
-        **{n: getattr(cols, n) for n in names[2:]},
+        'stamp': cols.header_stamp_ns,
+        'rig_stamp': cols.stamp_ns,
+        **{n: getattr(cols, n) for n in names[3:]},
     }
     if 'csv' in files:
         with files['csv'].open('w', newline='', encoding='utf-8') as f:
@@ -1365,16 +1367,19 @@ def _export_rig(path: Path, topic: str, files: dict[str, Path]) -> ExportedTopic
                 zip(
                     _ns_text(data['log_time']),
                     _ns_text(data['stamp']),
-                    *(data[n].tolist() for n in names[2:]),
+                    _ns_text(data['rig_stamp']),
+                    *(data[n].tolist() for n in names[3:]),
                 )
             )
     if 'npz' in files:
         arrays = {
             'log_time': cols.log_time * 1e-9,
             'log_time_ns': cols.log_time,
-            'stamp': cols.stamp,
-            'stamp_ns': cols.stamp_ns,
-            **{n: data[n] for n in names[2:]},
+            'stamp': cols.header_stamp_ns * 1e-9,
+            'stamp_ns': cols.header_stamp_ns,
+            'rig_stamp': cols.stamp,
+            'rig_stamp_ns': cols.stamp_ns,
+            **{n: data[n] for n in names[3:]},
         }
         np.savez(
             files['npz'],

@@ -276,7 +276,8 @@ class SweepRecord:
             self._columns = RigSampleColumns(
                 stamp=(stamp_ns // 1_000_000_000).astype(np.float64)
                 + (stamp_ns % 1_000_000_000).astype(np.float64) * 1e-9,
-                stamp_ns=stamp_ns, seq=np.arange(n, dtype=np.uint32), theta=self.theta,
+                stamp_ns=stamp_ns, header_stamp_ns=stamp_ns.copy(),
+                seq=np.arange(n, dtype=np.uint32), theta=self.theta,
                 q=self.q, gamma=zeros, gamma_dot=zeros.copy(), delta_e=self.delta_e,
                 delta_e_cmd=self.delta_e_cmd, airspeed=self.airspeed,
                 status=np.full(n, STATUS_ARMED, dtype=np.uint16), log_time=stamp_ns.copy(),
@@ -471,8 +472,9 @@ def write_bag(record: SweepRecord | RigSampleColumns, path: str | Path,
     out = Path(path)
     if out.exists():
         raise InputError(f'write_bag: {out} exists; choose a new bag path')
-    payloads = encode_rig_samples(cols.stamp_ns, {name: getattr(cols, name)
-                                                  for name in RIG_SAMPLE_VALUES})
+    payloads = encode_rig_samples(cols.header_stamp_ns, {name: getattr(cols, name)
+                                                         for name in RIG_SAMPLE_VALUES},
+                                  rig_stamp_ns=cols.stamp_ns)
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     with Rosbag2Writer(out, version=9, storage_plugin=plugin) as w:
         conn = w.add_connection(topic, RIG_SAMPLE, typestore=psr_typestore())

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import serial
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rosgraph_msgs.msg import Clock
@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core import protocol as p
+from psr_ros.core.rig_clock import RigClockMapping
 from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.rig_link import LinkSample, RigLink
 from psr_ros.core.tailplane_guard import (
@@ -51,9 +52,16 @@ from psr_ros.nodes.common import (
     TAILPLANE_COMMAND,
     ParameterizedNode,
     ParameterSpec,
-    diagnostic_array,
     run_node,
     wait_until_async,
+)
+from psr_ros.nodes.diagnostics import (
+    ERROR,
+    OK,
+    WARN,
+    CounterWatch,
+    RigRateMonitor,
+    StatusBuilder,
 )
 from psr_ros.paths import config_directory
 
@@ -78,6 +86,10 @@ WARN_COUNTERS = ('crc_errors', 'sequence_gaps_samples', 'duplicate_samples',
 def _stamp(seconds: float) -> Time:
     sec = math.floor(seconds)
     return Time(sec=int(sec), nanosec=min(int(round((seconds - sec) * 1e9)), 999_999_999))
+
+
+def _time_from_ns(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def _check_rig_config(path: str) -> str | None:
@@ -120,6 +132,9 @@ class DaqNode(ParameterizedNode):
         ParameterSpec('publish_clock', False, 'publish rig time on /clock (for use_sim_time)'),
         ParameterSpec('diagnostics_period', 1.0, 'wall seconds between /diagnostics reports',
                       minimum=0.1),
+        ParameterSpec('rate_tolerance', 0.1, 'relative band around rig_config\'s sample rate '
+                      '(counted in rig time) outside which /diagnostics WARNs',
+                      minimum=0.001, maximum=0.9),
     )
 
     def __init__(self, **kwargs: Any) -> None:
@@ -131,7 +146,10 @@ class DaqNode(ParameterizedNode):
             watchdog_timeout=self.param('watchdog_timeout'), theta_limit=self.rig.limits.theta,
             gamma_limit=self.rig.limits.gamma if self.rig.dof == 2 else math.inf))
         self.link = RigLink()
-        # One lock for the guard, the link encoder/decoder and the reply table: the reader,
+        # Rig time → ROS time for header stamps, and back for stamped commands.
+        self.clock_map = RigClockMapping()
+        # One lock for the guard, the link encoder/decoder, the clock map and the reply
+        # table: the reader,
         # the guard loop and the executor all touch them.
         self._lock = threading.Lock()
         self._port: serial.SerialBase | None = None
@@ -152,7 +170,9 @@ class DaqNode(ParameterizedNode):
         self._reader_failures = 0
         self._fatal = ''
         self._overdue_logged = ''
-        self._reported_counters: dict[str, int] = {}
+        self._counter_watch = CounterWatch(WARN_COUNTERS)
+        self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz,
+                                            self.param('rate_tolerance'))
         self._stop = threading.Event()
         self._latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self._window_samples = 0
@@ -197,6 +217,8 @@ class DaqNode(ParameterizedNode):
                 self.guard.envelope = ServoEnvelope(**{**vars(envelope),
                                                        'watchdog_timeout':
                                                        changed['watchdog_timeout']})
+        if 'rate_tolerance' in changed:
+            self._rate_monitor.tolerance = changed['rate_tolerance']
         if 'joint_states_max_rate' in changed:
             self._mirror_interval = 1.0 / changed['joint_states_max_rate']
         if 'port' in changed or 'baudrate' in changed:
@@ -242,12 +264,13 @@ class DaqNode(ParameterizedNode):
                     continue
                 data = port.read(max(1, port.in_waiting))
                 arrival = time.perf_counter()
+                arrival_ns = self.get_clock().now().nanoseconds
             except (serial.SerialException, OSError, TypeError, AttributeError) as error:
                 # TypeError/AttributeError: pyserial raising from a port closed under it.
                 self._close_port(f'link lost: {error}')
                 continue
             if data:
-                self._handle_bytes(data, arrival)
+                self._handle_bytes(data, arrival, arrival_ns)
 
     def _open_port(self) -> bool:
         url = self.param('port')
@@ -322,12 +345,12 @@ class DaqNode(ParameterizedNode):
             self._close_port(f'write failed: {error}')
             return False
 
-    def _handle_bytes(self, data: bytes, arrival: float) -> None:
+    def _handle_bytes(self, data: bytes, arrival: float, arrival_ns: int) -> None:
         with self._lock:
             events = self.link.receive(data)
         for event in events:
             if isinstance(event, LinkSample):
-                self._publish_sample(event, arrival)
+                self._publish_sample(event, arrival, arrival_ns)
             else:
                 self._handle_reply(event)
 
@@ -384,12 +407,14 @@ class DaqNode(ParameterizedNode):
                 self.get_logger().warning(self.link.stats.last_nack,
                                           throttle_duration_sec=1.0)
 
-    def _publish_sample(self, linked: LinkSample, arrival: float) -> None:
+    def _publish_sample(self, linked: LinkSample, arrival: float, arrival_ns: int) -> None:
         sample = linked.sample
         now = time.monotonic()
         self._last_sample_wall = now
         self._link_state = 'streaming'
         with self._lock:
+            stamp_ns = self.clock_map.stamp(linked.rig_time, arrival_ns)
+            self._rate_monitor.tick(linked.rig_time)
             self._rig_time = linked.rig_time
             self._rig_status = sample.status
             disarmed_by_rig = self.guard.observe(sample.status)
@@ -416,7 +441,8 @@ class DaqNode(ParameterizedNode):
         for frame in frames:
             self._write(frame)
         msg = RigSample()
-        msg.header.stamp = _stamp(linked.rig_time)
+        msg.header.stamp = _time_from_ns(stamp_ns)
+        msg.rig_stamp = _stamp(linked.rig_time)
         msg.header.frame_id = self.param('frame_id')
         msg.seq = linked.seq % (1 << 32)
         msg.theta, msg.q = sample.theta, sample.q
@@ -438,7 +464,7 @@ class DaqNode(ParameterizedNode):
                                 velocity=[sample.q, sample.gamma_dot, 0.0])
             self.joint_pub.publish(joints)
         if self.param('publish_clock'):
-            self.clock_pub.publish(Clock(clock=msg.header.stamp))
+            self.clock_pub.publish(Clock(clock=msg.rig_stamp))
 
     def _order_frame(self, order: RigOrder) -> bytes:
         """Encode (lock held) the frame that carries a guard order to the rig."""
@@ -504,9 +530,14 @@ class DaqNode(ParameterizedNode):
     # ---- ROS side (executor) -----------------------------------------------------------------
 
     def _on_command(self, command: TailplaneCommand) -> None:
-        stamp = command.header.stamp.sec + command.header.stamp.nanosec * 1e-9
+        stamp_ns = command.header.stamp.sec * 1_000_000_000 + command.header.stamp.nanosec
         with self._lock:
-            outcome = self.guard.request(command.delta_e, self._rig_time, effective_at=stamp,
+            # A zero stamp applies at once; any other is ROS time, scheduled in rig time.
+            effective_at = 0.0
+            if stamp_ns and self.clock_map.status().points:
+                effective_at = self.clock_map.to_rig_time(stamp_ns)
+            outcome = self.guard.request(command.delta_e, self._rig_time,
+                                         effective_at=effective_at,
                                          host_time=time.monotonic(), source=command.source)
         if not outcome.accepted:
             if self.guard.armed:
@@ -625,9 +656,10 @@ class DaqNode(ParameterizedNode):
         now = time.monotonic()
         elapsed, self._window_start = now - self._window_start, now
         window_samples, self._window_samples = self._window_samples, 0
-        rate = window_samples / max(elapsed, 1e-9)
+        host_rate = window_samples / max(elapsed, 1e-9)
         latencies = np.array(self._latencies) * 1e3
         self._latencies.clear()
+        report = StatusBuilder(f'{self.get_name()}: rig link', self.rig.name)
         with self._lock:
             flags, armed, reason = self.guard.flags, self.guard.armed, self.guard.last_reason
             owner = self.guard.owner
@@ -635,41 +667,44 @@ class DaqNode(ParameterizedNode):
             identity_problem = self._identity_problem
             counters = self._link_counters()
             rig_status = self.link.stats.rig_status
-        risen = [k for k in WARN_COUNTERS
-                 if counters[k] > self._reported_counters.get(k, counters[k])]
-        self._reported_counters = counters
-        level, message = DiagnosticStatus.OK, f'{self._link_state}, {rate:.0f} Hz'
-        errors = [self._fatal, overdue,
-                  identity_problem if identity_problem.startswith('the rig on this port') else '']
+            clock = self.clock_map.status()
+            report.summary(OK, f'{self._link_state}, {host_rate:.0f} Hz')
+            if window_samples:
+                self._rate_monitor.check(report)
+        self._counter_watch.check(report, counters)
+        if flags & (GuardFlag.ESTOP | GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
+            report.summary(WARN, f'{flags!r}')
+        for error in (self._fatal, overdue,
+                      identity_problem if identity_problem.startswith('the rig on this port')
+                      else ''):
+            if error:
+                report.summary(ERROR, error)
         if self._link_state != 'streaming':
-            errors.append(f'link {self._link_state}: {self._last_error}')
+            report.summary(ERROR, f'link {self._link_state}: {self._last_error}')
         elif window_samples == 0:
-            errors.append('no samples in the last report period')
-        errors = [e for e in errors if e]
-        if errors:
-            level, message = DiagnosticStatus.ERROR, '; '.join(errors)
-        elif risen or flags & (GuardFlag.ESTOP | GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
-            level = DiagnosticStatus.WARN
-            if risen:
-                message += ', rising: ' + ', '.join(risen)
-            if flags & (GuardFlag.ESTOP | GuardFlag.LIMIT_THETA | GuardFlag.LIMIT_GAMMA):
-                message += f', {flags!r}'
-        values: dict[str, object] = {
-            'link_state': self._link_state, 'port': self.param('port'),
-            'sample_rate_hz': f'{rate:.1f}', **counters,
-            'armed': armed, 'owner': owner or '', 'guard_flags': int(flags),
-            'guard_reason': reason, 'unconfirmed': overdue,
-            'identity': identity_problem or 'matches rig_config',
-            'rig_status': '' if rig_status is None else int(rig_status),
-            'last_error': self._last_error or self.link.stats.last_nack,
-            'publish_latency_p50_ms': f'{np.percentile(latencies, 50):.3f}'
-            if latencies.size else 'n/a',
-            'publish_latency_p99_ms': f'{np.percentile(latencies, 99):.3f}'
-            if latencies.size else 'n/a',
-        }
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: rig link',
-                                  hardware_id=self.rig.name, message=message)
-        self.diagnostics_pub.publish(diagnostic_array(self, status, values.items()))
+            report.summary(ERROR, 'no samples in the last report period')
+        report.extend([
+            ('link_state', self._link_state), ('port', self.param('port')),
+            ('sample_rate_hz', f'{host_rate:.1f}'), *counters.items(),
+            ('armed', armed), ('owner', owner or ''), ('guard_flags', int(flags)),
+            ('guard_reason', reason), ('unconfirmed', overdue),
+            ('identity', identity_problem or 'matches rig_config'),
+            ('rig_status', '' if rig_status is None else int(rig_status)),
+            ('last_error', self._last_error or self.link.stats.last_nack),
+            ('publish_latency_p50_ms', f'{np.percentile(latencies, 50):.3f}'
+             if latencies.size else 'n/a'),
+            ('publish_latency_p99_ms', f'{np.percentile(latencies, 99):.3f}'
+             if latencies.size else 'n/a'),
+            # The rig clock → ROS time mapping of header.stamp.
+            ('clock_mapping', 'fitted' if clock.fitted else 'not yet fitted'),
+            ('clock_rig_seconds_per_host_second', f'{1.0 / clock.slope:.6f}'),
+            ('clock_drift_ppm', f'{clock.drift_ppm:.1f}'),
+            ('clock_envelope_residual_ms', f'{clock.envelope_residual_ms:.3f}'),
+            ('clock_arrival_minus_stamp_p50_ms', f'{clock.latency_p50_ms:.3f}'),
+            ('clock_arrival_minus_stamp_max_ms', f'{clock.latency_max_ms:.3f}'),
+            ('clock_resets', clock.resets),
+        ])
+        self.diagnostics_pub.publish(report.array(self))
 
     def close(self) -> None:
         """Stop the reader and the guard loop and leave the rig disarmed (idempotent)."""

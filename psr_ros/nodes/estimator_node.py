@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from psr_interfaces.msg import ModelEstimate, RigSample
 from std_srvs.srv import Trigger
 
@@ -42,9 +42,9 @@ from psr_ros.nodes.common import (
     SAMPLE_QOS,
     ParameterizedNode,
     ParameterSpec,
-    diagnostic_array,
     run_node,
 )
+from psr_ros.nodes.diagnostics import OK, STALE, WARN, RigRateMonitor, StatusBuilder
 from psr_ros.paths import config_directory
 
 if TYPE_CHECKING:
@@ -148,6 +148,7 @@ class EstimatorNode(ParameterizedNode):
         self._prediction: tuple[float, float] | None = None
         self._last_seq: int | None = None
         self._last_stamp_ns = 0
+        self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz)
         self._anchor_requested = True
         self._last_warning: dict[str, float] = {}
         self._out = ModelEstimate()
@@ -185,6 +186,7 @@ class EstimatorNode(ParameterizedNode):
         if 'rig_config' in changed:
             self.rig = self._take_pending('rig_config', changed['rig_config'], load_rig_config)
             self._cm_factor = _cm_factor(self.rig)
+            self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz)
             self.get_logger().info(f'rig configuration {self.rig.source} applied')
         if 'mode' in changed and changed['mode'] != self._mode:
             self._mode = changed['mode']
@@ -227,8 +229,10 @@ class EstimatorNode(ParameterizedNode):
         self.estimate_pub.publish(estimate)
         window = self._window
         window.processing_sum += time.perf_counter() - start
+        # Both ROS time: the age is how long acquisition-to-estimate took on the host.
         stamp = sample.header.stamp
-        window.age_sum += time.time() - (stamp.sec + 1e-9 * stamp.nanosec)
+        now_ns = self.get_clock().now().nanoseconds
+        window.age_sum += 1e-9 * (now_ns - (stamp.sec * 1_000_000_000 + stamp.nanosec))
 
     def process_sample(self, sample: RigSample) -> ModelEstimate | None:
         """Advance the estimator by one sample (no publishing).
@@ -244,8 +248,9 @@ class EstimatorNode(ParameterizedNode):
         window = self._window
         counters.samples += 1
         window.samples += 1
-        stamp = sample.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        # The sample spacing is the rig's own clock's, not the host's arrival jitter.
+        rig_stamp = sample.rig_stamp
+        stamp_ns = rig_stamp.sec * 1_000_000_000 + rig_stamp.nanosec
         seq = sample.seq
         last_seq = self._last_seq
         self._last_seq = seq
@@ -257,6 +262,7 @@ class EstimatorNode(ParameterizedNode):
         if consecutive and stamp_ns > self._last_stamp_ns:
             self._dt_measured = 1e-9 * (stamp_ns - self._last_stamp_ns)
         self._last_stamp_ns = stamp_ns
+        self._rate_monitor.tick(1e-9 * stamp_ns)
 
         theta, q, delta_e = sample.theta, sample.q, sample.delta_e
         prediction = self._prediction if consecutive else None
@@ -301,7 +307,7 @@ class EstimatorNode(ParameterizedNode):
             counters.outside_model += 1
 
         out = self._out
-        out.header.stamp = stamp
+        out.header.stamp = sample.header.stamp
         out.header.frame_id = sample.header.frame_id
         out.theta = next_theta
         out.q = next_q
@@ -356,15 +362,15 @@ class EstimatorNode(ParameterizedNode):
         def mean_ms(total: float) -> float:
             return 1e3 * total / window.estimates if window.estimates else _NAN
 
-        status = DiagnosticStatus(name=f'{self.get_name()}: model innovations',
-                                  hardware_id=self.rig.name)
+        report = StatusBuilder(f'{self.get_name()}: model innovations', self.rig.name)
         if window.samples == 0:
-            status.level, status.message = DiagnosticStatus.STALE, 'no samples'
-        elif window.skipped or window.gaps:
-            status.level = DiagnosticStatus.WARN
-            status.message = f'{window.skipped} sample(s) skipped, {window.gaps} seq gap(s)'
+            report.summary(STALE, 'no samples')
         else:
-            status.level, status.message = DiagnosticStatus.OK, f'{self._mode}'
+            report.summary(OK, self._mode)
+            if window.skipped or window.gaps:
+                report.summary(WARN, f'{window.skipped} sample(s) skipped, {window.gaps} seq '
+                                     'gap(s)')
+            self._rate_monitor.check(report)
         values: Sequence[tuple[str, Any]] = (
             ('mode', self._mode),
             ('table', self.table.source),
@@ -386,7 +392,8 @@ class EstimatorNode(ParameterizedNode):
             ('total_outside_model', counters.outside_model),
             ('total_reanchors', counters.reanchors),
         )
-        return diagnostic_array(self, status, values)
+        report.extend(values)
+        return report.array(self)
 
     def publish_diagnostics(self) -> None:
         """Publish the period's report on /diagnostics."""

@@ -3,11 +3,13 @@
 Used by `psr rig impulse`: arms the rig, holds the trim deflection, steps it by the amplitude
 for the duration, returns to trim and holds until the record is long enough. Every
 KEEPALIVE_PERIOD of rig time the client sends the command for LOOKAHEAD seconds later, stamped
-with that rig time, and it sends the two edges EDGE_NOTICE ahead: the driver applies each on
-its own sample, so the impulse keeps its exact length in rig time however bursty the delivery
-is. (A command per sample, 1000 a second, doubled the driver's work and made its own frames to
-the rig leave in bursts, which delayed the edges by up to 10 ms under load.) The test aborts on
-an e-stop or on any disarm it did not ask for, never re-arms, and disarms the rig when it ends.
+with the ROS time the driver gives that rig time (from the samples' rig_stamp/header.stamp
+pairs; the driver maps it back), and it sends the two edges EDGE_NOTICE ahead: the driver
+applies each on its own sample, so the impulse keeps its exact length in rig time however
+bursty the delivery is. (A command per sample, 1000 a second, doubled the driver's work and
+made its own frames to the rig leave in bursts, which delayed the edges by up to 10 ms under
+load.) The test aborts on an e-stop or on any disarm it did not ask for, never re-arms, and
+disarms the rig when it ends.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from rclpy.node import Node
 from std_srvs.srv import SetBool
 
 from psr_ros.core.excitation import impulse_signal
+from psr_ros.core.rig_clock import RigTimeMap
 from psr_ros.errors import AnalysisError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
@@ -77,6 +80,8 @@ class ImpulseClient(Node):
         self.arm_reply = ''
         self._edges_sent: set[float] = set()
         self._last_keepalive = -math.inf
+        # Commands are stamped in ROS time; the driver maps them back to the rig edge.
+        self._rig_clock = RigTimeMap()
 
     def begin(self) -> None:
         """Start commanding from the next sample (after arming)."""
@@ -107,7 +112,9 @@ class ImpulseClient(Node):
             self.abort_reason = (f'the rig was disarmed (status {sample.status:#x}); the test '
                                  'does not re-arm it')
             return
-        stamp = sample.header.stamp.sec + sample.header.stamp.nanosec * 1e-9
+        stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
+        self._rig_clock.add(stamp, sample.header.stamp.sec * 1_000_000_000
+                            + sample.header.stamp.nanosec)
         if self.start_stamp is None:
             self.start_stamp = stamp
             if self.trim is None:
@@ -129,9 +136,11 @@ class ImpulseClient(Node):
                                     self.request.lead_time, self.request.duration))
 
     def _publish(self, effective_at: float, delta_e: float) -> None:
+        """Send ``delta_e`` to take effect at rig time ``effective_at`` (s)."""
         command = TailplaneCommand(delta_e=delta_e, source='impulse')
-        command.header.stamp.sec = int(effective_at)
-        command.header.stamp.nanosec = int(round((effective_at % 1.0) * 1e9)) % 1_000_000_000
+        ros_ns = self._rig_clock.ros_ns(effective_at)
+        command.header.stamp.sec = ros_ns // 1_000_000_000
+        command.header.stamp.nanosec = ros_ns % 1_000_000_000
         self.command_pub.publish(command)
 
 

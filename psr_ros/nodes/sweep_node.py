@@ -313,7 +313,7 @@ class SweepNode(ParameterizedNode):
     # ---- rig time -----------------------------------------------------------------------
 
     def _on_sample(self, sample: RigSample) -> None:
-        stamp = sample.header.stamp.sec + sample.header.stamp.nanosec * 1e-9
+        stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
         with self._lock:
             self._last_sample_wall = time.monotonic()
             if self.plan is None or self.state in (IDLE, ABORTED, DONE):

@@ -15,6 +15,8 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlu
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
+from rosbags.typesys.store import Typestore  # noqa: E402
 
 from psr_ros.core.bag_columns import (  # noqa: E402
     DEFAULT_TOPIC,
@@ -46,8 +48,9 @@ def make_msgs(n: int, seed: int = 0, frame_ids: tuple[str, ...] = ('rig',)) -> l
     for i in range(n):
         t = T0 + i * 1_000_000 + int(rng.integers(0, 1000))
         floats = dict(zip(VALUE_COLUMNS[1:-1], v[i]))
-        out.append(rig_sample(t, frame_ids[i % len(frame_ids)], seq=i, status=status[i],
-                              **floats))
+        # The rig clock: exact 1 ms spacing from 0; the header: ROS time with arrival jitter.
+        out.append(rig_sample(t, frame_ids[i % len(frame_ids)], rig_stamp_ns=i * 1_000_000,
+                              seq=i, status=status[i], **floats))
     return out
 
 
@@ -59,9 +62,10 @@ def write_bag(
     other_topic: bool = False,
     payloads: list[bytes] | None = None,
     compression: CompressionMode | None = None,
+    typestore: Typestore | None = None,
 ) -> list[int]:
     """Write ``msgs`` (or raw ``payloads``) to a bag; return their log times."""
-    ts = psr_typestore()
+    ts = typestore or psr_typestore()
     times = [T0 + 500_000 + i * 1_000_000 for i in range(len(msgs))]
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     w = Writer(path, version=9, storage_plugin=plugin)
@@ -89,10 +93,14 @@ def write_bag(
 
 def assert_same(cols: object, msgs: list[object], times: list[int]) -> None:
     assert len(cols) == len(msgs)
-    stamp_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs])
+    rig = [getattr(m, 'rig_stamp', m.header.stamp) for m in msgs]
+    stamp_ns = np.array([s.sec * 10**9 + s.nanosec for s in rig])
     np.testing.assert_array_equal(cols.stamp_ns, stamp_ns)
-    stamp = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+    stamp = np.array([s.sec + s.nanosec * 1e-9 for s in rig])
     np.testing.assert_array_equal(cols.stamp, stamp)
+    header_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs])
+    np.testing.assert_array_equal(cols.header_stamp_ns, header_ns)
+    assert cols.rig_stamped == all(hasattr(m, 'rig_stamp') for m in msgs)
     np.testing.assert_array_equal(cols.log_time, np.array(times, dtype=np.int64))
     for c in VALUE_COLUMNS:
         np.testing.assert_array_equal(getattr(cols, c), np.array([getattr(m, c) for m in msgs]))
@@ -128,7 +136,7 @@ def test_a_recording_of_the_live_graph_takes_the_fast_path(tmp_path: Path, stora
     ts = psr_typestore()
     msgs = make_msgs(3000, frame_ids=('psr_rig',))
     payloads = [bytes(ts.serialize_cdr(m, RIG_SAMPLE)) + b'\0\0' for m in msgs]
-    assert {len(p) for p in payloads} == {88}
+    assert {len(p) for p in payloads} == {96}
     times = write_bag(tmp_path / 'bag', msgs, storage, other_topic=True, payloads=payloads)
     cols = read_columns(tmp_path / 'bag')
     assert_same(cols, msgs, times)
@@ -153,7 +161,7 @@ def test_payloads_off_the_fixed_layout_fall_back(tmp_path: Path, storage: str) -
     # Big-endian CDR for some messages: same values, another byte layout.
     for i in range(0, 200, 7):
         payloads[i] = bytes(ts.serialize_cdr(msgs[i], RIG_SAMPLE, little_endian=False))
-    # rclpy pads each message to a multiple of 4 bytes (86 -> 88): still the fixed layout.
+    # rclpy pads each message to a multiple of 4 bytes (94 -> 96): still the fixed layout.
     for i in range(3, 200, 11):
         payloads[i] = payloads[i] + b'\0\0'
     times = write_bag(tmp_path / 'bag', msgs, storage, payloads=payloads)
@@ -221,6 +229,40 @@ def test_compressed_bag_goes_through_anyreader(tmp_path: Path) -> None:
     times = write_bag(tmp_path / 'bag', msgs, 'mcap', compression=CompressionMode.MESSAGE)
     cols = read_columns(tmp_path / 'bag')
     assert cols.method == 'anyreader'
+    assert_same(cols, msgs, times)
+
+
+OLD_RIG_SAMPLE = """std_msgs/Header header
+uint32 seq
+float64 theta
+float64 q
+float64 gamma
+float64 gamma_dot
+float64 delta_e
+float64 delta_e_cmd
+float64 airspeed
+uint16 status
+"""
+
+
+@pytest.mark.parametrize('route', ['fixed', 'generic', 'anyreader'])
+def test_a_recording_without_rig_stamp_uses_its_header_stamps(tmp_path: Path, route: str) -> None:
+    # RigSample before it carried rig_stamp: the header stamp held the rig time.
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(OLD_RIG_SAMPLE, RIG_SAMPLE))
+    types = store.types
+    msgs = [types[RIG_SAMPLE](
+        header=types['std_msgs/msg/Header'](
+            stamp=types['builtin_interfaces/msg/Time'](sec=i // 1000, nanosec=i % 1000 * 10**6),
+            frame_id='rig'),
+        seq=i, theta=0.001 * i, q=0.0, gamma=0.0, gamma_dot=0.0, delta_e=0.01, delta_e_cmd=0.01,
+        airspeed=12.0, status=1) for i in range(500)]
+    compression = CompressionMode.MESSAGE if route == 'anyreader' else None
+    times = write_bag(tmp_path / 'bag', msgs, typestore=store, compression=compression)
+    cols = read_columns(tmp_path / 'bag', method='generic' if route == 'generic' else 'auto')
+    assert cols.method == {'fixed': 'fixed-layout', 'generic': 'generic',
+                           'anyreader': 'anyreader'}[route]
+    assert not cols.rig_stamped
     assert_same(cols, msgs, times)
 
 

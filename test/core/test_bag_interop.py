@@ -104,7 +104,9 @@ def _payloads() -> list[tuple[str, int, bytes]]:
     for i in range(5):
         ns = T0 + i * 1_000_000
         msg = t[RIG_SAMPLE](
-            header=header(ns, 'psr_rig'), seq=i, theta=0.01 * i, q=-0.5 * i, gamma=0.25,
+            header=header(ns, 'psr_rig'),
+            rig_stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=i * 1_000_000),
+            seq=i, theta=0.01 * i, q=-0.5 * i, gamma=0.25,
             gamma_dot=0.125 * i, delta_e=0.02, delta_e_cmd=0.03, airspeed=12.5, status=1,
         )
         out.append((RIG, ns, bytes(ts.serialize_cdr(msg, RIG_SAMPLE))))

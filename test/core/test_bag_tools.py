@@ -56,6 +56,7 @@ CHILD = textwrap.dedent("""
     msg = typ[RIG_SAMPLE](
         header=typ['std_msgs/msg/Header'](
             stamp=typ['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id='rig'),
+        rig_stamp=typ['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
         seq=0x5A5A5A5A, theta=0.1, q=0.2, gamma=0.0, gamma_dot=0.0, delta_e=0.01,
         delta_e_cmd=0.02, airspeed=12.0, status=1)
     tmpl = bytearray(ts.serialize_cdr(msg, RIG_SAMPLE))
@@ -178,7 +179,8 @@ def test_killed_recorder_is_recovered(crashes: dict[str, Crash], case: str) -> N
         assert last is not None and last.seq == n - 1
     cols = read_columns(bag)
     np.testing.assert_array_equal(cols.seq, np.arange(n))
-    np.testing.assert_array_equal(cols.stamp_ns, T0 + np.arange(n, dtype=np.int64) * 1_000_000)
+    np.testing.assert_array_equal(cols.header_stamp_ns,
+                                  T0 + np.arange(n, dtype=np.int64) * 1_000_000)
 
     after = bag_info(bag)
     assert not after.needs_recovery and after.metadata_present and not after.truncated
@@ -203,6 +205,8 @@ def _record(path: Path, storage: str = 'mcap', n: int = 300, skip: tuple[int, ..
             if i not in skip:
                 sample = typ[RIG_SAMPLE](
                     header=header,
+                    rig_stamp=typ['builtin_interfaces/msg/Time'](sec=i // 1000,
+                                                                 nanosec=i % 1000 * 1_000_000),
                     seq=i,
                     theta=0.1 + i / 3,
                     q=-i / 7,
@@ -264,14 +268,15 @@ def test_export_csv_and_npz(tmp_path: Path) -> None:
         rows = list(csv.reader(f))
     assert rows[0] == [f'{n} [{u}]' for n, u in RIG_SAMPLE_UNITS.items()]
     assert len(rows) == 301
-    assert rows[1][:3] == ['1700000000.000000000', '1700000000.000000000', '0']
-    assert rows[8][0] == '1700000000.007000000'
-    theta = np.array([float(r[3]) for r in rows[1:]])
+    assert rows[1][:4] == ['1700000000.000000000', '1700000000.000000000', '0.000000000', '0']
+    assert rows[8][0] == '1700000000.007000000' and rows[8][2] == '0.007000000'
+    theta = np.array([float(r[4]) for r in rows[1:]])
     np.testing.assert_array_equal(theta, 0.1 + np.arange(300) / 3)  # exact round trip
-    assert float(rows[1][6]) == 1e-300
+    assert float(rows[1][7]) == 1e-300
     npz = np.load(out / 'psr.rig.sample.npz')
     np.testing.assert_array_equal(npz['theta'], theta)
     np.testing.assert_array_equal(npz['log_time_ns'], T0 + np.arange(300) * 1_000_000)
+    np.testing.assert_array_equal(npz['rig_stamp_ns'], np.arange(300) * 1_000_000)
     assert npz['seq'].dtype == np.uint32 and npz['status'].dtype == np.uint16
     assert list(npz['_columns']) == list(RIG_SAMPLE_UNITS)
     assert dict(zip(npz['_columns'], npz['_units']))['q'] == 'rad/s'

@@ -47,6 +47,8 @@ def rig_payload(i: int, t: int) -> bytes:
             stamp=ts.types['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9),
             frame_id='rig',
         ),
+        rig_stamp=ts.types['builtin_interfaces/msg/Time'](sec=i // 1000,
+                                                          nanosec=i % 1000 * 1_000_000),
         seq=i,
         theta=0.001 * i,
         q=-0.5 * i,

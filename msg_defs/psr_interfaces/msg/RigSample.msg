@@ -10,7 +10,8 @@ uint16 STATUS_STALE_LINK = 32      # serial link lost or silent; sample is the l
 uint16 STATUS_CLAMPED = 64         # last command clamped to the servo envelope
 uint16 STATUS_SEQ_GAP = 128        # one or more rig frames were lost before this sample
 
-std_msgs/Header header      # stamp = rig sample time (not arrival time)
+std_msgs/Header header      # stamp = ROS time of acquisition (the rig clock mapped to the host's)
+builtin_interfaces/Time rig_stamp  # the rig's own sample time, s since the link first saw it
 uint32 seq                  # rig frame counter; gaps mean lost samples
 float64 theta               # rad, pitch angle to horizontal
 float64 q                   # rad/s, rate gyro

@@ -1,0 +1,114 @@
+"""The rig-clock mapping: ROS-time stamps from arrivals, continuous, monotonic, inverse."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from psr_ros.core.rig_clock import NS, RigClockMapping, RigTimeMap
+
+T0_NS = 1_765_000_000 * NS
+
+
+def _arrivals(n: int, rate: float, *, slope: float = 1.0, seed: int = 0,
+              batch: int = 4, floor: float = 2e-4, jitter: float = 5e-4,
+              stall_every: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rig times, true acquisition host times (s) and arrival host times (ns).
+
+    Frames come in reads of ``batch`` (all arrive with the last one), each read some
+    transport latency (floor + exponential jitter) after its last frame was taken.
+    """
+    rng = np.random.default_rng(seed)
+    rig = np.arange(n) / rate
+    acquired = 3.0 + slope * rig
+    last_of_read = np.minimum((np.arange(n) // batch + 1) * batch - 1, n - 1)
+    latency = floor + rng.exponential(jitter, n)
+    if stall_every:
+        latency[::stall_every] += 0.03   # a scheduler stall now and then
+    arrival = acquired[last_of_read] + latency[last_of_read]
+    arrival = np.maximum.accumulate(arrival)
+    return rig, acquired, T0_NS + np.round(arrival * NS).astype(np.int64)
+
+
+def _stamp_all(mapping: RigClockMapping, rig: np.ndarray, arrival: np.ndarray) -> np.ndarray:
+    return np.array([mapping.stamp(float(r), int(a)) for r, a in zip(rig, arrival)])
+
+
+@pytest.mark.parametrize('slope', [1.0 + 80e-6, 1.0 / 12.0])
+def test_stamps_follow_acquisition_within_a_millisecond_at_1_khz(slope: float) -> None:
+    rig, acquired, arrival = _arrivals(30_000, 1000.0, slope=slope, stall_every=997)
+    mapping = RigClockMapping()
+    stamps = _stamp_all(mapping, rig, arrival)
+    error = (stamps - T0_NS) / NS - acquired
+    settled = rig > 2.0
+    # The transport floor (0.2 ms) stays in: the stamp is the earliest the host could see it.
+    assert np.abs(error[settled] - 2e-4).max() < 1e-3
+    assert np.all(np.diff(stamps) > 0)
+    assert np.all(stamps[settled] <= arrival[settled])
+    status = mapping.status()
+    assert status.fitted and status.slope == pytest.approx(slope, rel=1e-4)
+    assert status.latency_max_ms < 40.0
+
+
+def test_a_refit_never_makes_the_stamps_jump() -> None:
+    rig, _, arrival = _arrivals(20_000, 1000.0, slope=1.0 + 300e-6, seed=3)
+    stamps = _stamp_all(RigClockMapping(), rig, arrival)
+    steps = np.diff(stamps)[5000:] / NS
+    # Every step is one sample period to within the blended correction (a few µs).
+    assert np.abs(steps - 1e-3 * (1.0 + 300e-6)).max() < 2e-5
+
+
+def test_a_rig_reboot_restarts_the_mapping_without_going_backwards() -> None:
+    rig, acquired, arrival = _arrivals(6000, 1000.0)
+    mapping = RigClockMapping()
+    first = _stamp_all(mapping, rig[:3000], arrival[:3000])
+    # The rig reboots: its clock starts again from zero, the host clock goes on.
+    rebooted = _stamp_all(mapping, rig[:3000], arrival[3000:])
+    assert mapping.resets == 1
+    stamps = np.concatenate([first, rebooted])
+    assert np.all(np.diff(stamps) > 0)
+    error = (rebooted - T0_NS) / NS - acquired[3000:]
+    assert np.abs(error[1000:] - 2e-4).max() < 1e-3
+
+
+def test_an_outage_of_the_rig_clock_restarts_the_mapping_a_stall_does_not() -> None:
+    rig, acquired, arrival = _arrivals(8000, 1000.0)
+    mapping = RigClockMapping()
+    _stamp_all(mapping, rig[:4000], arrival[:4000])
+    # A 0.3 s host stall: the next samples arrive late, in a burst, then on time again.
+    stalled = arrival[4000:4300].copy()
+    stalled[:] = np.maximum(stalled, arrival[4000] + round(0.6 * NS))
+    stamps = _stamp_all(mapping, rig[4000:4300], stalled)
+    assert mapping.resets == 0
+    assert np.abs((stamps - T0_NS) / NS - acquired[4000:4300] - 2e-4).max() < 1e-3
+    # The rig is switched off for 5 s and its clock resumes where it stopped (a reboot as the
+    # link sees it): every arrival is now 5 s late.
+    late = arrival[4300:] + 5 * NS
+    stamps = _stamp_all(mapping, rig[4300:], late)
+    assert mapping.resets == 1
+    error = (stamps - T0_NS) / NS - (acquired[4300:] + 5.0)
+    assert np.abs(error[-1500:] - 2e-4).max() < 1e-3
+
+
+def test_to_rig_time_inverts_the_stamps() -> None:
+    rig, _, arrival = _arrivals(10_000, 500.0, slope=1.0 / 5.0)
+    mapping = RigClockMapping()
+    stamps = _stamp_all(mapping, rig, arrival)
+    ahead = 0.4   # rig s
+    predicted = stamps[-1] + round(ahead * mapping.status().slope * NS)
+    assert mapping.to_rig_time(predicted) == pytest.approx(rig[-1] + ahead, abs=1e-5)
+    with pytest.raises(ValueError, match='rig clock is unknown'):
+        RigClockMapping().to_rig_time(T0_NS)
+
+
+def test_rig_time_map_predicts_the_driver_stamp_of_a_future_rig_time() -> None:
+    rig, _, arrival = _arrivals(12_000, 1000.0, slope=1.0 / 12.0, seed=5)
+    mapping = RigClockMapping()
+    stamps = _stamp_all(mapping, rig, arrival)
+    client = RigTimeMap()
+    for r, s in zip(rig[:10_000], stamps[:10_000]):
+        client.add(float(r), int(s))
+    # 0.5 rig s ahead: the stamp the driver actually gave that sample.
+    assert abs(client.ros_ns(float(rig[10_500])) - stamps[10_500]) < 1e-4 * NS / 12
+    client.add(0.0, int(stamps[-1]))   # a reboot: the old pairs belong to another clock
+    assert client.ros_ns(0.0) == stamps[-1]
