@@ -30,7 +30,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- rosbags and mcap have no rosdep keys yet: pip install rosbags mcap -->
+  <!-- rosbags, mcap, dask and distributed have no rosdep keys yet:
+       pip install rosbags mcap dask distributed (dask only for the scheduler option) -->
 
   <test_depend>python3-pytest</test_depend>
 
