@@ -340,11 +340,9 @@ def run_demo(options: DemoOptions) -> int:
     _say(f'output folder: {run_dir}')
     bag = _run_sweep(options, run_dir)
     analysis, model, validation = run_dir / 'analysis', run_dir / 'model', run_dir / 'validation'
-    model.mkdir()
     _psr('bag', 'info', str(bag))
     _psr('analyze', 'sweep', str(bag), '--out', str(analysis))
-    _psr('model', 'build', str(bag), '--out', str(model / 'table.yaml'), '--plot',
-         str(model / 'table.png'))
+    _psr('model', 'build', str(bag), '--out', str(model))  # table.yaml and table.png
     _psr('model', 'validate', '--table', str(model / 'table.yaml'), '--bag', str(bag), '--out',
          str(validation))
     from psr_ros.core.limit_cycle_table import load_table

@@ -33,7 +33,10 @@ def run(argv: list[str]) -> int:
     sub = parser.add_subparsers(dest='command', required=True)
     for module in (model, analyze, model_build):
         module.register(sub)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # argparse rejects an argument (exit 2)
+        return int(stop.code or 0)
     try:
         return args.handler(args)
     except PsrError as error:
@@ -66,10 +69,10 @@ def test_analyze_sweep_writes_json_and_png(bags: dict[str, Path], tmp_path: Path
 
 
 def test_analyze_phase(bags: dict[str, Path], tmp_path: Path) -> None:
-    out = tmp_path / 'phase.png'
+    out = tmp_path / 'phase'
     assert run(['analyze', 'phase', str(bags['dwell']), '--delta-e', '-15', '--out',
                 str(out)]) == 0
-    assert out.stat().st_size > 5_000
+    assert (out / 'phase_-15deg.png').stat().st_size > 5_000
     assert run(['analyze', 'phase', str(bags['dwell']), '--delta-e', '-5', '--out',
                 str(out)]) == 2
 
@@ -79,13 +82,13 @@ def test_bad_bag_is_input_error(tmp_path: Path) -> None:
 
 
 def test_model_build_and_validate(bags: dict[str, Path], tmp_path: Path) -> None:
-    table = tmp_path / 'table.yaml'
-    plot = tmp_path / 'model.png'
-    assert run(['model', 'build', str(bags['sweep']), str(bags['dwell']), '--out', str(table),
-                '--plot', str(plot)]) == 0
+    model_dir = tmp_path / 'model'
+    assert run(['model', 'build', str(bags['sweep']), str(bags['dwell']), '--out',
+                str(model_dir)]) == 0
+    table = model_dir / 'table.yaml'
     loaded = load_table(table)
     assert any(b.kind == 'fold' for b in loaded.bifurcations)
-    assert plot.stat().st_size > 10_000
+    assert (model_dir / 'table.png').stat().st_size > 10_000
     out = tmp_path / 'val'
     assert run(['model', 'validate', '--table', str(table), '--bag', str(bags['dwell']),
                 '--out', str(out)]) == 0
@@ -106,10 +109,12 @@ def test_model_build_takes_the_sweep_managers_word(tmp_path: Path) -> None:
     bare = write_bag(stalled, tmp_path / 'bare')
     told = write_bag_with_sweep_status(stalled, tmp_path / 'told',
                                        ('settling',) + ('ramping',) * 20 + ('done',))
-    assert run(['model', 'build', str(bare), '--out', str(tmp_path / 'bare.yaml')]) == \
-        AnalysisError.exit_code
-    assert run(['model', 'build', str(told), '--out', str(tmp_path / 'told.yaml')]) == 0
-    assert load_table(tmp_path / 'told.yaml').bifurcations
+    assert run(['model', 'build', str(bare), '--out', str(tmp_path / 'bare'),
+                '--no-figures']) == AnalysisError.exit_code
+    assert run(['model', 'build', str(told), '--out', str(tmp_path / 'told'),
+                '--no-figures']) == 0
+    assert load_table(tmp_path / 'told' / 'table.yaml').bifurcations
+    assert not (tmp_path / 'told' / 'table.png').exists()
 
 
 @pytest.fixture(scope='module')

@@ -27,13 +27,11 @@ def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
 
 
 def test_simulate_writes_csv_in_degrees(psr: Run, tmp_path: Path) -> None:
-    out = tmp_path / 'sim.csv'
-    plot = tmp_path / 'sim.png'
+    out = tmp_path / 'sim'
     code, stdout, _ = psr('model', 'simulate', '--delta-e', '-20', '--theta0', '29.2',
-                          '--q0', '0', '--t-end', '3', '--dt', '0.01', '--out', out,
-                          '--plot', plot)
-    assert code == 0 and str(out) in stdout
-    header, data = read_csv(out)
+                          '--q0', '0', '--t-end', '3', '--dt', '0.01', '--out', out)
+    assert code == 0 and str(out / 'simulation.csv') in stdout
+    header, data = read_csv(out / 'simulation.csv')
     assert header == ['t', 'delta_e', 'theta', 'q', 'theta_ddot', 'cm']
     t, de, theta, q, acc, cm = data.T
     assert t.size == 301
@@ -46,18 +44,20 @@ def test_simulate_writes_csv_in_degrees(psr: Run, tmp_path: Path) -> None:
     assert np.abs(q).max() == pytest.approx(6.4 * 8.6, rel=1e-3)
     assert np.abs(acc).max() == pytest.approx(6.4 * 8.6**2, rel=1e-3)
     np.testing.assert_allclose(cm, CM_PER_THETA_DDOT * np.radians(acc), rtol=1e-8, atol=1e-12)
-    assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert (out / 'simulation.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
 def test_schedule_steps_delta_e_at_each_row_time(psr: Run, tmp_path: Path) -> None:
     schedule = tmp_path / 'schedule.csv'
     schedule.write_text('t,delta_e\n0.5,-15\n1.25,-22.5\n')
-    out = tmp_path / 'sim.csv'
+    out = tmp_path / 'sim'
     code, _, err = psr('model', 'simulate', '--delta-e', '-20', '--delta-e-schedule', schedule,
-                       '--theta0', '25', '--t-end', '2', '--dt', '0.05', '--out', out)
+                       '--theta0', '25', '--t-end', '2', '--dt', '0.05', '--out', out,
+                       '--no-figures')
     assert code == 0, err
     assert 'warning' not in err   # the shipped table declares every event
-    _, data = read_csv(out)
+    assert not (out / 'simulation.png').exists()
+    _, data = read_csv(out / 'simulation.csv')
     t, de = data[:, 0], data[:, 1]
     expected = np.where(t < 0.5 - 1e-9, -20.0, np.where(t < 1.25 - 1e-9, -15.0, -22.5))
     np.testing.assert_array_equal(de, expected)
@@ -97,17 +97,17 @@ def test_fig10_rows_only_table_warns_once_per_run(psr: Run, tmp_path: Path) -> N
     table.write_text(FIG10_TABLE)
     schedule = tmp_path / 'schedule.csv'
     schedule.write_text('t,delta_e\n5,-1\n')
-    out = tmp_path / 'sim.csv'
+    out = tmp_path / 'sim'
     code, _, err = psr('model', 'simulate', '--table', table, '--delta-e', '0',
                        '--delta-e-schedule', schedule, '--theta0', '15', '--t-end', '20',
-                       '--out', out)
+                       '--out', out, '--no-figures')
     assert code == 0, err
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith(f'psr model: warning: {table}: rows '
                                                    'delta_e_deg=-1 and delta_e_deg=0: ')
     assert 'supercritical Hopf at delta_e_deg=-0.5' in err
     assert 'add under bifurcations: {delta_e_deg: -0.5, kind: hopf, cycles_on: higher}' in err
-    _, data = read_csv(out)
+    _, data = read_csv(out / 'simulation.csv')
     t, theta = data[:, 0], data[:, 2]
     assert np.abs(theta[(t > 4.0) & (t < 5.0)]).max() == pytest.approx(5.0, abs=0.05)
     assert np.abs(theta[t > 17.0]).max() < 0.05
@@ -128,11 +128,13 @@ def test_each_distinct_warning_once_per_run(capsys: pytest.CaptureFixture[str]) 
 
 
 def test_cm_surface_writes_png(psr: Run, tmp_path: Path) -> None:
-    out = tmp_path / 'surface.png'
+    out = tmp_path / 'surface'
     code, stdout, err = psr('model', 'cm-surface', '--delta-e', '-20', '--out', out,
                             '--points', '31')
     assert code == 0, err
-    assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and out.stat().st_size > 20_000
+    figure = out / 'cm_surface.png'
+    assert str(figure) in stdout
+    assert figure.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and figure.stat().st_size > 20_000
     # The average theta-gradient is the model's C_m_alpha = -I omega^2 / (qbar S c).
     slope = float(stdout.split('dCm/dtheta = ')[1].split()[0])
     assert slope == pytest.approx(-CM_PER_THETA_DDOT * 8.6**2, rel=0.05)
@@ -151,25 +153,25 @@ def test_cm_surface_writes_png(psr: Run, tmp_path: Path) -> None:
     (['attractors', '--delta-e', '-20', '--table', '{tmp}/missing.yaml'], '--table'),
     (['attractors', '--delta-e', 'nan'], '--delta-e'),
     (['attractors'], '--delta-e'),
-    (['cm-surface', '--delta-e', '-30', '--out', '{tmp}/s.png'], '--delta-e'),
+    (['cm-surface', '--delta-e', '-30', '--out', '{tmp}/s'], '--delta-e'),
 ])
 def test_bad_input_exits_2_naming_the_argument(psr: Run, tmp_path: Path, argv: list[str],
                                                named: str) -> None:
     argv = [a.format(tmp=tmp_path) for a in argv]
     if argv[0] == 'simulate':
-        argv += ['--out', str(tmp_path / 'out.csv')]
+        argv += ['--out', str(tmp_path / 'out')]
     code, _, err = psr('model', *argv)
     assert code == 2
     assert named in err
     assert 'Traceback' not in err
-    assert not (tmp_path / 'out.csv').exists()
+    assert not (tmp_path / 'out').exists()
 
 
 def test_bad_schedule_rows_are_named(psr: Run, tmp_path: Path) -> None:
     schedule = tmp_path / 'schedule.csv'
     schedule.write_text('t,delta_e\n1.0,-15\n0.5,-20\n')
     code, _, err = psr('model', 'simulate', '--delta-e', '-20', '--delta-e-schedule', schedule,
-                       '--theta0', '25', '--t-end', '2', '--out', tmp_path / 'o.csv')
+                       '--theta0', '25', '--t-end', '2', '--out', tmp_path / 'o')
     assert code == 2 and '--delta-e-schedule' in err and 'line 3' in err
 
 

@@ -2,8 +2,9 @@
 
 ``psr analyze sweep BAG [BAG ...] --out DIR`` writes ``DIR/bifurcation.json`` (orbit-diagram
 points, located bifurcations, hysteresis bands; degrees) and ``DIR/bifurcation.png`` (both
-sweep directions overlaid). ``psr analyze phase BAG --delta-e DEG --out FILE.png`` draws the
-phase-plane density and time history at one deflection. ``psr analyze dwells BAG [BAG ...]
+sweep directions overlaid). ``psr analyze phase BAG --delta-e DEG --out DIR`` draws the
+phase-plane density and time history at one deflection into ``DIR/phase_<DEG>deg.png``.
+``psr analyze dwells BAG [BAG ...]
 --out DIR`` writes ``DIR/damping.json`` (per-level decay rates and the Hopf onsets where they
 extrapolate to zero; degrees) and ``DIR/damping.png``. Bags are read with
 ``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep_analysis`` or
@@ -19,10 +20,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from psr_ros.cli.arguments import finite_float
+from psr_ros.cli.arguments import (
+    add_output_folder,
+    add_progress_arguments,
+    finite_float,
+    show_progress,
+)
 from psr_ros.errors import InputError
 
-__all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'read_bag', 'register']
+__all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'phase_file_name', 'read_bag',
+           'register']
 
 
 def read_bag(path: Path, topic: str | None = None) -> object:
@@ -46,12 +53,6 @@ def _options(args: argparse.Namespace) -> object:
     return SweepAnalysisOptions(**kw)
 
 
-def _output_folder(out: Path) -> Path:
-    if out.exists() and not out.is_dir():
-        raise InputError(f'--out {out} exists and is not a folder')
-    return out
-
-
 def _write(out: Path, stem: str, analysis: Any, figure: Callable[[Any], Any]) -> None:
     """DIR/<stem>.json from the result's to_dict() and DIR/<stem>.png from its figure."""
     from psr_ros.figures.sweep import save
@@ -67,9 +68,9 @@ def handle_sweep(args: argparse.Namespace) -> int:
     from psr_ros.figures.sweep import bifurcation_figure
 
     opts = _options(args)
-    out = _output_folder(args.out)
+    out: Path = args.out
     records = [read_bag(b, args.topic) for b in args.bags]
-    analysis = analyze_sweep(records, opts, progress=args.progress,  # type: ignore[arg-type]
+    analysis = analyze_sweep(records, opts, progress=show_progress(args),  # type: ignore[arg-type]
                              sources=[str(b) for b in args.bags])
     _write(out, 'bifurcation', analysis, bifurcation_figure)
     for e in analysis.bifurcations:
@@ -103,7 +104,7 @@ def handle_dwells(args: argparse.Namespace) -> int:
             raise InputError(f'--max-gap must be > 0 deg, got {args.max_gap:g}')
         kw['max_gap'] = math.radians(args.max_gap)
     opts = DwellOptions(**kw)  # type: ignore[arg-type]
-    out = _output_folder(args.out)
+    out: Path = args.out
     records = [read_bag(b, args.topic) for b in args.bags]
     analysis = analyze_dwells(records, opts,  # type: ignore[arg-type]
                               sources=[str(b) for b in args.bags])
@@ -128,17 +129,22 @@ def handle_phase(args: argparse.Namespace) -> int:
     from psr_ros.core.sweep_analysis import phase_portrait
     from psr_ros.figures.sweep import phase_figure, save
 
-    if not args.out.parent.is_dir():
-        raise InputError(f'--out {args.out}: folder {args.out.parent} does not exist')
     if not args.width > 0:
         raise InputError(f'--width must be > 0 deg, got {args.width:g}')
     cols = read_bag(args.bag, args.topic)
     portrait = phase_portrait(cols, math.radians(args.delta_e),  # type: ignore[arg-type]
                               math.radians(args.width))
-    save(phase_figure(portrait), args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / phase_file_name(args.delta_e)
+    save(phase_figure(portrait), path)
     print(f'psr analyze phase: {portrait.duration:.0f} s at delta_e = {args.delta_e:g} deg -> '
-          f'{args.out}')
+          f'{path}')
     return 0
+
+
+def phase_file_name(delta_e_deg: float) -> str:
+    """The phase figure's name in the output folder: one file per deflection."""
+    return f'phase_{delta_e_deg:g}deg.png'
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -155,13 +161,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     'run, or one round trip): writes DIR/bifurcation.json and '
                     'DIR/bifurcation.png.')
     sweep.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='sweep bag(s)')
-    sweep.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
+    add_output_folder(sweep)
     sweep.add_argument('--q-tol', type=finite_float, metavar='DEG_PER_S',
                        help='stationary pitch-rate band, deg/s (default 2)')
     sweep.add_argument('--bin', type=finite_float, metavar='DEG',
                        help='tailplane bin width, deg (default 0.25)')
     sweep.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
-    sweep.add_argument('--progress', action='store_true', help='show progress bars')
+    add_progress_arguments(sweep)
     sweep.set_defaults(handler=handle_sweep)
     phase = group.add_parser(
         'phase', help='phase-plane density and time history at one deflection',
@@ -173,7 +179,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     phase.add_argument('--width', type=finite_float, default=0.125, metavar='DEG',
                        help='half width of the delta_e window, deg (default 0.125)')
     phase.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
-    phase.add_argument('--out', type=Path, required=True, metavar='FILE.png')
+    add_output_folder(phase, 'output folder (the figure is DIR/phase_<DEG>deg.png)')
     phase.set_defaults(handler=handle_phase)
     dwells = group.add_parser(
         'dwells', help='Hopf onsets from the damping of doublet responses at held levels',
@@ -183,7 +189,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     'DIR/damping.png.')
     dwells.add_argument('bags', nargs='+', type=Path, metavar='BAG',
                         help='bag(s); doublets at the same level are pooled')
-    dwells.add_argument('--out', type=Path, required=True, metavar='DIR', help='output folder')
+    add_output_folder(dwells)
     dwells.add_argument('--model', choices=('landau', 'linear'), default='landau',
                         help='free-response decay: landau (damping growing with amplitude, '
                              'default) or linear (damped sinusoid)')

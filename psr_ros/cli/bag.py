@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from psr_ros.cli.arguments import add_output_folder, output_folder
 from psr_ros.core.bag_tools import (
     bag_info,
     export_bag,
@@ -13,6 +14,7 @@ from psr_ros.core.bag_tools import (
     format_info,
     recover_bag,
 )
+from psr_ros.errors import InputError
 
 
 def handle_info(args: argparse.Namespace) -> int:
@@ -59,8 +61,15 @@ def handle_recover(args: argparse.Namespace) -> int:
 
 def handle_export(args: argparse.Namespace) -> int:
     formats = tuple(dict.fromkeys(args.format or ('csv', 'npz')))
+    if (args.out is None) == (args.out_dir is None):
+        raise InputError('psr bag export: give the output folder once, as --out DIR (or as '
+                         'the second argument)')
     result = export_bag(
-        args.bag, args.out_dir, topics=args.topic or None, formats=formats, overwrite=args.overwrite
+        args.bag,
+        args.out or args.out_dir,
+        topics=args.topic or None,
+        formats=formats,
+        overwrite=args.overwrite,
     )
     for t in result.topics:
         files = ', '.join(str(f) for f in t.files)
@@ -131,7 +140,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'joined with ";", arrays of messages skipped).',
     )
     export.add_argument('bag', type=Path, help='bag directory or .mcap / .db3 file')
-    export.add_argument('out_dir', type=Path, help='folder for the exported files')
+    export.add_argument('out_dir', type=output_folder, nargs='?', metavar='OUT_DIR',
+                        help='the same as --out DIR')
+    add_output_folder(export, 'folder for the exported files', required=False)
     export.add_argument(
         '--topic',
         action='append',

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from psr_ros.cli.arguments import add_output_folder
 from psr_ros.core.continuation import (
     ContinuationOptions,
     ContinuationResult,
@@ -185,8 +186,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help='start of the δe range, deg')
     parser.add_argument('--to', dest='to_deg', type=float, required=True, metavar='DEG',
                         help='end of the δe range, deg')
-    parser.add_argument('--out', type=Path, required=True, metavar='DIR',
-                        help='output folder')
+    add_output_folder(parser)
     parser.add_argument('--overlay', type=Path, default=None, metavar='DIR',
                         help='sweep-analysis folder with bifurcation.json (grey points)')
     parser.add_argument('--max-steps', type=int, default=500,

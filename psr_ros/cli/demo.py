@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from psr_ros import demo
+from psr_ros.cli.arguments import add_output_folder
 from psr_ros.demo import DemoOptions, run_demo
 
 
@@ -17,8 +18,8 @@ def handle(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser('demo', help='emulated sweep, recording and analysis',
                                    description=demo.__doc__.split('\n\n')[0])
-    parser.add_argument('--out', type=Path, default=Path('demo_output'),
-                        help='folder for the run folder (default demo_output)')
+    add_output_folder(parser, 'folder for the run folder (default demo_output)',
+                      required=False, default=Path('demo_output'))
     parser.add_argument('--time-scale', type=float, default=12.0,
                         help='Hawk rig seconds per wall second (default 12)')
     parser.add_argument('--rate-deg', type=float, default=0.0139,

@@ -1,16 +1,18 @@
 """`psr identify`: stability derivatives from 2-DOF rig bags, and their supporting analyses.
 
-Forms (the first word decides; anything else is a bag)::
+Forms (`psr identify FORM --help` lists the options of one)::
 
-    psr identify BAG --rig RIG.yaml --out DIR [--t-start S] [--t-end S]
+    psr identify [derivatives] BAG --rig RIG.yaml --out DIR [--t-start S] [--t-end S]
                  [--delay-min S] [--delay-max S] [--fix NAME=VALUE ...]
     psr identify sensitivity BAG --rig RIG.yaml --out DIR [--fraction F] [--variables V ...]
-    psr identify campaign BAG [BAG ...] --rig RIG.yaml --out DIR [--workers N]
+                 [--workers N | --scheduler ADDRESS]
+    psr identify campaign BAG [BAG ...] --rig RIG.yaml --out DIR
+                 [--workers N | --scheduler ADDRESS]
     psr identify tare CSV --out DIR [--rig RIG.yaml] [--dynamic-pressure PA] [--area M2]
 
-One parser carries every option (argparse cannot have a positional BAG and sub-commands at the
-same level), and options that do not belong to the chosen form are rejected. Exit codes: 0 ok,
-1 the fit did not converge, 2 bad input (the message says what to fix).
+The word `derivatives` may be left out: a first word that names no form is the bag. Progress
+bars go to stderr when it is a terminal (none with --quiet). Exit codes: 0 ok, 1 the fit did
+not converge, 2 bad input (the message says what to fix).
 """
 
 from __future__ import annotations
@@ -19,37 +21,34 @@ import argparse
 import csv
 import json
 import math
-import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from psr_ros.cli.arguments import (
+    add_output_folder,
+    add_progress_arguments,
+    set_default_subcommand,
+    show_progress,
+)
 from psr_ros.errors import AnalysisError, InputError
+from psr_ros.progress import progress_bar
 
 if TYPE_CHECKING:
+    from tqdm import tqdm
+
     from psr_ros.core.identification import (
         IdentificationOptions,
         IdentificationResult,
+        JobMap,
         Progress,
     )
     from psr_ros.core.psr2dof import Psr2DofModel
 
-SUBCOMMANDS = ('sensitivity', 'campaign', 'tare')
-
-# Options that only some forms take: name -> forms (None = the plain `psr identify BAG`).
-_FORM_OPTIONS: dict[str, tuple[str | None, ...]] = {
-    'fraction': ('sensitivity',),
-    'variables': ('sensitivity',),
-    'refine_delay': ('sensitivity',),
-    'workers': ('sensitivity', 'campaign'),
-    'dynamic_pressure': ('tare',),
-    'area': ('tare',),
-    't_start': (None, 'sensitivity', 'campaign'),
-    't_end': (None, 'sensitivity', 'campaign'),
-    'delay_min': (None, 'sensitivity', 'campaign'),
-    'delay_max': (None, 'sensitivity', 'campaign'),
-    'fix': (None, 'sensitivity', 'campaign'),
-}
-_DEFAULTS: dict[str, Any] = {}
+DEFAULT_FORM = 'derivatives'
+FORMS = (DEFAULT_FORM, 'sensitivity', 'campaign', 'tare')
+DEFAULT_WORKERS = 2
 
 
 def write_identification_report(result: IdentificationResult, out_dir: Path | str,
@@ -95,19 +94,88 @@ def _options(args: argparse.Namespace, cfg: Any) -> IdentificationOptions:
 
     fix = parse_fix([item for group in args.fix for item in group])
     noise = (float(cfg.sensors.theta_noise), float(cfg.sensors.gamma_noise))
+    workers = getattr(args, 'workers', None)
     return IdentificationOptions(
         delay_min=args.delay_min, delay_max=args.delay_max, fix=fix, noise=noise,
-        max_workers=args.workers).validated()
+        max_workers=DEFAULT_WORKERS if workers is None else workers).validated()
 
 
-def _progress(quiet: bool) -> Any:
-    if quiet:
-        return None
+class _FitProgress:
+    """Draws identify()'s progress reports as a bar per stage of the delay search."""
 
-    def show(p: Progress) -> None:
-        print(f'  {p.message}', file=sys.stderr, flush=True)
+    _LABELS = {'grid': 'delay grid', 'refine': 'delay refinement', 'curvature': 'delay error'}
 
-    return show
+    def __init__(self, enabled: bool) -> None:
+        self._bar = progress_bar(None, 'identify', 'fit', enabled)
+        self._stage = ''
+
+    def __call__(self, report: Progress) -> None:
+        if self._bar.disable:
+            return
+        if report.stage != self._stage:
+            self._stage = report.stage
+            self._bar.reset(total=report.total)
+            self._bar.set_description(self._LABELS.get(report.stage, report.stage),
+                                      refresh=False)
+        # The refinement's total is an estimate: a longer search stretches the bar.
+        self._bar.total = max(report.total, report.done)
+        self._bar.n = report.done
+        self._bar.set_postfix_str(f'delay {report.delay * 1e3:.2f} ms', refresh=False)
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _identify_with_progress(record: Any, model: Psr2DofModel, options: IdentificationOptions,
+                            enabled: bool) -> IdentificationResult:
+    from psr_ros.core.identification import identify
+
+    bar = _FitProgress(enabled)
+    try:
+        return identify(record, model, options, progress=bar)
+    finally:
+        bar.close()
+
+
+def _counted(run: JobMap, bar: tqdm) -> JobMap:
+    """``run`` that advances ``bar`` by one for every finished job."""
+
+    def counted_run(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[Any]:
+        for result in run(fn, jobs):
+            bar.update(1)
+            yield result
+
+    return counted_run
+
+
+@contextmanager
+def _job_map(args: argparse.Namespace, workers: int) -> Iterator[JobMap]:
+    """Local worker processes, or the Dask cluster of ``--scheduler``."""
+    if args.scheduler is None:
+        from psr_ros.core.identification import process_job_map
+
+        yield process_job_map(workers)
+        return
+    if args.workers is not None:
+        raise InputError(f'--workers does not apply with --scheduler (the cluster\'s workers '
+                         f'run the fits): leave out --workers {args.workers}')
+    from psr_ros.dask_jobs import dask_job_map
+
+    with dask_job_map(args.scheduler) as run:
+        yield run
+
+
+def _one_bag(args: argparse.Namespace, form: str) -> Path:
+    bags: list[Path] = args.bag
+    if str(bags[0]) in FORMS[1:]:
+        raise InputError(f'put the form first: `psr identify {bags[0]} ...` (options go after '
+                         f'it), not `psr identify --OPTION ... {bags[0]}`')
+    if len(bags) != 1:
+        several = ('; for several use `psr identify campaign BAG [BAG ...]`'
+                   if form == DEFAULT_FORM else '')
+        raise InputError(f'give exactly one BAG (got {len(bags)}){several}')
+    return bags[0]
 
 
 def _print_result(result: IdentificationResult, path: Path) -> None:
@@ -122,15 +190,13 @@ def _print_result(result: IdentificationResult, path: Path) -> None:
 
 
 def _run_identify(args: argparse.Namespace) -> int:
-    from psr_ros.core.identification import identify, load_record
+    from psr_ros.core.identification import load_record
 
-    if len(args.items) != 1:
-        raise InputError(f'give exactly one BAG (got {len(args.items)}); for several use '
-                         f'`psr identify campaign BAG [BAG ...]`')
+    bag = _one_bag(args, DEFAULT_FORM)
     model, cfg = _load_model(args.rig)
     options = _options(args, cfg)
-    record = load_record(args.items[0], args.t_start, args.t_end)
-    result = identify(record, model, options, progress=_progress(args.quiet))
+    record = load_record(bag, args.t_start, args.t_end)
+    result = _identify_with_progress(record, model, options, show_progress(args))
     path = write_identification_report(result, args.out, figures=not args.no_figures)
     _print_result(result, path)
     if not result.success:
@@ -142,22 +208,24 @@ def _run_identify(args: argparse.Namespace) -> int:
 def _run_sensitivity(args: argparse.Namespace) -> int:
     from psr_ros.core.identification import (
         SENSITIVITY_VARIABLES,
-        identify,
         load_record,
         sensitivity_analysis,
     )
 
-    if len(args.items) != 1:
-        raise InputError('give exactly one BAG: psr identify sensitivity BAG --rig ... --out ...')
+    bag = _one_bag(args, 'sensitivity')
     model, cfg = _load_model(args.rig)
     options = _options(args, cfg)
-    record = load_record(args.items[0], args.t_start, args.t_end)
+    record = load_record(bag, args.t_start, args.t_end)
     variables = tuple(args.variables or SENSITIVITY_VARIABLES)
-    base = identify(record, model, options, progress=_progress(args.quiet))
-    result = sensitivity_analysis(record, model, base, fraction=args.fraction,
-                                  variables=variables, options=options,
-                                  refine_delay=args.refine_delay)
-    out = Path(args.out)
+    shown = show_progress(args)
+    with _job_map(args, options.max_workers) as run:
+        base = _identify_with_progress(record, model, options, shown)
+        with progress_bar(2 * len(variables), 'perturbed fits', 'fit', shown) as bar:
+            result = sensitivity_analysis(record, model, base, fraction=args.fraction,
+                                          variables=variables, options=options,
+                                          refine_delay=args.refine_delay,
+                                          map_jobs=_counted(run, bar))
+    out: Path = args.out
     write_identification_report(base, out, figures=not args.no_figures)
     path = out / 'sensitivity.json'
     _write_json(path, result.to_dict())
@@ -178,9 +246,11 @@ def _run_campaign(args: argparse.Namespace) -> int:
 
     model, cfg = _load_model(args.rig)
     options = _options(args, cfg)
-    records = [load_record(bag, args.t_start, args.t_end) for bag in args.items]
-    result = identify_campaign(records, model, options)
-    out = Path(args.out)
+    records = [load_record(bag, args.t_start, args.t_end) for bag in args.bag]
+    with _job_map(args, options.max_workers) as run, \
+            progress_bar(len(records), 'campaign', 'record', show_progress(args)) as bar:
+        result = identify_campaign(records, model, options, map_jobs=_counted(run, bar))
+    out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     path = out / 'campaign.json'
     _write_json(path, result.to_dict())
@@ -241,9 +311,7 @@ def _run_tare(args: argparse.Namespace) -> int:
 
     from psr_ros.core.psr2dof import Psr2DofError, fit_strut_tare
 
-    if len(args.items) != 1:
-        raise InputError('give exactly one CSV: psr identify tare CSV --out DIR')
-    gamma, lift, drag = read_tare_csv(Path(args.items[0]))
+    gamma, lift, drag = read_tare_csv(args.csv)
     qbar, area = args.dynamic_pressure, args.area
     if qbar is None or area is None:
         if args.rig is None:
@@ -259,10 +327,10 @@ def _run_tare(args: argparse.Namespace) -> int:
     try:
         fit = fit_strut_tare(gamma, lift, drag, qbar, area)
     except Psr2DofError as err:
-        raise InputError(f'{args.items[0]}: {err}') from err
-    out = Path(args.out)
+        raise InputError(f'{args.csv}: {err}') from err
+    out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    header = (f'# Strut tare fitted by `psr identify tare` from {args.items[0]}\n'
+    header = (f'# Strut tare fitted by `psr identify tare` from {args.csv}\n'
               f'# ({fit.n_points} points, q = {qbar:.6g} Pa, S_st = {area:.6g} m^2; gamma in '
               f'rad, highest power first).\n'
               f'# Residual sum of squares: C_L,st {fit.lift_residual_ss:.4g}, C_D,st '
@@ -285,53 +353,79 @@ def _run_tare(args: argparse.Namespace) -> int:
     return 0
 
 
-def handle(args: argparse.Namespace) -> int:
-    """Dispatch on the first positional word (a sub-command name, else a bag)."""
-    items = list(args.items)
-    form = items[0] if items and items[0] in SUBCOMMANDS else None
-    if form is not None:
-        items = items[1:]
-    if not items:
-        raise InputError(f'psr identify {form or ""}: give the input '
-                         f'{"CSV" if form == "tare" else "BAG"}'.replace('  ', ' '))
-    for name, forms in _FORM_OPTIONS.items():
-        if form not in forms and getattr(args, name) != _DEFAULTS[name]:
-            flag = '--' + name.replace('_', '-')
-            raise InputError(f'{flag} does not apply to `psr identify {form or "BAG"}`')
-    if args.out is None:
-        raise InputError('--out DIR is required')
-    args.items = items
-    runner = {None: _run_identify, 'sensitivity': _run_sensitivity,
-              'campaign': _run_campaign, 'tare': _run_tare}[form]
-    return runner(args)
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `psr identify` to the `psr` command tree."""
-    parser = subparsers.add_parser(
-        'identify', help='identify stability derivatives from 2-DOF rig bags',
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=__doc__.split('\n\n', 1)[1],
-        epilog='Outputs: DIR/derivatives.json (+ identification.json, fit.png, loads.png); '
-               'sensitivity.json/.png; campaign.json/.png; strut_tare.yaml/.json/.png.')
-    parser.add_argument('items', nargs='+', metavar='BAG|sensitivity|campaign|tare',
-                        help='a bag, or a sub-command followed by its input(s)')
-    parser.add_argument('--rig', type=Path, default=None, help='rig configuration YAML')
-    parser.add_argument('--out', type=Path, default=None, help='output folder')
-    parser.add_argument('--t-start', type=float, default=0.0,
+def _add_fit_options(parser: argparse.ArgumentParser) -> None:
+    """The options of every form that fits derivatives to a bag."""
+    parser.add_argument('--rig', type=Path, default=None, metavar='RIG.yaml',
+                        help='rig configuration YAML (e.g. config/rigs/m2370_2dof.yaml)')
+    add_output_folder(parser)
+    parser.add_argument('--t-start', type=float, default=0.0, metavar='S',
                         help='window start, s from the start of the record (default 0)')
-    parser.add_argument('--t-end', type=float, default=0.0,
+    parser.add_argument('--t-end', type=float, default=0.0, metavar='S',
                         help='window end, s (default 0: to the end)')
-    parser.add_argument('--delay-min', type=float, default=0.01,
+    parser.add_argument('--delay-min', type=float, default=0.01, metavar='S',
                         help='smallest transport delay searched, s (default 0.01)')
-    parser.add_argument('--delay-max', type=float, default=0.4,
+    parser.add_argument('--delay-max', type=float, default=0.4, metavar='S',
                         help='largest transport delay searched, s (default 0.4; equal to '
                              '--delay-min fixes the delay)')
     parser.add_argument('--fix', action='append', nargs='+', default=[], metavar='NAME=VALUE',
                         help='hold derivatives fixed, e.g. --fix CLV=0 CmV=0 (per rad)')
     parser.add_argument('--no-figures', action='store_true', help='write the JSON only')
-    parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
-    sens = parser.add_argument_group('sensitivity')
+    add_progress_arguments(parser)
+
+
+def _add_parallel_options(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument('--workers', type=int, default=None, metavar='N',
+                       help=f'local worker processes (default {DEFAULT_WORKERS})')
+    where.add_argument('--scheduler', default=None, metavar='ADDRESS',
+                       help='run the fits on the Dask cluster of this scheduler, e.g. '
+                            'tcp://HOST:8786 (its workers need psr_ros installed); the '
+                            'results are the same as with local processes')
+
+
+def _misplaced_hint(form: str, owners: dict[str, list[str]]) -> Callable[[list[str]], str]:
+    """A note for options given to the wrong form, naming the forms that take them."""
+
+    def hint(extras: list[str]) -> str:
+        notes = []
+        for flag in extras:
+            elsewhere = [f for f in owners.get(flag.split('=', 1)[0], []) if f != form]
+            if elsewhere:
+                name = 'BAG' if form == DEFAULT_FORM else form
+                forms = ' or '.join(f'`psr identify {f}`' for f in elsewhere)
+                notes.append(f'{flag} does not apply to `psr identify {name}`; it is an option '
+                             f'of {forms}')
+        return '; '.join(notes)
+
+    return hint
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `psr identify` and its forms to the `psr` command tree."""
+    parser = subparsers.add_parser(
+        'identify', help='identify stability derivatives from 2-DOF rig bags',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__.split('\n\n', 1)[1])
+    forms = parser.add_subparsers(dest='identify_form', metavar='FORM', required=True)
+    set_default_subcommand(parser, forms, DEFAULT_FORM)
+
+    one = forms.add_parser(
+        DEFAULT_FORM, help='derivatives and delay of one bag (the default form: the word may '
+                           'be left out)',
+        description='Two-tier output-error identification of one impulse record (Gatto 2009): '
+                    'writes DIR/derivatives.json, DIR/identification.json, DIR/fit.png and '
+                    'DIR/loads.png. `psr identify BAG ...` is this form.')
+    one.add_argument('bag', nargs='+', type=Path, metavar='BAG', help='rosbag2 folder')
+    _add_fit_options(one)
+    one.set_defaults(handler=_run_identify)
+
+    sens = forms.add_parser(
+        'sensitivity', help='derivatives re-identified with rig variables perturbed',
+        description='Re-identify with each rig variable scaled by 1 ± fraction and each signal '
+                    'biased (Gatto Fig. 12): writes DIR/sensitivity.json, DIR/sensitivity.png '
+                    'and the base identification\'s files.')
+    sens.add_argument('bag', nargs='+', type=Path, metavar='BAG', help='rosbag2 folder')
+    _add_fit_options(sens)
     sens.add_argument('--fraction', type=float, default=0.05,
                       help='relative perturbation (default 0.05 = ±5 %%)')
     sens.add_argument('--variables', nargs='+', default=None, metavar='VAR',
@@ -340,15 +434,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sens.add_argument('--refine-delay', action='store_true',
                       help='re-search the delay near the base delay for every case '
                            '(default: keep the base delay)')
-    camp = parser.add_argument_group('sensitivity and campaign')
-    camp.add_argument('--workers', type=int, default=2,
-                      help='worker processes (default 2)')
-    tare = parser.add_argument_group('tare (CSV columns gamma [rad] or gamma_deg [deg], '
-                                     'lift [N, towards the floor], drag [N])')
-    tare.add_argument('--dynamic-pressure', type=float, default=None,
+    _add_parallel_options(sens)
+    sens.set_defaults(handler=_run_sensitivity)
+
+    camp = forms.add_parser(
+        'campaign', help='derivatives of many bags against impulse amplitude',
+        description='Identify many records in parallel and plot the derivatives against '
+                    'impulse amplitude (Gatto Figs. 7-8): writes DIR/campaign.json and '
+                    'DIR/campaign.png.')
+    camp.add_argument('bag', nargs='+', type=Path, metavar='BAG', help='rosbag2 folders')
+    _add_fit_options(camp)
+    _add_parallel_options(camp)
+    camp.set_defaults(handler=_run_campaign)
+
+    tare = forms.add_parser(
+        'tare', help='strut tare polynomials from static balance data',
+        description='Fit the strut tare C_L,st(gamma) (cubic) and C_D,st(gamma) (quadratic) to '
+                    'static balance data: writes DIR/strut_tare.yaml (a strut: block for the '
+                    'rig config), DIR/strut_tare.json and DIR/strut_tare.png. CSV columns: '
+                    'gamma [rad] or gamma_deg [deg], lift [N, towards the floor], drag [N].')
+    tare.add_argument('csv', type=Path, metavar='CSV', help='static balance data')
+    add_output_folder(tare)
+    tare.add_argument('--rig', type=Path, default=None, metavar='RIG.yaml',
+                      help='rig YAML for the dynamic pressure and the strut area')
+    tare.add_argument('--dynamic-pressure', type=float, default=None, metavar='PA',
                       help='freestream dynamic pressure, Pa (default: from --rig)')
-    tare.add_argument('--area', type=float, default=None,
+    tare.add_argument('--area', type=float, default=None, metavar='M2',
                       help='strut reference area, m^2 (default: rig strut frontal_area)')
-    parser.set_defaults(handler=handle)
-    for name in _FORM_OPTIONS:
-        _DEFAULTS[name] = parser.get_default(name)
+    tare.add_argument('--no-figures', action='store_true', help='write the YAML and JSON only')
+    add_progress_arguments(tare, hidden=True)  # nothing to show, but scripts may pass --quiet
+    tare.set_defaults(handler=_run_tare)
+
+    owners: dict[str, list[str]] = {}
+    for name, form_parser in forms.choices.items():
+        for action in form_parser._actions:
+            for flag in action.option_strings:
+                owners.setdefault(flag, []).append(name)
+    for name, form_parser in forms.choices.items():
+        form_parser.set_defaults(unrecognized_hint=_misplaced_hint(name, owners))

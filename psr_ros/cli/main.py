@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from types import ModuleType
 
 from psr_ros import __version__
+from psr_ros.cli.arguments import insert_default_subcommand
 from psr_ros.errors import PsrError, PsrWarning
 
 Handler = Callable[[argparse.Namespace], int]
@@ -39,6 +40,7 @@ def _command_modules() -> list[ModuleType]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `psr` parser; its subcommands are in ``parser.commands``."""
     parser = argparse.ArgumentParser(
         prog='psr',
         description='Operate a pendulum support rig and analyse its records.',
@@ -47,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for module in _command_modules():
         module.register(subparsers)
+    parser.commands = subparsers  # type: ignore[attr-defined]
     return parser
 
 
@@ -75,7 +78,13 @@ def _warnings_once(prefix: str) -> Iterator[None]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    args, extras = parser.parse_known_args(insert_default_subcommand(parser.commands, words))
+    if extras:
+        # As parse_args would, with a note from the command on where such options belong.
+        hint: Callable[[list[str]], str] | None = getattr(args, 'unrecognized_hint', None)
+        note = hint(extras) if hint is not None else ''
+        parser.error(f'unrecognized arguments: {" ".join(extras)}' + (f' ({note})' if note else ''))
     handler: Handler = args.handler
     with _warnings_once(f'psr {args.command}'):
         try:

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from psr_ros.cli.arguments import finite_float
+from psr_ros.cli.arguments import add_output_folder, add_removed_option, finite_float
 from psr_ros.core.limit_cycle_model import (
     Attractor,
     RigConstants,
@@ -60,6 +60,10 @@ __all__ = [
 ]
 
 CSV_HEADER = ('t', 'delta_e', 'theta', 'q', 'theta_ddot', 'cm')
+# File names inside the --out folder.
+SIMULATION_CSV = 'simulation.csv'
+SIMULATION_PNG = 'simulation.png'
+CM_SURFACE_PNG = 'cm_surface.png'
 MAX_STEPS = 10_000_000
 _GROUP_ATTRIBUTE = '_psr_model_subparsers'
 
@@ -339,11 +343,6 @@ def _delta_e_error(error: TableError, option: str) -> InputError:
     return InputError(f'{option}: {error}')
 
 
-def _writable(path: Path, option: str) -> None:
-    if not path.parent.is_dir():
-        raise InputError(f'{option} {path}: folder {path.parent} does not exist')
-
-
 def handle_simulate(args: argparse.Namespace) -> int:
     table = _table(args)
     rig = _rig(args)
@@ -351,9 +350,6 @@ def handle_simulate(args: argparse.Namespace) -> int:
     _positive(args.t_end, '--t-end', 's')
     if args.t_end / args.dt > MAX_STEPS:
         raise InputError(f'--t-end / --dt gives more than {MAX_STEPS} steps; raise --dt')
-    _writable(args.out, '--out')
-    if args.plot is not None:
-        _writable(args.plot, '--plot')
     schedule = load_schedule(args.delta_e_schedule) if args.delta_e_schedule else ()
     try:
         history = run_simulation(table, rig, math.radians(args.delta_e),
@@ -362,13 +358,16 @@ def handle_simulate(args: argparse.Namespace) -> int:
     except TableError as error:
         option = '--delta-e-schedule' if schedule else '--delta-e'
         raise _delta_e_error(error, option) from error
-    write_simulation_csv(history, args.out)
-    print(f'psr model simulate: {history.simulation.t.size} samples -> {args.out}')
-    if args.plot is not None:
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv_path = args.out / SIMULATION_CSV
+    write_simulation_csv(history, csv_path)
+    print(f'psr model simulate: {history.simulation.t.size} samples -> {csv_path}')
+    if not args.no_figures:
         from psr_ros.figures.limit_cycle import save_simulation_figure
 
-        save_simulation_figure(history, args.plot)
-        print(f'psr model simulate: figure -> {args.plot}')
+        figure_path = args.out / SIMULATION_PNG
+        save_simulation_figure(history, figure_path)
+        print(f'psr model simulate: figure -> {figure_path}')
     return 0
 
 
@@ -397,7 +396,6 @@ def handle_cm_surface(args: argparse.Namespace) -> int:
     for option, value in (('--theta-range', args.theta_range), ('--q-range', args.q_range)):
         if value is not None:
             _positive(value, option, 'deg' if option == '--theta-range' else 'deg/s')
-    _writable(args.out, '--out')
     try:
         surface = compute_cm_surface(
             table, rig, math.radians(args.delta_e),
@@ -407,9 +405,11 @@ def handle_cm_surface(args: argparse.Namespace) -> int:
         raise _delta_e_error(error, '--delta-e') from error
     from psr_ros.figures.limit_cycle import save_cm_surface_figure
 
-    save_cm_surface_figure(surface, args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / CM_SURFACE_PNG
+    save_cm_surface_figure(surface, path)
     print(f'psr model cm-surface: average dCm/dtheta = {surface.theta_gradient:.4g} 1/rad; '
-          f'figure -> {args.out}')
+          f'figure -> {path}')
     return 0
 
 
@@ -454,8 +454,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     sim = group.add_parser(
         'simulate', help='time history from an initial state (CSV, optional figure)',
-        description='Simulate the model by the per-step method and write a CSV with columns '
-                    't,delta_e,theta,q,theta_ddot,cm (s, deg, deg, deg/s, deg/s^2, -).')
+        description='Simulate the model by the per-step method and write DIR/simulation.csv '
+                    'with columns t,delta_e,theta,q,theta_ddot,cm (s, deg, deg, deg/s, '
+                    'deg/s^2, -) and DIR/simulation.png.')
     _add_table(sim)
     _add_rig(sim)
     sim.add_argument('--delta-e', type=finite_float, required=True, metavar='DEG',
@@ -470,9 +471,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument('--t-end', type=finite_float, required=True, metavar='S', help='duration, s')
     sim.add_argument('--dt', type=finite_float, default=0.01, metavar='S',
                      help='step, s (default 0.01, the rig\'s 100 Hz)')
-    sim.add_argument('--out', type=Path, required=True, metavar='FILE.csv', help='output CSV')
-    sim.add_argument('--plot', type=Path, metavar='FILE.png',
-                     help='also draw the time history and the phase plane')
+    add_output_folder(sim, f'output folder: DIR/{SIMULATION_CSV} and DIR/{SIMULATION_PNG} '
+                           '(time history and phase plane)')
+    sim.add_argument('--no-figures', action='store_true', help=f'write {SIMULATION_CSV} only')
+    add_removed_option(sim, '--plot', f'the figure is written to --out DIR/{SIMULATION_PNG} '
+                                      'by default; leave --plot out (--no-figures skips it)')
     sim.set_defaults(handler=handle_simulate)
 
     att = group.add_parser(
@@ -494,7 +497,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_rig(surf)
     surf.add_argument('--delta-e', type=finite_float, required=True, metavar='DEG',
                       help='tailplane angle, deg')
-    surf.add_argument('--out', type=Path, required=True, metavar='FILE.png', help='figure')
+    add_output_folder(surf, f'output folder (the figure is DIR/{CM_SURFACE_PNG})')
     surf.add_argument('--theta-range', type=finite_float, metavar='DEG',
                       help='half width in theta about the trim, deg (default 1.5 x the '
                            'largest cycle, at least 5)')

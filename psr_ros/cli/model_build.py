@@ -12,35 +12,44 @@ import math
 from pathlib import Path
 
 from psr_ros.cli.analyze import read_bag
+from psr_ros.cli.arguments import (
+    add_output_folder,
+    add_progress_arguments,
+    add_removed_option,
+    show_progress,
+)
 from psr_ros.errors import InputError
 
-__all__ = ['handle_build', 'handle_validate', 'register']
+__all__ = ['TABLE_PNG', 'TABLE_YAML', 'handle_build', 'handle_validate', 'register']
+
+# File names inside the --out folder of `psr model build`.
+TABLE_YAML = 'table.yaml'
+TABLE_PNG = 'table.png'
 
 
 def handle_build(args: argparse.Namespace) -> int:
     from psr_ros.core.bag_columns import reported_ramping
     from psr_ros.core.model_builder import BuildOptions, build_model, write_table
 
-    if not args.out.parent.is_dir():
-        raise InputError(f'--out {args.out}: folder {args.out.parent} does not exist')
-    if args.plot is not None and not args.plot.parent.is_dir():
-        raise InputError(f'--plot {args.plot}: folder {args.plot.parent} does not exist')
     if not args.row_step > 0:
         raise InputError(f'--row-step must be > 0 deg, got {args.row_step:g}')
     records = [read_bag(b, args.topic) for b in args.bags]
     opts = BuildOptions(row_step=math.radians(args.row_step))
-    build = build_model(records, opts, progress=args.progress,  # type: ignore[arg-type]
+    build = build_model(records, opts, progress=show_progress(args),  # type: ignore[arg-type]
                         sources=[str(b) for b in args.bags],
                         ramping=[reported_ramping(b) for b in args.bags])
-    write_table(build, args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    table_path = args.out / TABLE_YAML
+    write_table(build, table_path)
     print(f'psr model build: {len(build.rows_delta_e)} rows, '
           f'{len(build.table.bifurcations)} bifurcations, {len(build.transients)} transient '
-          f'fit(s) -> {args.out}')
-    if args.plot is not None:
+          f'fit(s) -> {table_path}')
+    if not args.no_figures:
         from psr_ros.figures.sweep import model_figure, save
 
-        save(model_figure(build), args.plot)
-        print(f'psr model build: figure -> {args.plot}')
+        figure_path = args.out / TABLE_PNG
+        save(model_figure(build), figure_path)
+        print(f'psr model build: figure -> {figure_path}')
     return 0
 
 
@@ -59,8 +68,6 @@ def handle_validate(args: argparse.Namespace) -> int:
     result = validate_model(table, cols, args.segment,  # type: ignore[arg-type]
                             source=str(args.bag))
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise InputError(f'--out {out} exists and is not a folder')
     out.mkdir(parents=True, exist_ok=True)
     (out / 'validation.json').write_text(json.dumps(result.to_dict(), indent=1) + '\n',
                                          encoding='utf-8')
@@ -80,15 +87,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description='Tabulate the tanh-envelope model against delta_e from the experimental '
                     'bifurcation diagram of the sweep bags (trim, stable and unstable sets, '
                     'Hopf and fold events), omega from the cycles\' spectra and K from '
-                    'transient envelopes (Davidson et al. 2003, Sec. V.B).')
+                    'transient envelopes (Davidson et al. 2003, Sec. V.B). Writes '
+                    'DIR/table.yaml and DIR/table.png.')
     build.add_argument('bags', nargs='+', type=Path, metavar='BAG')
-    build.add_argument('--out', type=Path, required=True, metavar='TABLE.yaml')
-    build.add_argument('--plot', type=Path, metavar='FILE.png',
-                       help='also draw the model over the diagram')
+    add_output_folder(build, f'output folder: DIR/{TABLE_YAML} (the table) and DIR/{TABLE_PNG} '
+                             '(the model over the diagram)')
+    build.add_argument('--no-figures', action='store_true', help=f'write {TABLE_YAML} only')
+    add_removed_option(build, '--plot', f'the figure is written to --out DIR/{TABLE_PNG} by '
+                                        'default; leave --plot out (--no-figures skips it)')
     build.add_argument('--row-step', type=float, default=1.0, metavar='DEG',
                        help='row spacing, deg (default 1)')
     build.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
-    build.add_argument('--progress', action='store_true', help='show progress bars')
+    add_progress_arguments(build)
     build.set_defaults(handler=handle_build)
     val = group.add_parser(
         'validate', help='replay a bag through a model table (errors, Fig. 14 overlays)',
@@ -97,7 +107,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     'trim per dwell) and DIR/validation.png.')
     val.add_argument('--table', type=Path, required=True, metavar='FILE')
     val.add_argument('--bag', type=Path, required=True, metavar='FILE')
-    val.add_argument('--out', type=Path, required=True, metavar='DIR')
+    add_output_folder(val)
     val.add_argument('--segment', type=float, default=10.0, metavar='S',
                      help='re-anchoring interval, s (default 10)')
     val.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+
+from psr_ros.cli.arguments import add_output_folder
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -27,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description='Record topics to a crash-safe ROS 2 bag until Ctrl-C. With no topics, '
                     'every topic under the namespace (default /psr) and /diagnostics.')
     parser.add_argument('topics', nargs='*', metavar='TOPIC', help='topics to record')
-    parser.add_argument('--out', type=Path, required=True, help='bag directory to create')
+    add_output_folder(parser, 'bag folder to create')
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     parser.add_argument('--namespace', default='psr', help='namespace of the recorded graph')
     parser.add_argument('--split-seconds', type=float, default=0.0,

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -1284,27 +1284,50 @@ def _identify_job(args: tuple[RigRecord, ModelSpec, IdentificationOptions]) -> C
         return CampaignEntry(record.source, impulse_amplitude(record), None, str(err))
 
 
-def _map(jobs: Sequence[Any], fn: Callable[[Any], Any], workers: int) -> list[Any]:
-    """Run jobs in up to ``workers`` spawned processes (in-process when 1 job or worker)."""
-    workers = max(1, min(int(workers), len(jobs)))
-    if workers == 1:
-        return [fn(j) for j in jobs]
-    import multiprocessing
+JobMap = Callable[[Callable[[Any], Any], Sequence[Any]], Iterable[Any]]
+"""How campaigns and sensitivity analyses run their jobs: called like the builtin ``map``
+(``map_jobs(fn, jobs)``), it yields ``fn(job)`` for every job in job order. The builtin ``map``
+runs them here, :func:`process_job_map` in local worker processes (the default), and
+``psr_ros.dask_jobs.dask_job_map`` on a Dask cluster. ``fn`` and the jobs are picklable."""
 
-    # 'spawn': a forked copy of a process holding ROS threads or locks can deadlock.
-    with ProcessPoolExecutor(max_workers=workers,
-                             mp_context=multiprocessing.get_context('spawn')) as pool:
-        return list(pool.map(fn, jobs))
+
+def process_job_map(workers: int) -> JobMap:
+    """A JobMap over up to ``workers`` spawned local processes (in-process for 1 job or worker).
+
+    Args:
+        workers: Most worker processes.
+
+    Returns:
+        The JobMap.
+    """
+
+    def run(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[Any]:
+        count = max(1, min(int(workers), len(jobs)))
+        if count == 1:
+            yield from map(fn, jobs)
+            return
+        import multiprocessing
+
+        # 'spawn': a forked copy of a process holding ROS threads or locks can deadlock.
+        with ProcessPoolExecutor(max_workers=count,
+                                 mp_context=multiprocessing.get_context('spawn')) as pool:
+            yield from pool.map(fn, jobs)
+
+    return run
 
 
 def identify_campaign(records: Sequence[RigRecord], model: Psr2DofModel,
-                      options: IdentificationOptions | None = None) -> CampaignResult:
-    """Identify many records in parallel worker processes.
+                      options: IdentificationOptions | None = None, *,
+                      map_jobs: JobMap | None = None) -> CampaignResult:
+    """Identify many records in parallel worker processes (or on a cluster).
 
     Args:
         records: The records (e.g. impulses of several amplitudes).
         model: The rig model (starting values).
-        options: Settings; ``max_workers`` processes are used.
+        options: Settings; ``max_workers`` local processes are used unless ``map_jobs`` is
+            given.
+        map_jobs: Runs the per-record identifications (default: ``process_job_map``);
+            the results do not depend on which.
 
     Returns:
         The campaign, entries sorted by impulse amplitude. A record that fails is kept with
@@ -1320,7 +1343,8 @@ def identify_campaign(records: Sequence[RigRecord], model: Psr2DofModel,
     if not records:
         raise IdentificationError('a campaign needs at least one record')
     spec = ModelSpec.of(model)
-    entries = _map([(r, spec, opts) for r in records], _identify_job, opts.max_workers)
+    run = map_jobs or process_job_map(opts.max_workers)
+    entries = list(run(_identify_job, [(r, spec, opts) for r in records]))
     entries.sort(key=lambda e: e.amplitude)
     return CampaignResult(tuple(entries), time.perf_counter() - started)
 
@@ -1437,7 +1461,8 @@ def sensitivity_analysis(record: RigRecord, model: Psr2DofModel,
                          fraction: float = 0.05,
                          variables: Sequence[str] = SENSITIVITY_VARIABLES,
                          options: IdentificationOptions | None = None,
-                         refine_delay: bool = False) -> SensitivityResult:
+                         refine_delay: bool = False,
+                         map_jobs: JobMap | None = None) -> SensitivityResult:
     """Re-identify with each variable perturbed by ±fraction (Gatto Sec. IV.B.4, Fig. 12).
 
     Rig constants (r, M_mod, I_yy, V_o, M_cb, x, r_st,cg, r_st,cp) are scaled by
@@ -1455,6 +1480,8 @@ def sensitivity_analysis(record: RigRecord, model: Psr2DofModel,
             fixed (or search ± one grid step around it with ``refine_delay``) and start from
             its values.
         refine_delay: Re-search the delay near the base delay for every case.
+        map_jobs: Runs the perturbed identifications (default: ``process_job_map`` over
+            ``options.max_workers``); the results do not depend on which.
 
     Returns:
         The analysis.
@@ -1493,7 +1520,8 @@ def sensitivity_analysis(record: RigRecord, model: Psr2DofModel,
                 amount = sign * fraction * float(np.mean(np.abs(signal)))
             jobs.append((variable, sign * fraction, amount, record, spec, case_opts,
                          base_values))
-    cases = _map(jobs, _sensitivity_job, opts.max_workers)
+    run = map_jobs or process_job_map(opts.max_workers)
+    cases = list(run(_sensitivity_job, jobs))
     return SensitivityResult(base=base, fraction=fraction, cases=tuple(cases),
                              variables=tuple(variables), refine_delay=refine_delay,
                              elapsed=time.perf_counter() - started)
@@ -1527,9 +1555,9 @@ def parse_fix(items: Sequence[str]) -> dict[str, float]:
 __all__ = [
     'DEFAULT_BOUNDS', 'PARAMETER_NAMES', 'SENSITIVITY_VARIABLES', 'CampaignEntry',
     'CampaignResult', 'ExperimentalLoads', 'FitQuality', 'IdentificationError',
-    'IdentificationOptions', 'IdentificationResult', 'InnerFit', 'ModelSpec',
+    'IdentificationOptions', 'IdentificationResult', 'InnerFit', 'JobMap', 'ModelSpec',
     'ParameterEstimate', 'Progress', 'RigRecord', 'SensitivityCase', 'SensitivityResult',
     'WhitenessTest', 'experimental_loads', 'identify', 'identify_campaign', 'impulse_amplitude',
-    'load_record', 'model_from_config', 'parse_fix', 'record_from_columns',
+    'load_record', 'model_from_config', 'parse_fix', 'process_job_map', 'record_from_columns',
     'sensitivity_analysis', 'whiteness',
 ]

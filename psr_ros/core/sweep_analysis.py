@@ -71,6 +71,7 @@ from psr_ros.core.onset_fit import (
     onset_shape,
 )
 from psr_ros.errors import AnalysisError, InputError
+from psr_ros.progress import progress_bar
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -1347,7 +1348,7 @@ def analyze_sweep(records: SweepColumns | Sequence[SweepColumns],
         records: RigSample columns (``read_columns``) of the sweep(s); several records (e.g.
             the decreasing and the increasing run) are pooled.
         options: Settings.
-        progress: Show a progress bar (tqdm) over the records.
+        progress: Show a progress bar over the records (``psr_ros.progress``).
         sources: Record names for the result.
 
     Returns:
@@ -1359,11 +1360,7 @@ def analyze_sweep(records: SweepColumns | Sequence[SweepColumns],
     """
     opts = options or SweepAnalysisOptions()
     recs = [records] if hasattr(records, 'stamp') else list(records)  # type: ignore[arg-type]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(recs), desc='sweep analysis', unit='record')
+    bar = progress_bar(len(recs), 'sweep analysis', 'record', progress)
     all_bins: list[BinSummary] = []
     clouds: list[StationarySamples] = []
     n_samples = n_used = 0
@@ -1375,8 +1372,7 @@ def analyze_sweep(records: SweepColumns | Sequence[SweepColumns],
             n_samples += len(cols.stamp)
             n_used += used
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     cloud = StationarySamples(np.concatenate([c.delta_e for c in clouds]),
                               np.concatenate([c.theta for c in clouds]),
                               np.concatenate([c.direction for c in clouds]))
