@@ -114,9 +114,9 @@ class _FitProgress:
             return
         if report.stage != self._stage:
             self._stage = report.stage
-            self._bar.reset(total=report.total)
             self._bar.set_description(self._LABELS.get(report.stage, report.stage),
                                       refresh=False)
+            self._bar.reset(total=report.total)
         # The refinement's total is an estimate: a longer search stretches the bar.
         self._bar.total = max(report.total, report.done)
         self._bar.n = report.done
