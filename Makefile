@@ -6,7 +6,8 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 VPY := $(VENV)/bin/python
 BUILD := build
-INTERFACE_SOURCES := $(wildcard msg_defs/psr_interfaces/msg/*.msg msg_defs/psr_interfaces/srv/*.srv) \
+INTERFACE_SOURCES := $(wildcard msg_defs/psr_interfaces/msg/*.msg msg_defs/psr_interfaces/srv/*.srv \
+	msg_defs/psr_interfaces/action/*.action) \
 	msg_defs/psr_interfaces/CMakeLists.txt msg_defs/psr_interfaces/package.xml
 OUT ?= demo_output
 PYTEST_ARGS ?=

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -286,6 +288,57 @@ def test_reconnects_after_emulator_restart(ros, emulator: Emulator) -> None:
     assert int(values['reconnects']) >= 1
     seqs = [s.seq for s in samples]
     assert all(b > a for a, b in zip(seqs, seqs[1:])), 'a restarted rig does not rewind seq'
+
+
+def _transition(ros, transition: int) -> bool:
+    return ros.call(ChangeState, 'daq_node/change_state',
+                    ChangeState.Request(transition=Transition(id=transition))).success
+
+
+def _lifecycle_state(ros) -> str:
+    return ros.call(GetState, 'daq_node/get_state', GetState.Request()).current_state.label
+
+
+def test_lifecycle_walk_disarms_on_deactivate_and_reactivates(ros, emulator: Emulator) -> None:
+    samples = ros.collect(RigSample, 'rig/sample')
+    diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
+    node = make_node(ros, emulator.port, autostart=False, diagnostics_period=0.2)
+    assert _lifecycle_state(ros) == 'unconfigured'
+    ros.spin_for(0.5)
+    assert not samples and not arm(ros).success, 'unconfigured: no port, no arming'
+    assert diagnostics and 'unconfigured' in diagnostics[-1].status[0].message
+
+    assert _transition(ros, Transition.TRANSITION_CONFIGURE)
+    assert _lifecycle_state(ros) == 'inactive'
+    assert ros.spin_until(lambda: node.link.identity is not None, 10.0), 'the rig identified'
+    refused = arm(ros)
+    assert not refused.success and 'not active' in refused.message
+    assert not samples, 'inactive: nothing published'
+
+    assert _transition(ros, Transition.TRANSITION_ACTIVATE)
+    assert ros.wait_for_messages(samples, 20, timeout=10)
+    assert arm(ros).success
+    command_stream(ros, node, math.radians(-10), 0.5)
+    assert samples[-1].status & RigSample.STATUS_ARMED
+
+    assert _transition(ros, Transition.TRANSITION_DEACTIVATE)
+    assert _lifecycle_state(ros) == 'inactive'
+    assert not node.guard.armed
+    # The rig itself disarms: told at once, and it would on the command watchdog anyway.
+    assert ros.spin_until(lambda: not node._rig_status & p.Status.ARMED, 3.0)
+    count = len(samples)
+    command_stream(ros, node, math.radians(-15), 0.5)
+    assert len(samples) == count, 'inactive: nothing published'
+
+    assert _transition(ros, Transition.TRANSITION_ACTIVATE)
+    assert ros.wait_for_messages(samples, count + 20, timeout=10)
+    assert not samples[-1].status & RigSample.STATUS_ARMED, 'activation never re-arms'
+    assert arm(ros).success, 'arming is allowed again'
+    assert arm(ros, False).success
+
+    assert _transition(ros, Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert _lifecycle_state(ros) == 'finalized'
+    assert node._port is None and not node._configured
 
 
 def test_rejects_bad_rig_config(ros, tmp_path: Path) -> None:

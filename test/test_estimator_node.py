@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from psr_interfaces.msg import ModelEstimate, RigSample
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
@@ -163,6 +163,17 @@ def test_diagnostics_published_periodically(ros) -> None:
     last = diagnostics[-1].status[0]
     assert last.level == last.STALE and last.message == 'no samples'
     assert last.hardware_id == 'hawk_1dof'
+
+
+def test_a_rate_off_the_rig_config_is_a_warning(ros) -> None:
+    rig = Rig(ros, diagnostics_period=60.0)
+    dt = 0.02   # 50 Hz of rig time, no gaps; the rig config says 100 Hz
+    sim = stream(TRIM + math.radians(6.4), 0.0, dt, 40)
+    rig.send([sample(k, sim.theta[k], sim.q[k], dt) for k in range(40)], 40)
+    status = rig.node.diagnostics().status[0]
+    assert status.level == DiagnosticStatus.WARN and 'sample rate' in status.message
+    values = {kv.key: kv.value for kv in status.values}
+    assert float(values['rig_rate_hz']) == pytest.approx(50.0, rel=1e-6)
 
 
 def test_sample_age_is_ros_time_since_acquisition(ros) -> None:

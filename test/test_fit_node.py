@@ -6,16 +6,21 @@ import json
 import math
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import yaml
+from action_msgs.msg import GoalStatus
+from diagnostic_msgs.msg import DiagnosticStatus
+from psr_interfaces.action import BuildModel, Identify
 from psr_interfaces.srv import FitDerivatives
+from rclpy.action import ActionClient
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
-from std_msgs.msg import String
 
 from psr_ros.core.bag_types import psr_typestore
 from psr_ros.core.excitation import impulse_record, write_record_bag
@@ -44,29 +49,47 @@ def request(bag_path: Path | str, rig: Path | str = RIG, **fields: float) -> obj
     return req
 
 
-def test_fit_runs_off_the_executor_and_reports(ros, bag: Path, tmp_path: Path) -> None:
+@contextmanager
+def fit_node_spinning(ros, tmp_path: Path) -> Iterator[FitNode]:
+    """A FitNode on its own multi-threaded executor, as in main()."""
     overrides = [Parameter('report_dir', value=str(tmp_path / 'reports')),
                  Parameter('write_figures', value=False)]
     node = FitNode(context=ros.context, namespace=NS, parameter_overrides=overrides)
-    # The node's own multi-threaded executor, as in main(): the probe keeps spinning the
-    # harness executor and sees progress while the request is still pending.
     executor = MultiThreadedExecutor(num_threads=2, context=ros.context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     try:
-        progress = ros.collect(String, f'{NS}/fit/progress')
-        client = ros.probe.create_client(FitDerivatives, SERVICE)
-        assert ros.spin_until(client.service_is_ready, 10.0)
-        future = client.call_async(request(bag, delay_min=0.03, delay_max=0.07))
-        assert ros.spin_until(lambda: len(progress) > 0 or future.done(), 60.0)
-        assert not future.done(), 'progress should arrive while the fit is still running'
-        assert ros.spin_until(future.done, 60.0)
-        res = future.result()
+        yield node
     finally:
         executor.shutdown()
         spinner.join(timeout=10.0)
         node.destroy_node()
+
+
+def identify_goal(bag_path: Path, **fields: float) -> Identify.Goal:
+    goal = Identify.Goal(bag_path=str(bag_path), rig_config=str(RIG))
+    for name, value in fields.items():
+        setattr(goal, name, float(value))
+    return goal
+
+
+def test_identify_action_gives_typed_feedback_and_the_result(ros, bag: Path,
+                                                             tmp_path: Path) -> None:
+    with fit_node_spinning(ros, tmp_path):
+        client = ActionClient(ros.probe, Identify, f'{NS}/fit/identify')
+        assert ros.spin_until(client.server_is_ready, 10.0)
+        feedback: list[Identify.Feedback] = []
+        sent = client.send_goal_async(identify_goal(bag, delay_min=0.03, delay_max=0.07),
+                                      feedback_callback=lambda m: feedback.append(m.feedback))
+        assert ros.spin_until(sent.done, 10.0) and sent.result().accepted
+        result_future = sent.result().get_result_async()
+        assert ros.spin_until(lambda: bool(feedback) or result_future.done(), 60.0)
+        assert not result_future.done(), 'feedback arrives while the fit is still running'
+        assert ros.spin_until(result_future.done, 60.0)
+        outcome = result_future.result()
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED
+    res = outcome.result
     assert res.success, res.message
     assert list(res.names) == list(PARAMETER_NAMES)
     assert len(res.values) == len(res.std_errors) == 12
@@ -77,8 +100,39 @@ def test_fit_runs_off_the_executor_and_reports(ros, bag: Path, tmp_path: Path) -
     report = Path(res.report_path)
     assert report.is_file() and report.parent.parent == tmp_path / 'reports'
     assert json.loads(report.read_text())['parameters']['Cma']['value'] == values['Cma']
-    stages = [json.loads(m.data)['stage'] for m in progress]
-    assert stages[-1] == 'done' and 'grid' in stages and 'refine' in stages
+    stages = [f.stage for f in feedback]
+    assert stages[-1] == 'report' and 'grid' in stages and 'refine' in stages
+    grid = [f for f in feedback if f.stage == 'grid']
+    assert grid[-1].done == grid[-1].total > 1 and 0.03 <= grid[0].delay <= 0.07
+
+
+def test_identify_action_cancel_stops_the_search(ros, bag: Path, tmp_path: Path) -> None:
+    with fit_node_spinning(ros, tmp_path) as node:
+        client = ActionClient(ros.probe, Identify, f'{NS}/fit/identify')
+        assert ros.spin_until(client.server_is_ready, 10.0)
+        feedback: list[Identify.Feedback] = []
+        sent = client.send_goal_async(identify_goal(bag),
+                                      feedback_callback=lambda m: feedback.append(m.feedback))
+        assert ros.spin_until(sent.done, 10.0)
+        handle = sent.result()
+        assert ros.spin_until(lambda: bool(feedback), 60.0)
+        canceling = handle.cancel_goal_async()
+        assert ros.spin_until(canceling.done, 10.0)
+        result_future = handle.get_result_async()
+        assert ros.spin_until(result_future.done, 30.0)
+        outcome = result_future.result()
+        assert node.last_result is None, 'the search stopped before it finished'
+    assert outcome.status == GoalStatus.STATUS_CANCELED
+    assert 'canceled' in outcome.result.message and outcome.result.report_path == ''
+    assert not (tmp_path / 'reports').exists()
+
+
+def test_the_service_still_identifies(ros, bag: Path, tmp_path: Path) -> None:
+    with fit_node_spinning(ros, tmp_path):
+        res = ros.call(FitDerivatives, SERVICE, request(bag, delay_min=0.04, delay_max=0.06),
+                       timeout=60.0)
+    assert res.success, res.message
+    assert abs(res.delay - 0.05) < 2e-3 and Path(res.report_path).is_file()
 
 
 def _bag_without_rig_samples(path: Path) -> Path:
@@ -123,6 +177,10 @@ def test_bad_requests_fail_with_a_fix(ros, bag: Path, tmp_path: Path, case: str,
     assert list(res.values) == [] and res.report_path == ''
     assert node.last_result is None
     assert not (tmp_path / 'reports').exists()
+    status = node.diagnostics().status[0]
+    assert status.level == DiagnosticStatus.WARN and needle in status.message
+    values = {kv.key: kv.value for kv in status.values}
+    assert values['jobs_failed'] == '1' and values['running'] == ''
 
 
 def test_limit_cycle_model_service_builds_a_loadable_table(ros, tmp_path: Path) -> None:
@@ -149,6 +207,22 @@ def test_limit_cycle_model_service_builds_a_loadable_table(ros, tmp_path: Path) 
     assert not bad.success and 'not found' in bad.message
     empty = ros.call(BuildLimitCycleModel, service, BuildLimitCycleModel.Request())
     assert not empty.success and 'bag_paths' in empty.message
+
+    # The same job as an action: feedback per bag, then the table.
+    client = ActionClient(ros.probe, BuildModel, f'{NS}/fit/build_model')
+    assert ros.spin_until(client.server_is_ready, 10.0)
+    feedback: list[BuildModel.Feedback] = []
+    sent = client.send_goal_async(BuildModel.Goal(
+        bag_paths=[str(sweep_bag)], output_table='tables/action.yaml'),
+        feedback_callback=lambda m: feedback.append(m.feedback))
+    assert ros.spin_until(sent.done, 10.0)
+    result_future = sent.result().get_result_async()
+    assert ros.spin_until(result_future.done, 120.0)
+    outcome = result_future.result()
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED, outcome.result.message
+    assert load_table(outcome.result.table_path).bifurcations
+    assert [(f.stage, f.bags_read, f.bags_total) for f in feedback] == [
+        ('reading', 0, 1), ('building', 1, 1), ('writing', 1, 1)]
 
 
 @pytest.mark.parametrize('output_table, needle', [

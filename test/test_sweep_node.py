@@ -10,9 +10,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
+from action_msgs.msg import GoalStatus
+from diagnostic_msgs.msg import DiagnosticStatus
+from psr_interfaces.action import RunSweep
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
+from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from std_srvs.srv import SetBool, Trigger
 from test_daq_node import Emulator, make_node
 
@@ -78,7 +84,8 @@ def test_refusals_name_the_reason(ros) -> None:
 
 
 def test_sweep_on_the_emulated_rig(ros, tmp_path: Path) -> None:
-    rig = Emulator(tmp_path / 'rig', time_scale=20.0)
+    # 10x: fast, and light enough for one executor to take every sample of every node.
+    rig = Emulator(tmp_path / 'rig', time_scale=10.0)
     rig.start()
     try:
         samples = ros.collect(RigSample, 'rig/sample')
@@ -144,6 +151,114 @@ def test_abort_stops_commanding_and_disarms(ros) -> None:
     count = len(commands)
     ros.spin_for(0.5)
     assert len(commands) == count, 'no commands after the end'
+
+
+def run_goal(start_deg: float, end_deg: float, rate_deg: float) -> RunSweep.Goal:
+    return RunSweep.Goal(delta_e_start=start_deg * DEG, delta_e_end=end_deg * DEG,
+                         rate=rate_deg * DEG)
+
+
+def send_run(ros, goal: RunSweep.Goal, feedback: list[RunSweep.Feedback],
+             feed: Publisher | None = None) -> ClientGoalHandle:
+    client = ActionClient(ros.probe, RunSweep, 'sweep/run')
+    assert ros.spin_until(lambda: client.server_is_ready()
+                          and (feed is None or feed.get_subscription_count() > 0), 10.0)
+    sent = client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback))
+    assert ros.spin_until(sent.done, 10.0) and sent.result().accepted
+    return sent.result()
+
+
+def test_run_action_reports_the_sweep_to_its_end(ros) -> None:
+    arm_calls = ArmRecorder(ros)
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    node = sweep_node(ros, max_rate=1.0 * DEG, status_rate=50.0)
+    feedback: list[RunSweep.Feedback] = []
+    handle = send_run(ros, run_goal(-5.0, -6.0, 0.5), feedback, feed)
+    result_future = handle.get_result_async()
+    assert ros.spin_until(lambda: node.state != 'idle', 10.0), 'the run started (armed)'
+    seq = 0
+    while not result_future.done() and seq < 400:   # 2 s of plan in 10 ms samples
+        feed_samples(ros, feed, 10, first=seq)
+        ros.spin_for(0.02)
+        seq += 10
+    assert ros.spin_until(result_future.done, 10.0)
+    outcome = result_future.result()
+    assert outcome.status == GoalStatus.STATUS_SUCCEEDED
+    assert outcome.result.accepted and outcome.result.final_state == 'done'
+    assert outcome.result.run_id.startswith('sweep-')
+    ramping = [f for f in feedback if f.state == 'ramping']
+    assert ramping and all(f.direction == -1 for f in ramping)
+    progress = [f.progress for f in feedback]
+    assert progress == sorted(progress) and 0.0 < progress[-1] <= 1.0
+    assert ros.spin_until(lambda: arm_calls.requests == [True, False], 5.0), \
+        'the run disarms the rig when it ends'
+
+
+def test_run_action_cancel_aborts_and_disarms(ros) -> None:
+    commands = ros.collect(TailplaneCommand, 'tailplane/command')
+    arm_calls = ArmRecorder(ros)
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    node = sweep_node(ros, max_rate=1.0 * DEG)
+    feedback: list[RunSweep.Feedback] = []
+    handle = send_run(ros, run_goal(-5.0, -15.0, 0.5), feedback, feed)
+    assert ros.spin_until(lambda: node.state != 'idle', 10.0), 'the run started (armed)'
+    feed_samples(ros, feed, 200)
+    assert ros.spin_until(lambda: bool(feedback) and bool(commands), 5.0)
+    canceling = handle.cancel_goal_async()
+    assert ros.spin_until(canceling.done, 5.0)
+    result_future = handle.get_result_async()
+    assert ros.spin_until(result_future.done, 5.0)
+    outcome = result_future.result()
+    assert outcome.status == GoalStatus.STATUS_CANCELED
+    assert outcome.result.final_state == 'aborted' and 'canceled' in outcome.result.message
+    assert node.state == 'aborted'
+    ros.spin_for(0.3)
+    assert arm_calls.requests == [True, False], 'disarmed once, never re-armed'
+    count = len(commands)
+    feed_samples(ros, feed, 50, first=200)
+    assert len(commands) == count, 'no commands after the cancel'
+
+
+def test_diagnostics_follow_the_run_and_its_sample_rate(ros) -> None:
+    ArmRecorder(ros)
+    feed = ros.probe.create_publisher(RigSample, 'rig/sample', 100)
+    node = sweep_node(ros, max_rate=1.0 * DEG, diagnostics_period=60.0)
+    assert ros.spin_until(lambda: feed.get_subscription_count() > 0, 10.0)
+
+    def report() -> DiagnosticStatus:
+        return node.diagnostics().status[0]
+
+    assert report().level == DiagnosticStatus.OK and report().message == 'idle'
+    assert start(ros, -5.0, -15.0, 0.5).accepted
+    assert ros.spin_until(lambda: node.state != 'idle', 10.0)
+    report()   # close the period before the run's samples
+    assert report().level == DiagnosticStatus.STALE, 'running without samples'
+    feed_samples(ros, feed, 100)
+    status = report()
+    assert status.level == DiagnosticStatus.OK and 'ramping' in status.message, status.message
+    # Every other sample lost: 50 Hz of rig time against the rig's 100 Hz.
+    for seq in range(100, 300, 2):
+        sample = stamped(seq, 0.01)
+        sample.status = RigSample.STATUS_ARMED
+        feed.publish(sample)
+        ros.spin_for(0.003)
+    status = report()
+    assert status.level == DiagnosticStatus.WARN and 'sample rate' in status.message
+    rate = float({kv.key: kv.value for kv in status.values}['rig_rate_hz'])
+    assert rate == pytest.approx(50.0, rel=0.05)
+    ros.call(Trigger, 'sweep/abort', Trigger.Request())
+    status = report()
+    assert status.level == DiagnosticStatus.WARN and 'abort requested' in status.message
+
+
+def test_run_action_refusal_is_an_aborted_goal_with_the_reason(ros) -> None:
+    sweep_node(ros, arm_rig=False)
+    handle = send_run(ros, run_goal(0.0, -40.0, 0.005), [])
+    result_future = handle.get_result_async()
+    assert ros.spin_until(result_future.done, 10.0)
+    outcome = result_future.result()
+    assert outcome.status == GoalStatus.STATUS_ABORTED
+    assert not outcome.result.accepted and 'servo limits' in outcome.result.message
 
 
 @pytest.mark.parametrize('status, reason', [

@@ -31,6 +31,9 @@
     publish_clock: false
     # wall seconds between /diagnostics reports; range ≥ 0.1
     diagnostics_period: 1.0
+    # configure and activate at start-up (false: wait for the lifecycle transitions, e.g. from an
+    # orchestrator); read-only: set at start-up
+    autostart: true
     # relative band around rig_config's sample rate (counted in rig time) outside which /diagnostics
     # WARNs; range 0.001 to 0.9
     rate_tolerance: 0.1

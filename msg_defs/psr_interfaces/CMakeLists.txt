@@ -6,6 +6,7 @@ find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 find_package(service_msgs REQUIRED)
+find_package(action_msgs REQUIRED)
 
 # ROS 2 installed from PyPI wheels: the wheels' exported CMake targets carry the Python
 # include directory of the machine that built them, which does not exist here. Replace such
@@ -43,11 +44,14 @@ set(interface_files
   "srv/StartSweep.srv"
   "srv/FitDerivatives.srv"
   "srv/BuildLimitCycleModel.srv"
+  "action/RunSweep.action"
+  "action/Identify.action"
+  "action/BuildModel.action"
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   ${interface_files}
-  DEPENDENCIES std_msgs builtin_interfaces
+  DEPENDENCIES std_msgs builtin_interfaces action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

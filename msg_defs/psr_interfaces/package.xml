@@ -14,6 +14,7 @@
   <!-- found by CMakeLists.txt: time types, and the service event messages of every srv -->
   <depend>builtin_interfaces</depend>
   <depend>service_msgs</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -8,6 +8,11 @@ e-stop, gimbal stops), which runs on rig time from the samples; the rig's firmwa
 its side too. A guard thread, independent of the executor and of the reader, supervises the
 reader, disarms on a stale link in every state, keeps commands flowing while armed and resends
 DISARM/ESTOP/RESET_ESTOP until the samples confirm them (docs/safety.md).
+
+A managed (lifecycle) node: configure loads the rig config, opens the port and asks the rig to
+identify itself; activate publishes samples and allows arming; deactivate disarms the rig and
+stops commands but keeps the port and the guard; cleanup and shutdown close the port. With
+`autostart` (the default) it configures and activates itself at start-up.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -100,7 +106,7 @@ def _check_rig_config(path: str) -> str | None:
     return None
 
 
-class DaqNode(ParameterizedNode):
+class DaqNode(ParameterizedNode, LifecycleNode):
     """The rig driver. See the module docstring and the README for topics and parameters."""
 
     PARAMETERS = (
@@ -132,6 +138,8 @@ class DaqNode(ParameterizedNode):
         ParameterSpec('publish_clock', False, 'publish rig time on /clock (for use_sim_time)'),
         ParameterSpec('diagnostics_period', 1.0, 'wall seconds between /diagnostics reports',
                       minimum=0.1),
+        ParameterSpec('autostart', True, 'configure and activate at start-up (false: wait for '
+                      'the lifecycle transitions, e.g. from an orchestrator)', read_only=True),
         ParameterSpec('rate_tolerance', 0.1, 'relative band around rig_config\'s sample rate '
                       '(counted in rig time) outside which /diagnostics WARNs',
                       minimum=0.001, maximum=0.9),
@@ -139,46 +147,18 @@ class DaqNode(ParameterizedNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('daq_node', **kwargs)
-        self.rig: RigConfig = load_rig_config(self.param('rig_config'))
-        servo = self.rig.servo
-        self.guard = TailplaneGuard(ServoEnvelope(
-            minimum=servo.min, maximum=servo.max, rate_limit=servo.rate_limit, safe=servo.safe,
-            watchdog_timeout=self.param('watchdog_timeout'), theta_limit=self.rig.limits.theta,
-            gamma_limit=self.rig.limits.gamma if self.rig.dof == 2 else math.inf))
-        self.link = RigLink()
-        # Rig time → ROS time for header stamps, and back for stamped commands.
-        self.clock_map = RigClockMapping()
         # One lock for the guard, the link encoder/decoder, the clock map and the reply
-        # table: the reader,
-        # the guard loop and the executor all touch them.
+        # table: the reader, the guard loop and the executor all touch them.
         self._lock = threading.Lock()
-        self._port: serial.SerialBase | None = None
         self._write_lock = threading.Lock()
-        self._replies: dict[int, list[p.Message]] = {}
-        self._arm_seq: int | None = None
-        self._rig_time = 0.0
-        self._rig_status = 0
-        self._sent_setpoint = math.nan
-        self._sent_time = -math.inf
-        self._sent_wall = -math.inf
-        self._write_timeouts = 0
-        self._last_sample_wall = 0.0
-        self._last_hello_wall = -math.inf
-        self._link_state = 'connecting'
-        self._last_error = ''
-        self._identity_problem = 'the rig has not identified itself yet'
-        self._reader_failures = 0
-        self._fatal = ''
-        self._overdue_logged = ''
-        self._counter_watch = CounterWatch(WARN_COUNTERS)
-        self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz,
-                                            self.param('rate_tolerance'))
+        self._port: serial.SerialBase | None = None
+        self._configured = False   # rig config loaded, link threads running
+        self._active = False       # samples published, arming allowed
         self._stop = threading.Event()
-        self._latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
-        self._window_samples = 0
-        self._window_start = time.monotonic()
-        self._mirror_interval = 1.0 / self.param('joint_states_max_rate')
-        self._last_mirror_time = -math.inf
+        self._stop.set()           # no link threads until configured
+        self._reader: threading.Thread | None = None
+        self._guard_thread: threading.Thread | None = None
+        self._link_state = 'unconfigured'
 
         self.sample_pub = self.create_publisher(RigSample, RIG_SAMPLE, SAMPLE_QOS)
         self.joint_pub = self.create_publisher(JointState, RIG_JOINT_STATES, MIRROR_QOS)
@@ -196,21 +176,122 @@ class DaqNode(ParameterizedNode):
                                                   self._send_heartbeat)
         self._diagnostics_timer = self.create_timer(self.param('diagnostics_period'),
                                                     self._publish_diagnostics)
+        if self.param('autostart'):
+            self.trigger_configure()
+            if self._configured:
+                self.trigger_activate()
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the rig config, open the port and ask the rig to identify itself."""
+        try:
+            rig = load_rig_config(self.param('rig_config'))
+        except (ValueError, OSError) as error:
+            self.get_logger().error(f'configure failed: rig_config: {error}')
+            return TransitionCallbackReturn.FAILURE
+        self._set_up(rig)
+        self._start_link()
+        servo = rig.servo
+        self.get_logger().info(
+            f'rig {rig.name} ({rig.dof}-DOF, {rig.sample_rate_hz:g} Hz) on '
+            f'{self.param("port")}; servo envelope [{math.degrees(servo.min):.1f}, '
+            f'{math.degrees(servo.max):.1f}] deg, {math.degrees(servo.rate_limit):.0f} deg/s')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Publish samples and allow arming."""
+        self._active = True
+        self.get_logger().info('active: streaming samples; arming allowed')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Disarm and stop commands; the port stays open and the guard keeps watching."""
+        self._active = False
+        self._disarm_host('node deactivated')
+        self._write(self._encode(p.Disarm()))
+        self.get_logger().info('inactive: rig disarmed, samples not published, port open')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the port and stop the link threads (the rig is left disarmed)."""
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _set_up(self, rig: RigConfig) -> None:
+        """Fresh guard, link and counters for a (re)configured rig."""
+        self.rig = rig
+        servo = rig.servo
+        self.guard = TailplaneGuard(ServoEnvelope(
+            minimum=servo.min, maximum=servo.max, rate_limit=servo.rate_limit, safe=servo.safe,
+            watchdog_timeout=self.param('watchdog_timeout'), theta_limit=rig.limits.theta,
+            gamma_limit=rig.limits.gamma if rig.dof == 2 else math.inf))
+        self.link = RigLink()
+        # Rig time → ROS time for header stamps, and back for stamped commands.
+        self.clock_map = RigClockMapping()
+        self._replies: dict[int, list[p.Message]] = {}
+        self._arm_seq: int | None = None
+        self._rig_time = 0.0
+        self._rig_status = 0
+        self._sent_setpoint = math.nan
+        self._sent_time = -math.inf
+        self._sent_wall = -math.inf
+        self._write_timeouts = 0
+        self._last_sample_wall = 0.0
+        self._last_hello_wall = -math.inf
+        self._link_state = 'connecting'
+        self._last_error = ''
+        self._identity_problem = 'the rig has not identified itself yet'
+        self._reader_failures = 0
+        self._fatal = ''
+        self._overdue_logged = ''
+        self._counter_watch = CounterWatch(WARN_COUNTERS)
+        self._rate_monitor = RigRateMonitor(rig.sample_rate_hz, self.param('rate_tolerance'))
+        self._latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._window_samples = 0
+        self._window_start = time.monotonic()
+        self._mirror_interval = 1.0 / self.param('joint_states_max_rate')
+        self._last_mirror_time = -math.inf
+
+    def _start_link(self) -> None:
+        self._stop = threading.Event()
         self._reader = self._start_reader()
         self._guard_thread = threading.Thread(target=self._guard_loop, name='rig-guard',
                                               daemon=True)
         self._guard_thread.start()
-        self.get_logger().info(
-            f'rig {self.rig.name} ({self.rig.dof}-DOF, {self.rig.sample_rate_hz:g} Hz) on '
-            f'{self.param("port")}; servo envelope [{math.degrees(servo.min):.1f}, '
-            f'{math.degrees(servo.max):.1f}] deg, {math.degrees(servo.rate_limit):.0f} deg/s')
+        self._configured = True
 
     def check_parameter(self, name: str, value: Any) -> str | None:
-        if name in SAFETY_PARAMETERS and (self.guard.armed or self.guard.arm_pending):
+        if name in SAFETY_PARAMETERS and self._configured and (self.guard.armed
+                                                               or self.guard.arm_pending):
             return f'{name} cannot change while the rig is armed: disarm it first (rig/arm false)'
         return None
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        # Unconfigured: configure reads every value when it sets the link up.
+        if self._configured:
+            self._apply_to_link(changed)
+        # A timer keeps the period it was made with: a new period needs a new timer.
+        if 'heartbeat_period' in changed:
+            self.destroy_timer(self._heartbeat_timer)
+            self._heartbeat_timer = self.create_timer(changed['heartbeat_period'],
+                                                      self._send_heartbeat)
+        if 'diagnostics_period' in changed:
+            self.destroy_timer(self._diagnostics_timer)
+            self._diagnostics_timer = self.create_timer(changed['diagnostics_period'],
+                                                        self._publish_diagnostics)
+
+    def _apply_to_link(self, changed: dict[str, Any]) -> None:
         if 'watchdog_timeout' in changed:
             with self._lock:
                 envelope = self.guard.envelope
@@ -224,15 +305,6 @@ class DaqNode(ParameterizedNode):
         if 'port' in changed or 'baudrate' in changed:
             # The reader reopens the port with the new settings.
             self._close_port('port changed' if 'port' in changed else 'baudrate changed')
-        # A timer keeps the period it was made with: a new period needs a new timer.
-        if 'heartbeat_period' in changed:
-            self.destroy_timer(self._heartbeat_timer)
-            self._heartbeat_timer = self.create_timer(changed['heartbeat_period'],
-                                                      self._send_heartbeat)
-        if 'diagnostics_period' in changed:
-            self.destroy_timer(self._diagnostics_timer)
-            self._diagnostics_timer = self.create_timer(changed['diagnostics_period'],
-                                                        self._publish_diagnostics)
 
     # ---- serial side (reader thread) ---------------------------------------------------------
 
@@ -453,9 +525,11 @@ class DaqNode(ParameterizedNode):
         if linked.lost_before:
             status |= RigSample.STATUS_SEQ_GAP
         msg.status = status & 0xFFFF
+        self._window_samples += 1
+        if not self._active:
+            return   # inactive: the link and the guard run on, nothing is published
         self.sample_pub.publish(msg)
         self._latencies.append(time.perf_counter() - arrival)
-        self._window_samples += 1
         if self.param('publish_joint_states') and \
                 linked.rig_time - self._last_mirror_time >= self._mirror_interval:
             self._last_mirror_time = linked.rig_time
@@ -530,6 +604,8 @@ class DaqNode(ParameterizedNode):
     # ---- ROS side (executor) -----------------------------------------------------------------
 
     def _on_command(self, command: TailplaneCommand) -> None:
+        if not self._configured:
+            return
         stamp_ns = command.header.stamp.sec * 1_000_000_000 + command.header.stamp.nanosec
         with self._lock:
             # A zero stamp applies at once; any other is ROS time, scheduled in rig time.
@@ -551,6 +627,9 @@ class DaqNode(ParameterizedNode):
                 throttle_duration_sec=1.0)
 
     def _arm_refusal(self) -> str:
+        if not self._active:
+            return (f'refused: daq_node is {self._lifecycle_label()}, not active: activate it '
+                    'first (lifecycle transition activate)')
         if self._fatal:
             return f'refused: {self._fatal}'
         if self._link_state != 'streaming':
@@ -566,6 +645,11 @@ class DaqNode(ParameterizedNode):
     async def _on_arm(self, request: SetBool.Request,
                       response: SetBool.Response) -> SetBool.Response:
         # A coroutine: waiting for the rig never blocks the executor (an e-stop stays live).
+        if not self._configured:
+            response.success = not request.data
+            response.message = ('daq_node is unconfigured: no link, nothing is armed' if
+                                not request.data else self._arm_refusal())
+            return response
         if not request.data:
             self._disarm_host('disarm requested')
             self._write(self._encode(p.Disarm()))
@@ -609,6 +693,11 @@ class DaqNode(ParameterizedNode):
         return response
 
     def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self._configured:
+            response.success = False
+            response.message = ('daq_node is unconfigured: it has no link to the rig; use the '
+                                "rig's own emergency stop")
+            return response
         with self._lock:
             self.guard.estop()
             self._arm_seq = None
@@ -622,6 +711,9 @@ class DaqNode(ParameterizedNode):
 
     def _on_reset_estop(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
+        if not self._configured:
+            response.success, response.message = False, 'daq_node is unconfigured: no link'
+            return response
         with self._lock:
             message = self.guard.reset_estop()
             frame = self.link.encode(p.ResetEstop())
@@ -652,7 +744,16 @@ class DaqNode(ParameterizedNode):
             'commands_refused_non_finite': refused.non_finite,
         }
 
+    def _lifecycle_label(self) -> str:
+        return 'active' if self._active else 'inactive' if self._configured else 'unconfigured'
+
     def _publish_diagnostics(self) -> None:
+        if not self._configured:
+            report = StatusBuilder(f'{self.get_name()}: rig link', '')
+            report.summary(OK, 'unconfigured: no rig config loaded, port closed')
+            report.extend([('lifecycle', 'unconfigured'), ('port', self.param('port'))])
+            self.diagnostics_pub.publish(report.array(self))
+            return
         now = time.monotonic()
         elapsed, self._window_start = now - self._window_start, now
         window_samples, self._window_samples = self._window_samples, 0
@@ -668,7 +769,8 @@ class DaqNode(ParameterizedNode):
             counters = self._link_counters()
             rig_status = self.link.stats.rig_status
             clock = self.clock_map.status()
-            report.summary(OK, f'{self._link_state}, {host_rate:.0f} Hz')
+            report.summary(OK, f'{self._link_state}, {host_rate:.0f} Hz' if self._active
+                           else f'inactive ({self._link_state}): samples not published')
             if window_samples:
                 self._rate_monitor.check(report)
         self._counter_watch.check(report, counters)
@@ -684,6 +786,7 @@ class DaqNode(ParameterizedNode):
         elif window_samples == 0:
             report.summary(ERROR, 'no samples in the last report period')
         report.extend([
+            ('lifecycle', self._lifecycle_label()),
             ('link_state', self._link_state), ('port', self.param('port')),
             ('sample_rate_hz', f'{host_rate:.1f}'), *counters.items(),
             ('armed', armed), ('owner', owner or ''), ('guard_flags', int(flags)),
@@ -708,15 +811,19 @@ class DaqNode(ParameterizedNode):
 
     def close(self) -> None:
         """Stop the reader and the guard loop and leave the rig disarmed (idempotent)."""
+        self._active = False
         if self._stop.is_set():
             return
         self._stop.set()
         self._disarm_host('node shutting down')
         if self._port is not None:
             self._write(self._encode(p.Disarm()))
-        self._guard_thread.join(timeout=2.0)
-        self._reader.join(timeout=2.0)
+        for thread in (self._guard_thread, self._reader):
+            if thread is not None:
+                thread.join(timeout=2.0)
         self._close_port('node shutting down')
+        self._configured = False
+        self._link_state = 'unconfigured'
 
     def destroy_node(self) -> None:
         # The threads outlive the node otherwise, still polling the port and the guard.

@@ -22,8 +22,12 @@ import time
 import uuid
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
+from psr_interfaces.action import RunSweep
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.timer import Timer
 from std_srvs.srv import SetBool, Trigger
@@ -39,11 +43,13 @@ from psr_ros.core.sweep_plan import DONE, DOUBLET, SweepPlan, SweepRequest
 from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
+    DIAGNOSTICS,
     RIG_ARM,
     RIG_SAMPLE,
     SAMPLE_QOS,
     SWEEP_ABORT,
     SWEEP_POINTS,
+    SWEEP_RUN,
     SWEEP_START,
     SWEEP_STATUS,
     TAILPLANE_COMMAND,
@@ -52,6 +58,7 @@ from psr_ros.nodes.common import (
     run_node,
     sleep_async,
 )
+from psr_ros.nodes.diagnostics import OK, STALE, WARN, RigRateMonitor, StatusBuilder
 from psr_ros.paths import config_directory
 
 IDLE, HOLDING, ABORTED = 'idle', 'holding', 'aborted'
@@ -93,6 +100,8 @@ class SweepNode(ParameterizedNode):
         ParameterSpec('on_driver_restart', 'resume', 'after a hold: resume (only if the rig '
                       'stayed armed; it is never re-armed) or abort', choices=RESTART_POLICIES),
         ParameterSpec('arm_rig', True, 'arm the rig (rig/arm) when a sweep starts'),
+        ParameterSpec('diagnostics_period', 1.0, 'wall seconds between /diagnostics reports',
+                      minimum=0.1),
     )
 
     def __init__(self, **kwargs: Any) -> None:
@@ -112,6 +121,10 @@ class SweepNode(ParameterizedNode):
         self._armed_seen = False
         self._last_command_stamp = -math.inf
         self._last_command_wall = -math.inf
+        self._end_reason = ''
+        self.points_published = 0
+        self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz)
+        self._window_samples = 0
         self.diagram: OnlineOrbitDiagram | None = None
 
         services = ReentrantCallbackGroup()
@@ -122,10 +135,18 @@ class SweepNode(ParameterizedNode):
                                  callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(StartSweep, SWEEP_START, self._on_start, callback_group=services)
         self.create_service(Trigger, SWEEP_ABORT, self._on_abort, callback_group=services)
+        self._run_server = ActionServer(
+            self, RunSweep, SWEEP_RUN, execute_callback=self._execute_run,
+            goal_callback=lambda goal: GoalResponse.ACCEPT,
+            cancel_callback=lambda goal_handle: CancelResponse.ACCEPT, callback_group=services)
         self.arm_client = self.create_client(SetBool, RIG_ARM, callback_group=services)
         self._timer_group = MutuallyExclusiveCallbackGroup()
         self._command_timer = self._make_command_timer(self.param('command_rate'))
         self._status_timer = self._make_status_timer(self.param('status_rate'))
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._diagnostics_timer = self.create_timer(self.param('diagnostics_period'),
+                                                    self.publish_diagnostics,
+                                                    callback_group=self._timer_group)
 
     # ---- parameters ---------------------------------------------------------------------
 
@@ -147,6 +168,11 @@ class SweepNode(ParameterizedNode):
         if 'status_rate' in changed:
             self.destroy_timer(self._status_timer)
             self._status_timer = self._make_status_timer(changed['status_rate'])
+        if 'diagnostics_period' in changed:
+            self.destroy_timer(self._diagnostics_timer)
+            self._diagnostics_timer = self.create_timer(changed['diagnostics_period'],
+                                                        self.publish_diagnostics,
+                                                        callback_group=self._timer_group)
 
     # ---- requests -----------------------------------------------------------------------
 
@@ -290,9 +316,61 @@ class SweepNode(ParameterizedNode):
         self.get_logger().warning(response.message)
         return response
 
+    # ---- the sweep/run action -------------------------------------------------------------
+
+    async def _execute_run(self, goal_handle: ServerGoalHandle) -> RunSweep.Result:
+        """Start the run (as sweep/start would), report it until it ends; cancel aborts it."""
+        goal = goal_handle.request
+        started = await self._on_start(StartSweep.Request(
+            delta_e_start=goal.delta_e_start, delta_e_end=goal.delta_e_end, rate=goal.rate,
+            settle_time=goal.settle_time, round_trip=goal.round_trip,
+            dwell_delta_e=list(goal.dwell_delta_e)), StartSweep.Response())
+        result = RunSweep.Result(accepted=started.accepted, run_id=started.run_id,
+                                 message=started.message)
+        if not started.accepted:
+            result.final_state = IDLE
+            goal_handle.abort()
+            return result
+        run_id, first_point = started.run_id, self.points_published
+        while True:
+            with self._lock:
+                mine = self.run_id == run_id
+                if goal_handle.is_cancel_requested and mine and self.state not in (ABORTED, DONE):
+                    self._finish(ABORTED, 'canceled by the sweep/run client')
+                    self.get_logger().warning(f'sweep {run_id} canceled; the rig is disarmed')
+                state, reason = self.state, self._end_reason
+                feedback = self._feedback()
+            if state in (ABORTED, DONE) or not mine:
+                break
+            feedback.points = self.points_published - first_point
+            goal_handle.publish_feedback(feedback)
+            await sleep_async(self, 1.0 / self.param('status_rate'))
+        result.final_state, result.message = state, reason
+        result.points = self.points_published - first_point
+        if goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif state == DONE:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+        return result
+
+    def _feedback(self) -> RunSweep.Feedback:
+        """The run's state now (lock held)."""
+        point = self._point
+        feedback = RunSweep.Feedback(state=self.state, delta_e=self._command, dwell_index=-1,
+                                     doublet_index=-1)
+        if point is not None:
+            feedback.delta_e_target = point.target
+            feedback.direction = point.direction
+            feedback.progress = float(point.progress)
+            feedback.dwell_index, feedback.doublet_index = point.dwell, point.doublet
+        return feedback
+
     def _finish(self, state: str, reason: str) -> None:
         """End the sweep (lock held): commands stop and the rig is disarmed."""
         self.state = state
+        self._end_reason = reason
         self._command = self.rig.servo.safe
         self.executor.create_task(self._disarm(f'sweep {self.run_id} {state}: {reason}'))
 
@@ -316,6 +394,8 @@ class SweepNode(ParameterizedNode):
         stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
         with self._lock:
             self._last_sample_wall = time.monotonic()
+            self._window_samples += 1
+            self._rate_monitor.tick(stamp)
             if self.plan is None or self.state in (IDLE, ABORTED, DONE):
                 return
             reason = self._abort_reason(sample.status)
@@ -363,6 +443,7 @@ class SweepNode(ParameterizedNode):
                                        kind=POINT_KINDS[point.kind], direction=point.direction)
             message.header.stamp = sample.header.stamp
             self.points_pub.publish(message)
+            self.points_published += 1
 
     def _on_command_timer(self) -> None:
         """Wall-clock keep-alive: repeat the command when rig samples are sparse or gone."""
@@ -384,6 +465,34 @@ class SweepNode(ParameterizedNode):
         # A zero stamp: apply at once (the schedule already follows rig time).
         self._last_command_wall = now
         self.command_pub.publish(TailplaneCommand(delta_e=delta_e, source=self.get_name()))
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The sweep's state and the rig samples it runs on, since the last report."""
+        report = StatusBuilder(f'{self.get_name()}: sweep', self.rig.name)
+        with self._lock:
+            state, run_id, point = self.state, self.run_id, self._point
+            samples, self._window_samples = self._window_samples, 0
+            running = state not in (IDLE, ABORTED, DONE)
+            if samples:
+                self._rate_monitor.check(report)
+            reason = self._end_reason
+        progress = float(point.progress) if point is not None and running else math.nan
+        if state == HOLDING:
+            report.summary(WARN, f'sweep {run_id} holds: no rig samples')
+        elif running and not samples:
+            report.summary(STALE, f'sweep {run_id} is {state} but no rig samples arrive')
+        elif state == ABORTED:
+            report.summary(WARN, f'sweep {run_id} aborted: {reason}')
+        else:
+            report.summary(OK, f'{state} {run_id}'.strip() if running else state)
+        report.extend([('state', state), ('run_id', run_id), ('progress', f'{progress:.3f}'),
+                       ('delta_e_command_deg', f'{math.degrees(self._command):.3f}'),
+                       ('samples', samples), ('points_published', self.points_published),
+                       ('end_reason', reason)])
+        return report.array(self)
+
+    def publish_diagnostics(self) -> None:
+        self.diagnostics_pub.publish(self.diagnostics())
 
     def _publish_status(self) -> None:
         with self._lock:
