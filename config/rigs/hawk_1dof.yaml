@@ -91,6 +91,24 @@ rig:
     doublets_per_dwell: 25     # the error of a level's damping falls as 1/sqrt(count); 25 take
                                # 3.8 min per level
 
+  # Control-based continuation (psr_ros.core.cbc): the feedback
+  #   delta_e = delta_e0 + K_p (theta* - theta) + K_d (theta*' - theta')
+  # is designed from aero/model/air (K_d = added_damping / b, K_p = added_stiffness w^2 / b,
+  # b = qSc Cme / I) and must keep the margins below, with the servo delay and lag, for every
+  # open-loop damping down to design_damping and effectiveness factors in [min, max].
+  # The servo's 20 ms delay, the 30 ms lag and the one-sample hold cost ~40 deg of phase at the
+  # pitch frequency, which caps the damping a PD loop can add: these margins are what it keeps.
+  cbc:
+    design_damping: -1.5        # 1/s: D(0) reaches -1.1 on (-19.5, -7.5) deg; unstable cycles ~-0.9
+    added_damping: 6.0          # 1/s added by K_d at nominal effectiveness
+    added_stiffness: 0.1        # fraction of w^2 added by K_p (more costs phase margin)
+    effectiveness_min: 0.5      # the trim slope over the explored range: 0.51..1.23 x nominal
+    effectiveness_max: 1.5
+    phase_margin_deg: 20.0      # least phase margin, deg
+    gain_margin_db: 3.5         # least gain margin each way, dB
+    max_control_deg: 8.0        # abort when |delta_e - delta_e0| exceeds this, deg
+    max_tracking_error_deg: 4.0 # abort when |theta - theta*| exceeds this (loss of lock), deg
+
   # Optional, dof 1 only: the physics twin (psr_ros.core.plant_1dof) and its bifurcation
   # structure; the single source of its numbers. See docs/emulator_ground_truth.md.
   #   theta'' = (V/Vo)^2 [-omega^2 (theta - trim) - D(rho) theta'],

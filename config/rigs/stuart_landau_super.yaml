@@ -13,6 +13,24 @@ rig:
   dof: 1
   sample_rate_hz: 100
 
+  # Control-based continuation (psr_ros.core.cbc): the feedback
+  #   delta_e = delta_e0 + K_p (theta* - theta) + K_d (theta*' - theta')
+  # is designed from aero/model/air (K_d = added_damping / b, K_p = added_stiffness w^2 / b,
+  # b = qSc Cme / I) and must keep the margins below, with the servo delay and lag, for every
+  # open-loop damping down to design_damping and effectiveness factors in [min, max].
+  # The servo's 20 ms delay, the 30 ms lag and the one-sample hold cost ~40 deg of phase at the
+  # pitch frequency, which caps the damping a PD loop can add: these margins are what it keeps.
+  cbc:
+    design_damping: -1.5        # 1/s: D = -2 mu: -0.8 at -10.5 deg, the bottom of the explored range
+    added_damping: 6.0          # 1/s added by K_d at nominal effectiveness
+    added_stiffness: 0.1        # fraction of w^2 added by K_p (more costs phase margin)
+    effectiveness_min: 0.5      # the trim slope over the explored range: 0.51..1.23 x nominal
+    effectiveness_max: 1.5
+    phase_margin_deg: 20.0      # least phase margin, deg
+    gain_margin_db: 3.5         # least gain margin each way, dB
+    max_control_deg: 8.0        # abort when |delta_e - delta_e0| exceeds this, deg
+    max_tracking_error_deg: 4.0 # abort when |theta - theta*| exceeds this (loss of lock), deg
+
   # Geometry, servo, sensors, stops and turbulence of the Hawk rig, copied from hawk_1dof.yaml
   # (documented there; the rig loader has no include mechanism, and a test checks that these
   # sections stay equal to the Hawk rig's). aero is the Hawk plant's linearisation, kept only

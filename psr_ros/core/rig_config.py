@@ -28,6 +28,9 @@ Layout (all keys under a single top-level ``rig:``)::
       damping_dwells: {amplitude_deg, half_period, spacing,
                        doublets_per_dwell}                 # optional; deg, s, s, count
       site:   {gravity}                                    # optional; m/s^2 (9.80665 if absent)
+      cbc:    {design_damping, added_damping, added_stiffness,
+               effectiveness_min, effectiveness_max, phase_margin_deg, gain_margin_db,
+               max_control_deg, max_tracking_error_deg}   # optional; control-based continuation
 
 Keys in brackets are optional. Any other key, a missing key, a value of the wrong type or a
 physically meaningless value raises ``RigConfigError``, whose message names the file, the key
@@ -54,6 +57,7 @@ __all__ = [
     'AERO_NAMES',
     'AeroConfig',
     'AirConfig',
+    'CbcConfig',
     'CounterbalanceConfig',
     'DampingDwellsConfig',
     'LimitsConfig',
@@ -358,6 +362,40 @@ class DampingDwellsConfig:
 
 
 @dataclass(frozen=True)
+class CbcConfig:
+    """Feedback design and safety limits of control-based continuation (``psr_ros.core.cbc``).
+
+    The controller ``δe = δe₀ + K_p (θ* − θ) + K_d (θ̇* − θ̇)`` is designed from the linear
+    model of the rig (``aero``, ``model``, ``air``) and the servo; these keys state what it must
+    achieve and the margins it must keep.
+
+    Attributes:
+        design_damping: Most negative open-loop pitch damping D (θ̈ contains −D θ̇) the loop
+            must stabilise: the unstable trims and cycles of the range to be explored, 1/s.
+        added_damping: Damping the derivative gain adds at nominal effectiveness, 1/s.
+        added_stiffness: Increase of the pitch stiffness ω² by the proportional gain, as a
+            fraction of the model's ω², dimensionless.
+        effectiveness_min: Lowest factor on the model's tailplane effectiveness (C_mδe, trim
+            slope) over the explored range; the loop must keep its margins down to it.
+        effectiveness_max: Highest such factor.
+        phase_margin: Least phase margin the loop must keep, rad.
+        gain_margin: Least gain margin the loop must keep (each way), as a factor > 1.
+        max_control: Largest feedback deflection |δe − δe₀| before a run aborts, rad.
+        max_tracking_error: Largest |θ − θ*| before a run aborts (loss of lock), rad.
+    """
+
+    design_damping: float
+    added_damping: float
+    added_stiffness: float
+    effectiveness_min: float
+    effectiveness_max: float
+    phase_margin: float
+    gain_margin: float
+    max_control: float
+    max_tracking_error: float
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """A validated rig configuration.
 
@@ -379,6 +417,7 @@ class RigConfig:
             contents are validated by ``psr_ros.core.plant_1dof``.
         site: Where the rig stands (its gravity).
         damping_dwells: Doublets of the damping-dwell plans, or None (no such plans).
+        cbc: Control-based continuation design and limits, or None (no CBC on this rig).
     """
 
     name: str
@@ -397,6 +436,7 @@ class RigConfig:
     plant: Mapping[str, Any] | None = None
     site: SiteConfig = SiteConfig()
     damping_dwells: DampingDwellsConfig | None = None
+    cbc: CbcConfig | None = None
 
     @property
     def sample_period(self) -> float:
@@ -512,8 +552,23 @@ _DWELLS = {
                                integer=True),
 }
 
+_CBC = {
+    'design_damping': _finite('1/s'),
+    'added_damping': _positive('1/s'),
+    'added_stiffness': _non_negative('dimensionless'),
+    'effectiveness_min': _Num('dimensionless', lambda v: 0.0 < v <= 1.0,
+                              'a factor in (0, 1] [dimensionless]'),
+    'effectiveness_max': _Num('dimensionless', lambda v: 1.0 <= v < 10.0,
+                              'a factor in [1, 10) [dimensionless]'),
+    'phase_margin_deg': _Num('deg', lambda v: 0.0 < v < 90.0, 'an angle in (0, 90) [deg]'),
+    'gain_margin_db': _Num('dB', lambda v: 0.0 < v < 40.0, 'a margin in (0, 40) [dB]'),
+    'max_control_deg': _positive('deg'),
+    'max_tracking_error_deg': _positive('deg'),
+}
+
 _SECTIONS = ('name', 'dof', 'sample_rate_hz', 'air', 'model', 'strut', 'counterbalance', 'aero',
-             'servo', 'sensors', 'limits', 'turbulence', 'plant_1dof', 'site', 'damping_dwells')
+             'servo', 'sensors', 'limits', 'turbulence', 'plant_1dof', 'site', 'damping_dwells',
+             'cbc')
 
 
 class _Ctx:
@@ -700,10 +755,35 @@ def rig_config_from_dict(data: Mapping[str, Any], source: Path | str | None = No
                                                   'the doublets of damping-dwell plans'),
                                  servo, aero, limits, rate)
 
+    cbc: CbcConfig | None = None
+    if rig.get('cbc') is not None:
+        cbc = _cbc(ctx, ctx.mapping(rig['cbc'], 'rig.cbc', 'the control-based continuation '
+                                    'design'), servo)
+
     return RigConfig(name=name, dof=int(dof), sample_rate_hz=rate, air=air, model=model,
                      strut=strut, counterbalance=counterbalance, aero=aero, servo=servo,
                      sensors=sensors, limits=limits, turbulence=turbulence, source=src,
-                     plant=plant, site=site, damping_dwells=dwells)
+                     plant=plant, site=site, damping_dwells=dwells, cbc=cbc)
+
+
+def _cbc(ctx: _Ctx, data: Mapping[str, Any], servo: ServoConfig) -> CbcConfig:
+    """The CBC design targets, in SI, checked against the servo travel."""
+    path = 'rig.cbc'
+    v = ctx.section(data, _CBC, path)
+    max_control = math.radians(v['max_control_deg'])
+    travel = servo.max - servo.min
+    if max_control >= travel:
+        raise ctx.error(f'{path}.max_control_deg', f'{v["max_control_deg"]!r} deg exceeds the '
+                        'servo travel', f'below max - min = {math.degrees(travel):.1f} [deg]',
+                        'abort well before the feedback uses the whole travel')
+    return CbcConfig(design_damping=v['design_damping'], added_damping=v['added_damping'],
+                     added_stiffness=v['added_stiffness'],
+                     effectiveness_min=v['effectiveness_min'],
+                     effectiveness_max=v['effectiveness_max'],
+                     phase_margin=math.radians(v['phase_margin_deg']),
+                     gain_margin=10.0 ** (v['gain_margin_db'] / 20.0),
+                     max_control=max_control,
+                     max_tracking_error=math.radians(v['max_tracking_error_deg']))
 
 
 def _counterbalance(ctx: _Ctx, data: Mapping[str, Any], gravity: float) -> CounterbalanceConfig:
