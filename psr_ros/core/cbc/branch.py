@@ -45,7 +45,12 @@ class ContinuationOptions:
 
     Attributes:
         delta_e_range: (low, high) deflections to explore, rad.
-        theta_step: θ* step along the equilibrium branch, rad.
+        theta_step: Largest θ* step along the equilibrium branch, rad.
+        max_delta_e_step: Largest δe spacing of equilibria, rad (smaller θ* steps where the
+            trim is flat).
+        small_amplitude: Below this cycle amplitude the arclength step is at most
+            ``arclength_small`` (dense points for the Hopf fits), rad.
+        arclength_small: That step, deg.
         amplitude_start: First cycle amplitude from a Hopf point, rad.
         amplitude_min: A cycle branch ends below this amplitude (at a Hopf point), rad.
         amplitude_max: ... or above this one, rad.
@@ -58,6 +63,9 @@ class ContinuationOptions:
 
     delta_e_range: tuple[float, float]
     theta_step: float = 0.6 * _DEG
+    max_delta_e_step: float = 0.6 * _DEG
+    small_amplitude: float = 2.4 * _DEG
+    arclength_small: float = 0.3
     amplitude_start: float = 1.0 * _DEG
     amplitude_min: float = 0.45 * _DEG
     amplitude_max: float = 12.0 * _DEG
@@ -101,13 +109,17 @@ def continue_equilibria(ctl: ControlledRig, opts: ContinuationOptions,
                 notes.append('rig-time budget reached')
                 break
             last = sols[-1]
-            theta_ref = last.theta_ref + direction * opts.theta_step
+            step = opts.theta_step
             if len(sols) >= 2:
                 a, b = sols[-2], sols[-1]
                 slope = (b.delta_e[0] - a.delta_e[0]) / (b.theta[0] - a.theta[0])
+                # Where the trim is flat in δe, smaller θ* steps keep the δe spacing.
+                step = min(step, opts.max_delta_e_step / max(abs(slope), 1e-6))
+                theta_ref = last.theta_ref + direction * step
                 guess = b.delta_e[0] + slope * (theta_ref - b.theta[0])
             else:
-                guess = last.delta_e[0] + direction * opts.theta_step * _trim_slope(ctl)
+                theta_ref = last.theta_ref + direction * step
+                guess = last.delta_e[0] + direction * step * _trim_slope(ctl)
             try:
                 sol = measure_equilibrium(ctl, theta_ref, guess, meas)
             except CbcAbortError as error:
@@ -209,11 +221,12 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
             ds = min(ds * 1.4, opts.arclength_max)
         if len(sols) == 1:
             # Second point by natural parameter (A up), then secant predictions.
-            guess = np.array([amp + ds * _DEG, de0, sol.x[2]])
+            guess = np.array([amp + min(ds, opts.arclength_small) * _DEG, de0, sol.x[2]])
             tangent = None
             continue
         tangent = _secant(sols, scale)
-        guess = _predict(sols, ds, scale, tangent)
+        step = min(ds, opts.arclength_small) if amp < opts.small_amplitude else ds
+        guess = _predict(sols, step, scale, tangent)
     return Branch('cycle', tuple(points), message)
 
 

@@ -55,7 +55,7 @@ class CbcPlan:
 
     continuation: ContinuationOptions
     measurement: MeasurementOptions = field(default_factory=MeasurementOptions)
-    hopf_fit: tuple[float, float] = (0.5 * _DEG, 1.6 * _DEG)
+    hopf_fit: tuple[float, float] = (0.5 * _DEG, 2.2 * _DEG)
     cycle_starts: tuple[float, ...] | None = None
     cycles: bool = True
 

@@ -1,0 +1,155 @@
+"""Bench: offline control-based continuation against the emulator plants' ground truth.
+
+Runs ``simulate_cbc`` (tunnel turbulence, sensors, servo) on the Hawk twin over [-25, 0] deg
+and on a Stuart-Landau plant, and prints the errors of every branch and special point against
+the plant's exact bifurcation diagram, with the rig time used. Nothing is tuned to the answer:
+the run sees the plant only through the rig interface.
+
+    PYTHONPATH=. python bench/eval_cbc.py [--seeds 0 1] [--rigs hawk_1dof stuart_landau_sub]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from psr_ros.core.cbc.branch import ContinuationOptions
+from psr_ros.core.cbc.run import CbcPlan, simulate_cbc
+from psr_ros.core.plant_family import plant_from_config
+from psr_ros.core.rig_config import load_rig_config
+
+DEG = math.pi / 180.0
+RIGS = Path(__file__).resolve().parents[1] / 'config' / 'rigs'
+RANGES = {'hawk_1dof': (-25.0, 0.0), 'stuart_landau_sub': (-20.0, -11.0),
+          'stuart_landau_super': (-10.5, -4.0)}
+KIND = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
+        'cyclic_fold': 'cyclic_fold'}
+TARGETS = {'hopf_supercritical': 0.15, 'hopf_subcritical': 0.1, 'cyclic_fold': 0.1}
+OPEN_LOOP_BUDGET_MIN = 120.0  # two 60-minute open-loop sweeps
+
+
+def _curve_distance(gt, p) -> float:
+    """Distance of a point from the nearest ground-truth cycle curve in the (δe, A) plane, deg.
+
+    Near a Hopf point or a fold the amplitude is steep or vertical in δe, so |ΔA| at the
+    measured δe overstates a small δe error; this is the error normal to the curve.
+    """
+    grid = np.linspace(-30.0, 10.0, 8001) * DEG
+    best = math.inf
+    for name in ('small', 'large_stable', 'large_unstable'):
+        a = gt.branch_amplitude(name, grid)
+        ok = np.isfinite(a)
+        if ok.any():
+            d = np.hypot(grid[ok] - p.delta_e, a[ok] - p.amplitude).min()
+            best = min(best, float(d))
+    return best / DEG
+
+
+def _cycle_errors(gt, points) -> list[tuple[float, float, float, str]]:
+    """(δe deg, A deg, |ΔA| deg at that δe, branch) for each cycle point, nearest branch."""
+    out = []
+    for p in points:
+        best = (math.inf, '')
+        for name in ('small', 'large_stable', 'large_unstable'):
+            try:
+                a = float(gt.branch_amplitude(name, p.delta_e))
+            except (KeyError, ValueError):
+                continue
+            if math.isfinite(a) and abs(a - p.amplitude) < best[0]:
+                best = (abs(a - p.amplitude), name)
+        out.append((p.delta_e / DEG, p.amplitude / DEG, best[0] / DEG, best[1]))
+    return out
+
+
+def evaluate(name: str, seed: int) -> dict[str, float]:
+    rig = load_rig_config(RIGS / f'{name}.yaml')
+    lo, hi = RANGES[name]
+    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG)))
+    t0 = time.time()
+    res = simulate_cbc(rig, plan, seed=seed)
+    wall = time.time() - t0
+    gt = plant_from_config(rig).ground_truth()
+    print(f'\n=== {name}, seed {seed}: rig time {res.rig_time / 60:.1f} min '
+          f'(budget {OPEN_LOOP_BUDGET_MIN:.0f}), wall {wall:.0f} s, success {res.success}')
+    print(f'controller: {res.controller}')
+    for b, note in zip(res.branches, res.notes):
+        print(f'  branch {b.kind}: {len(b.points)} points; {note}')
+    eq = res.branches[0]
+    de = np.array([p.delta_e for p in eq.points])
+    th = np.array([p.theta for p in eq.points])
+    inside = (de >= lo * DEG) & (de <= hi * DEG)
+    err = np.abs(th - gt.trim(de))[inside] / DEG
+    truth_stable = gt.fixed_point_stable(de[inside])
+    est_stable = np.array([p.stable for p, k in zip(eq.points, inside) if k])
+    unstable_n = int(np.sum(~truth_stable))
+    print(f'  equilibria: {inside.sum()} points in range, {unstable_n} open-loop unstable; '
+          f'|Δθ| max {err.max():.3f} deg, rms {np.sqrt(np.mean(err ** 2)):.3f} deg '
+          f'(target 0.1); stability agrees at {np.mean(est_stable == truth_stable):.0%}')
+    row = {'rig_min': res.rig_time / 60, 'eq_max': float(err.max())}
+    for i, b in enumerate(res.branches):
+        if b.kind != 'cycle' or not b.points:
+            continue
+        ce = _cycle_errors(gt, b.points)
+        ok = [e <= max(0.03 * a, 0.1) for _, a, e, _ in ce]
+        dist = [_curve_distance(gt, p) for p in b.points]
+        print(f'  cycle branch {i}: {len(ce)} points, |ΔA| at the measured δe within 3 % or '
+              f'0.1 deg: {sum(ok)}/{len(ok)}; |ΔA| median {np.median([c[2] for c in ce]):.3f},'
+              f' max {max(c[2] for c in ce):.3f} deg; distance to the true curve in (δe, A) '
+              f'median {np.median(dist):.3f}, max {max(dist):.3f} deg')
+        for (d, a, e, br), p, good, dd in zip(ce, b.points, ok, dist):
+            truth = [s for s in gt.sets(p.delta_e) if s.branch == br]
+            ts = truth[0].stable if truth else None
+            print(f'      δe {d:7.2f}  A {a:5.2f}  |ΔA| {e:5.3f} {"ok " if good else "OUT"} '
+                  f'dist {dd:5.3f} '
+                  f'{br:15s} stable {p.stable!s:5} (truth {ts!s:5}) residual '
+                  f'{p.residual / DEG:.3f}±{p.noise_level / DEG:.3f} deg')
+    print('  special points (deg of δe):')
+    for gp in gt.points:
+        lo_b, hi_b = lo * DEG, hi * DEG
+        if not lo_b <= gp.delta_e <= hi_b:
+            continue
+        kind = KIND[gp.kind]
+        found = [s for s in res.special_points if s.kind == kind]
+        if not found:
+            print(f'    {kind:19s} truth {gp.delta_e / DEG:7.2f}: NOT FOUND')
+            row[f'{kind}@{gp.delta_e / DEG:g}'] = math.nan
+            continue
+        s = min(found, key=lambda s: abs(s.delta_e - gp.delta_e))
+        e = (s.delta_e - gp.delta_e) / DEG
+        target = TARGETS[kind]
+        cc = '' if math.isnan(s.cross_check) else f', eigenvalue cross-check ' \
+            f'{s.cross_check / DEG:.2f}'
+        print(f'    {kind:19s} truth {gp.delta_e / DEG:7.2f}  found {s.delta_e / DEG:7.2f} ± '
+              f'{s.delta_e_stderr / DEG:.2f}  error {e:+.2f} (target {target}) '
+              f'{"MET" if abs(e) <= target else "NOT MET"}{cc}; amplitude '
+              f'{s.amplitude / DEG:.2f} (truth {gp.amplitude / DEG:.2f}); {s.points_used} pts')
+        row[f'{kind}@{gp.delta_e / DEG:g}'] = e
+    extra = [s for s in res.special_points if all(
+        abs(s.delta_e - g.delta_e) > 0.5 * DEG or KIND[g.kind] != s.kind for g in gt.points)]
+    for s in extra:
+        print(f'    spurious {s.kind} at {s.delta_e / DEG:.2f} ± {s.delta_e_stderr / DEG:.2f}')
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--rigs', nargs='+', default=['hawk_1dof', 'stuart_landau_sub'])
+    ap.add_argument('--seeds', nargs='+', type=int, default=[0])
+    args = ap.parse_args()
+    rows = {}
+    for name in args.rigs:
+        for seed in args.seeds:
+            rows[(name, seed)] = evaluate(name, seed)
+    print('\nsummary (errors in deg of δe; rig time in min, budget 120):')
+    for (name, seed), row in rows.items():
+        print(f'  {name} seed {seed}: ' + ', '.join(f'{k} {v:+.2f}' if 'hopf' in k or 'fold'
+                                                   in k else f'{k} {v:.2f}'
+                                                   for k, v in row.items()))
+
+
+if __name__ == '__main__':
+    main()
