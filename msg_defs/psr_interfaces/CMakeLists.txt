@@ -41,12 +41,14 @@ set(interface_files
   "msg/ModelEstimate.msg"
   "msg/BifurcationPoint.msg"
   "msg/SweepStatus.msg"
+  "msg/CbcPoint.msg"
   "srv/StartSweep.srv"
   "srv/FitDerivatives.srv"
   "srv/BuildLimitCycleModel.srv"
   "action/RunSweep.action"
   "action/Identify.action"
   "action/BuildModel.action"
+  "action/RunCbc.action"
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}
