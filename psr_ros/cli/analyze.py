@@ -18,7 +18,7 @@ import json
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from psr_ros.cli.arguments import (
     add_output_folder,
@@ -28,21 +28,13 @@ from psr_ros.cli.arguments import (
 )
 from psr_ros.errors import InputError
 
-__all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'phase_file_name', 'read_bag',
-           'register']
+if TYPE_CHECKING:  # the core loads only when a command runs: `psr --help` stays fast
+    from psr_ros.core.sweep_analysis import SweepAnalysisOptions
+
+__all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'phase_file_name', 'register']
 
 
-def read_bag(path: Path, topic: str | None = None) -> object:
-    """RigSample columns of a bag; unreadable bags become InputError (exit 2)."""
-    from psr_ros.core.bag_columns import BagColumnsError, read_columns
-
-    try:
-        return read_columns(path, topic)
-    except BagColumnsError as error:
-        raise InputError(f'{path}: {error}') from error
-
-
-def _options(args: argparse.Namespace) -> object:
+def _options(args: argparse.Namespace) -> SweepAnalysisOptions:
     from psr_ros.core.sweep_analysis import SweepAnalysisOptions
 
     kw = {}
@@ -64,13 +56,14 @@ def _write(out: Path, stem: str, analysis: Any, figure: Callable[[Any], Any]) ->
 
 
 def handle_sweep(args: argparse.Namespace) -> int:
+    from psr_ros.core.bag_columns import read_columns
     from psr_ros.core.sweep_analysis import analyze_sweep
     from psr_ros.figures.sweep import bifurcation_figure
 
     opts = _options(args)
     out: Path = args.out
-    records = [read_bag(b, args.topic) for b in args.bags]
-    analysis = analyze_sweep(records, opts, progress=show_progress(args),  # type: ignore[arg-type]
+    records = [read_columns(b, args.topic) for b in args.bags]
+    analysis = analyze_sweep(records, opts, progress=show_progress(args),
                              sources=[str(b) for b in args.bags])
     _write(out, 'bifurcation', analysis, bifurcation_figure)
     for e in analysis.bifurcations:
@@ -91,6 +84,7 @@ def handle_sweep(args: argparse.Namespace) -> int:
 
 
 def handle_dwells(args: argparse.Namespace) -> int:
+    from psr_ros.core.bag_columns import read_columns
     from psr_ros.core.damping_dwells import DwellOptions, analyze_dwells
     from psr_ros.figures.damping import damping_figure
 
@@ -105,9 +99,8 @@ def handle_dwells(args: argparse.Namespace) -> int:
         kw['max_gap'] = math.radians(args.max_gap)
     opts = DwellOptions(**kw)  # type: ignore[arg-type]
     out: Path = args.out
-    records = [read_bag(b, args.topic) for b in args.bags]
-    analysis = analyze_dwells(records, opts,  # type: ignore[arg-type]
-                              sources=[str(b) for b in args.bags])
+    records = [read_columns(b, args.topic) for b in args.bags]
+    analysis = analyze_dwells(records, opts, sources=[str(b) for b in args.bags])
     _write(out, 'damping', analysis, damping_figure)
     for d in analysis.dwells:
         print(f'  dwell {math.degrees(d.delta_e):7.2f} deg  sigma {d.sigma:6.3f} ± '
@@ -126,14 +119,14 @@ def handle_dwells(args: argparse.Namespace) -> int:
 
 
 def handle_phase(args: argparse.Namespace) -> int:
+    from psr_ros.core.bag_columns import read_columns
     from psr_ros.core.sweep_analysis import phase_portrait
     from psr_ros.figures.sweep import phase_figure, save
 
     if not args.width > 0:
         raise InputError(f'--width must be > 0 deg, got {args.width:g}')
-    cols = read_bag(args.bag, args.topic)
-    portrait = phase_portrait(cols, math.radians(args.delta_e),  # type: ignore[arg-type]
-                              math.radians(args.width))
+    cols = read_columns(args.bag, args.topic)
+    portrait = phase_portrait(cols, math.radians(args.delta_e), math.radians(args.width))
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / phase_file_name(args.delta_e)
     save(phase_figure(portrait), path)

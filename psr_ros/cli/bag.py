@@ -7,10 +7,10 @@ import json
 from pathlib import Path
 
 from psr_ros.cli.arguments import add_output_folder, output_folder
+from psr_ros.core.bag_storage import find_bags
 from psr_ros.core.bag_tools import (
     bag_info,
     export_bag,
-    find_bags,
     format_info,
     recover_bag,
 )

@@ -11,7 +11,6 @@ import json
 import math
 from pathlib import Path
 
-from psr_ros.cli.analyze import read_bag
 from psr_ros.cli.arguments import (
     add_output_folder,
     add_progress_arguments,
@@ -28,16 +27,12 @@ TABLE_PNG = 'table.png'
 
 
 def handle_build(args: argparse.Namespace) -> int:
-    from psr_ros.core.bag_columns import reported_ramping
-    from psr_ros.core.model_builder import BuildOptions, build_model, write_table
+    from psr_ros.core.model_builder import BuildOptions, build_model_from_bags, write_table
 
     if not args.row_step > 0:
         raise InputError(f'--row-step must be > 0 deg, got {args.row_step:g}')
-    records = [read_bag(b, args.topic) for b in args.bags]
-    opts = BuildOptions(row_step=math.radians(args.row_step))
-    build = build_model(records, opts, progress=show_progress(args),  # type: ignore[arg-type]
-                        sources=[str(b) for b in args.bags],
-                        ramping=[reported_ramping(b) for b in args.bags])
+    build = build_model_from_bags(args.bags, BuildOptions(row_step=math.radians(args.row_step)),
+                                  topic=args.topic, progress=show_progress(args))
     args.out.mkdir(parents=True, exist_ok=True)
     table_path = args.out / TABLE_YAML
     write_table(build, table_path)
@@ -54,6 +49,7 @@ def handle_build(args: argparse.Namespace) -> int:
 
 
 def handle_validate(args: argparse.Namespace) -> int:
+    from psr_ros.core.bag_columns import read_columns
     from psr_ros.core.limit_cycle_table import TableError, load_table
     from psr_ros.core.model_builder import validate_model
     from psr_ros.figures.sweep import save, validation_figure
@@ -64,9 +60,8 @@ def handle_validate(args: argparse.Namespace) -> int:
         table = load_table(args.table)
     except TableError as error:
         raise InputError(f'--table: {error}') from error
-    cols = read_bag(args.bag, args.topic)
-    result = validate_model(table, cols, args.segment,  # type: ignore[arg-type]
-                            source=str(args.bag))
+    cols = read_columns(args.bag, args.topic)
+    result = validate_model(table, cols, args.segment, source=str(args.bag))
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / 'validation.json').write_text(json.dumps(result.to_dict(), indent=1) + '\n',

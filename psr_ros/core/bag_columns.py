@@ -16,18 +16,26 @@ has one, through rosbags.
 from __future__ import annotations
 
 import io
-import re
 import sqlite3
 import struct
 import zlib
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import yaml
 
+from psr_ros.core.bag_storage import (
+    MCAP_MAGIC,
+    BagError,
+    BagFormatError,
+    LocatedBag,
+    TopicError,
+    TruncatedRecord,
+    decompress,
+    locate_bag,
+    mcap_records,
+)
 from psr_ros.core.bag_types import RIG_SAMPLE, RIG_SAMPLE_VALUES, SWEEP_STATUS, psr_typestore
 
 if TYPE_CHECKING:
@@ -54,23 +62,10 @@ _FIELD_PATHS = {'sec': 'header.stamp.sec', 'nanosec': 'header.stamp.nanosec',
 # Recordings made before RigSample carried rig_stamp had the rig time in header.stamp.
 _RIG_STAMP_FALLBACK = {'rig_sec': 'sec', 'rig_nanosec': 'nanosec'}
 
-_MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _MSG_HEAD = 9 + 22  # record opcode + length, then channel, sequence, log and publish time
 _MIN_RUN = 256  # messages: a shorter run of one topic is decoded with the chunk's scattered ones
 _CDR_LE = (0x00, 0x01)
-
-
-class BagColumnsError(RuntimeError):
-    """A bag cannot be read into RigSample columns."""
-
-
-class BagFormatError(BagColumnsError):
-    """A bag file is missing, not a bag, or corrupted."""
-
-
-class TopicError(BagColumnsError):
-    """The requested topic is absent, empty, ambiguous or of another type."""
 
 
 @dataclass
@@ -208,7 +203,7 @@ class _Codec:
                       if self.rig_stamped or c not in _RIG_STAMP_FALLBACK}
         missing = [p for p in self.paths.values() if p not in leaves]
         if missing:
-            raise BagColumnsError(
+            raise BagError(
                 f'{msgtype} as defined in the bag has no field(s) {", ".join(missing)}: it is '
                 f'not a RigSample this reader understands'
             )
@@ -379,57 +374,6 @@ class _Acc:
 # --- storage discovery --------------------------------------------------------------------------
 
 
-@dataclass
-class _Bag:
-    storage: str
-    files: list[Path]
-    compression: str = 'none'
-    warnings: list[str] = field(default_factory=list)
-
-
-def _natural_key(path: Path) -> list[object]:
-    return [int(t) if t.isdigit() else t for t in re.split(r'(\d+)', path.name)]
-
-
-def _locate(path: Path) -> _Bag:
-    if not path.exists():
-        raise BagFormatError(f'bag {path} does not exist')
-    if path.is_file():
-        kinds = {'.mcap': 'mcap', '.db3': 'sqlite3'}
-        if path.suffix not in kinds:
-            raise BagFormatError(
-                f'{path} is neither a bag directory nor a .mcap / .db3 storage file'
-            )
-        return _Bag(kinds[path.suffix], [path])
-    meta = path / 'metadata.yaml'
-    warnings: list[str] = []
-    if meta.is_file():
-        try:
-            info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
-            files = [path / f for f in info.get('relative_file_paths', [])]
-            storage = str(info.get('storage_identifier', ''))
-            compression = str(info.get('compression_mode', '') or 'none').lower()
-        except Exception as err:  # malformed YAML or missing keys
-            raise BagFormatError(
-                f'{meta} is not a rosbag2 metadata file ({err}); delete it to read the storage '
-                f'files found in the directory'
-            ) from err
-        if compression not in ('', 'none'):
-            return _Bag(storage, files, compression, warnings)
-        if files and all(f.is_file() for f in files) and storage in ('mcap', 'sqlite3'):
-            return _Bag(storage, files, 'none', warnings)
-        warnings.append(f'{meta} lists files that are missing; reading the directory instead')
-    else:
-        warnings.append(f'{path} has no metadata.yaml (crashed recording?); read its storage files')
-    mcaps = sorted(path.glob('*.mcap'), key=_natural_key)
-    db3s = sorted(path.glob('*.db3'), key=_natural_key)
-    if mcaps and db3s:
-        raise BagFormatError(f'{path} holds both .mcap and .db3 files; pass one file explicitly')
-    if not (mcaps or db3s):
-        raise BagFormatError(f'{path} holds no .mcap or .db3 storage file: not a rosbag2 bag')
-    return _Bag('mcap' if mcaps else 'sqlite3', mcaps or db3s, 'none', warnings)
-
-
 # --- topic selection ----------------------------------------------------------------------------
 
 
@@ -478,7 +422,7 @@ def _codec_for(msgdef: str | None, msgtype: str, warnings: list[str]) -> _Codec:
 # --- sqlite3 ------------------------------------------------------------------------------------
 
 
-def _read_sqlite(bag: _Bag, topic: str | None, force_generic: bool) -> tuple[str, _Acc]:
+def _read_sqlite(bag: LocatedBag, topic: str | None, force_generic: bool) -> tuple[str, _Acc]:
     topics: dict[str, str] = {}
     rows_by_file: list[tuple[sqlite3.Connection, dict[str, int]]] = []
     msgdefs: dict[str, str] = {}
@@ -604,51 +548,6 @@ def _sqlite_topic(
 # --- MCAP ---------------------------------------------------------------------------------------
 
 
-class TruncatedRecord(Exception):
-    """The file ended inside a record (args: the record's byte offset)."""
-
-
-def mcap_records(f: io.BufferedReader, size: int) -> Iterator[tuple[int, int, bytes]]:
-    """Top-level (offset, opcode, body) records of an MCAP file, up to its Footer.
-
-    Raises:
-        TruncatedRecord: Where the file ends inside a record.
-        BagFormatError: If the file does not start with the MCAP magic.
-    """
-    magic = f.read(8)
-    if len(magic) < 8:
-        raise TruncatedRecord(0)
-    if magic != _MCAP_MAGIC:
-        raise BagFormatError(f'{f.name} is not an MCAP file (bad magic {magic!r})')
-    pos = 8
-    while True:
-        head = f.read(9)
-        if len(head) < 9:
-            raise TruncatedRecord(pos)
-        op, length = struct.unpack('<BQ', head)
-        if pos + 9 + length > size:
-            raise TruncatedRecord(pos)
-        body = f.read(length)
-        yield pos, op, body
-        pos += 9 + length
-        if op == 0x02:  # footer: the closing magic follows
-            return
-
-
-def _decompress(data: bytes, compression: str, size: int) -> bytes:
-    if compression == '':
-        return data
-    if compression == 'zstd':
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == 'lz4':
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise BagFormatError(f'MCAP chunk compression {compression!r} is not supported (zstd, lz4)')
-
-
 def _run_length(a: np.ndarray, o: int, stride: int, head: np.ndarray) -> int:
     """How many records of ``stride`` bytes from ``o`` start with the same 11 header bytes."""
     total = (len(a) - o) // stride
@@ -717,7 +616,7 @@ class _McapFile:
         with self.path.open('rb') as f:
             if size >= 16:
                 f.seek(size - 8)
-                closed = f.read(8) == _MCAP_MAGIC
+                closed = f.read(8) == MCAP_MAGIC
                 f.seek(0)
             else:
                 closed = False
@@ -754,11 +653,9 @@ class _McapFile:
 
         try:
             chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-            raw = _decompress(chunk.data, chunk.compression, chunk.uncompressed_size)
-        except BagFormatError:
-            raise
-        except Exception as err:  # zstd / lz4 / record parse errors on a corrupted chunk
-            raise BagFormatError(f'{self.path}: a chunk cannot be decompressed: {err}') from err
+        except Exception as err:  # mcap raises struct / EndOfFile errors on a cut record
+            raise BagFormatError(f'{self.path}: a chunk header is unreadable: {err}') from err
+        raw = decompress(chunk.data, chunk.compression, chunk.uncompressed_size, self.path)
         if len(raw) != chunk.uncompressed_size:
             raise BagFormatError(
                 f'{self.path}: a chunk decompressed to {len(raw)} bytes instead of '
@@ -863,7 +760,7 @@ class _McapFile:
             )
 
 
-def _read_mcap(bag: _Bag, topic: str | None, force_generic: bool) -> tuple[str, _Acc, bool]:
+def _read_mcap(bag: LocatedBag, topic: str | None, force_generic: bool) -> tuple[str, _Acc, bool]:
     accs: dict[str, _Acc] = {}
     topics: dict[str, str] = {}
     truncated = False
@@ -890,7 +787,7 @@ def _read_mcap(bag: _Bag, topic: str | None, force_generic: bool) -> tuple[str, 
 # --- compressed bags ----------------------------------------------------------------------------
 
 
-def _read_anyreader(path: Path, bag: _Bag, topic: str | None) -> RigSampleColumns:
+def _read_anyreader(path: Path, bag: LocatedBag, topic: str | None) -> RigSampleColumns:
     """Compressed bags (file or message compression): rosbags decompresses and deserializes."""
     from rosbags.highlevel import AnyReader
 
@@ -936,7 +833,7 @@ def _result(
     cols: dict[str, np.ndarray],
     log_time: np.ndarray,
     topic: str,
-    bag: _Bag,
+    bag: LocatedBag,
     method: str,
     n_fixed: int,
     n_generic: int,
@@ -989,12 +886,12 @@ def read_columns(
         BagFormatError: If the bag is missing, not a bag, or corrupted.
         TopicError: If the topic is absent, empty, ambiguous or not a RigSample; the message
             lists the topics present.
-        BagColumnsError: If the bag's RigSample lacks a field this reader needs.
+        BagError: If the bag's RigSample lacks a field this reader needs.
     """
     if method not in ('auto', 'generic'):
         raise ValueError(f"method must be 'auto' or 'generic', got {method!r}")
     path = Path(bag_path)
-    bag = _locate(path)
+    bag = locate_bag(path)
     if bag.compression != 'none':
         return _read_anyreader(path, bag, topic)
     force_generic = method == 'generic'

@@ -27,7 +27,6 @@ import io
 import math
 import operator
 import os
-import re
 import sqlite3
 import struct
 import zlib
@@ -40,11 +39,16 @@ import numpy as np
 import yaml
 
 from psr_ros.core.bag_columns import (
-    BagColumnsError,
-    BagFormatError,
-    TruncatedRecord,
-    mcap_records,
     read_columns,
+)
+from psr_ros.core.bag_storage import (
+    BagError,
+    BagFormatError,
+    LocatedBag,
+    TruncatedRecord,
+    decompress,
+    locate_bag,
+    mcap_records,
 )
 from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
 from psr_ros.core.bag_writer import ROS_DISTRO
@@ -322,87 +326,14 @@ class ExportResult:
 # --- locating a bag -----------------------------------------------------------------------------
 
 
-def _natural_key(path: Path) -> list[object]:
-    return [int(t) if t.isdigit() else t for t in re.split(r'(\d+)', path.name)]
-
-
-@dataclass
-class _Located:
-    path: Path  # the bag directory, or the storage file given
-    directory: Path
-    storage: str
-    files: list[Path]
-    metadata: Path | None  # metadata.yaml if it exists
-
-
-def find_bags(path: str | Path) -> list[Path]:
-    """Bags at ``path``: itself if it is a bag, else the bags directly inside it (a split run).
-
-    Args:
-        path: A bag directory, a storage file, or a folder of bags.
-
-    Raises:
-        InputError: If ``path`` does not exist or holds no bag.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f'bag {p} does not exist; check the path')
-    if p.is_file() or _is_bag_dir(p):
-        return [p]
-    inner = sorted((d for d in p.iterdir() if d.is_dir() and _is_bag_dir(d)), key=_natural_key)
-    if not inner:
-        raise InputError(f'{p} is not a rosbag2 bag: it holds no .mcap or .db3 file, nor bags')
-    return inner
-
-
-def _is_bag_dir(d: Path) -> bool:
-    # A damaged original alone is a bag whose recovery was interrupted: recover_bag resumes it.
-    return bool(
-        _storage_files(d) or (d / 'metadata.yaml').is_file() or any(d.glob('*.mcap.damaged'))
-    )
-
-
-def _storage_files(d: Path) -> list[Path]:
-    return sorted([*d.glob('*.mcap'), *d.glob('*.db3')], key=_natural_key)
-
-
-def _locate(path: str | Path) -> _Located:
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f'bag {p} does not exist; check the path')
-    if p.is_file():
-        kinds = {'.mcap': 'mcap', '.db3': 'sqlite3'}
-        if p.suffix not in kinds:
-            raise InputError(f'{p} is neither a bag directory nor a .mcap / .db3 storage file')
-        return _Located(p, p.parent, kinds[p.suffix], [p], None)
-    meta = p / 'metadata.yaml'
-    if meta.is_file():
-        try:
-            info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
-            mode = str(info.get('compression_mode') or 'none').lower()
-        except Exception:  # unreadable metadata: the storage files still tell the truth
-            mode = 'none'
-        if mode != 'none':
-            raise InputError(
-                f'{p} uses {mode} compression, which psr bag does not handle; decompress it '
-                f'first (rosbags-convert or ros2 bag convert)'
-            )
-    mcaps = sorted(p.glob('*.mcap'), key=_natural_key)
-    db3s = sorted(p.glob('*.db3'), key=_natural_key)
-    if mcaps and db3s:
-        raise InputError(f'{p} holds both .mcap and .db3 files; pass one file explicitly')
-    if not (mcaps or db3s):
-        bags = [d.name for d in p.iterdir() if d.is_dir() and _storage_files(d)]
-        if bags:
-            raise InputError(
-                f'{p} is a folder of {len(bags)} bags (a split recording: '
-                f'{", ".join(sorted(bags, key=lambda n: _natural_key(Path(n)))[:5])}'
-                f'{", ..." if len(bags) > 5 else ""}); pass one of them'
-            )
-        raise InputError(f'{p} holds no .mcap or .db3 storage file: not a rosbag2 bag')
-    return _Located(
-        p, p, 'mcap' if mcaps else 'sqlite3', mcaps or db3s, meta if meta.is_file() else None
-    )
+def _locate(path: str | Path) -> LocatedBag:
+    """The bag's storage files; a compressed bag is refused (the tools work on raw records)."""
+    loc = locate_bag(path)
+    if loc.compression != 'none':
+        raise BagFormatError(
+            f'{loc.path} uses {loc.compression} compression, which psr bag does not handle; '
+            'decompress it first (rosbags-convert or ros2 bag convert)')
+    return loc
 
 
 # --- scanning storage files ---------------------------------------------------------------------
@@ -515,30 +446,8 @@ def _walk_mcap(f: io.BufferedReader, path: Path) -> Iterator[tuple[int, int, byt
     The reader's own walk (``bag_columns.mcap_records``), with the record head the MCAP CRCs
     cover; stops after the Footer and raises TruncatedRecord where the file ends in a record.
     """
-    try:
-        for offset, op, body in mcap_records(f, os.fstat(f.fileno()).st_size):
-            yield offset, op, bytes([op]) + len(body).to_bytes(8, 'little'), body
-    except BagFormatError as err:
-        raise InputError(str(err)) from None
-
-
-def _decompress(chunk: Any, path: Path) -> bytes:
-    if chunk.compression == '':
-        return chunk.data
-    try:
-        if chunk.compression == 'zstd':
-            import zstandard
-
-            return zstandard.ZstdDecompressor().decompress(
-                chunk.data, max_output_size=chunk.uncompressed_size
-            )
-        if chunk.compression == 'lz4':
-            import lz4.frame
-
-            return lz4.frame.decompress(chunk.data)
-    except Exception as err:  # decompressor errors on a corrupted chunk
-        raise InputError(f'{path}: a chunk cannot be decompressed: {err}') from err
-    raise InputError(f'{path}: MCAP chunk compression {chunk.compression!r} is not supported')
+    for offset, op, body in mcap_records(f, os.fstat(f.fileno()).st_size):
+        yield offset, op, bytes([op]) + len(body).to_bytes(8, 'little'), body
 
 
 def _open_chunk(body: bytes, path: Path) -> tuple[Any, bytes | None, str]:
@@ -551,8 +460,8 @@ def _open_chunk(body: bytes, path: Path) -> tuple[Any, bytes | None, str]:
     except Exception as err:  # mcap raises struct / EndOfFile errors on a cut record
         return None, None, f'chunk header unreadable ({type(err).__name__})'
     try:
-        raw = _decompress(chunk, path)
-    except InputError as err:
+        raw = decompress(chunk.data, chunk.compression, chunk.uncompressed_size, path)
+    except BagFormatError as err:
         return chunk, None, str(err).removeprefix(f'{path}: ')
     if len(raw) != chunk.uncompressed_size:
         return chunk, None, (
@@ -768,7 +677,7 @@ def _check_summary(scan: _FileScan, footer: bytes, summary: bytes, at: int, head
         ))
 
 
-def _scan(loc: _Located) -> list[_FileScan]:
+def _scan(loc: LocatedBag) -> list[_FileScan]:
     return [_scan_sqlite(f) if loc.storage == 'sqlite3' else _scan_mcap(f) for f in loc.files]
 
 
@@ -811,7 +720,7 @@ def _reader_opens(path: Path) -> str | None:
     return None
 
 
-def _metadata_mismatch(loc: _Located, topics: dict[str, _TopicScan]) -> list[str]:
+def _metadata_mismatch(loc: LocatedBag, topics: dict[str, _TopicScan]) -> list[str]:
     """Where metadata.yaml's message counts disagree with the storage, one sentence each."""
     if loc.metadata is None:
         return []
@@ -926,7 +835,7 @@ def bag_info(path: str | Path, *, seq_gaps: bool = True) -> BagInfo:
             try:
                 cols = read_columns(loc.path, name)
                 gaps = _seq_gaps(cols.seq, cols.log_time)
-            except BagColumnsError as err:
+            except BagError as err:
                 warnings.append(f'seq gaps of {name} not counted: {err}')
         infos.append(
             TopicInfo(
@@ -1075,7 +984,7 @@ def _rewrite_mcap(source: Path, target: Path, scan: _FileScan) -> _FileScan:
     return _scan_mcap(target)
 
 
-def _metadata(loc: _Located, scans: list[_FileScan], version: int) -> dict[str, Any]:
+def _metadata(loc: LocatedBag, scans: list[_FileScan], version: int) -> dict[str, Any]:
     """rosbag2 metadata in the form ros2 bag (and the recorder's Rosbag2Writer) write it."""
     from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9, parse_qos
 
@@ -1312,7 +1221,7 @@ def _restore_interrupted(directory: Path) -> None:
         stale.unlink()
 
 
-def _healthy_result(loc: _Located) -> RecoverResult:
+def _healthy_result(loc: LocatedBag) -> RecoverResult:
     from rosbags.rosbag2 import Reader
 
     with Reader(loc.path) as reader:
@@ -1349,7 +1258,7 @@ def _topic_file(out_dir: Path, topic: str, fmt: str) -> Path:
 def _export_rig(path: Path, topic: str, files: dict[str, Path]) -> ExportedTopic:
     try:
         cols = read_columns(path, topic)
-    except BagColumnsError as err:
+    except BagError as err:
         raise InputError(f'cannot export {topic} from {path}: {err}') from err
     names = list(RIG_SAMPLE_UNITS)
     data: dict[str, np.ndarray] = {

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from psr_ros.errors import PsrError
+
 if TYPE_CHECKING:
     from numpy.typing import NDArray
     from rosbags.typesys.store import Typestore
@@ -29,7 +31,7 @@ RIG_SAMPLE_VALUES = ('seq', 'theta', 'q', 'gamma', 'gamma_dot', 'delta_e', 'delt
 _SOURCE_MSG_DIR = Path(__file__).resolve().parents[2] / 'msg_defs' / PACKAGE / 'msg'
 
 
-class BagTypesError(RuntimeError):
+class BagTypesError(PsrError, RuntimeError):
     """The psr_interfaces message definitions cannot be found or parsed."""
 
 

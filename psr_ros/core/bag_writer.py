@@ -116,7 +116,7 @@ class BagRecorderError(InputError):
     """The recorder was asked for something impossible (existing output, unknown handle, ...)."""
 
 
-class BagBackendError(RuntimeError):
+class BagBackendError(PsrError, RuntimeError):
     """The installed rosbags lacks the storage internals the checkpoints rely on."""
 
 

@@ -241,7 +241,8 @@ def load_record(bag_path: str | Path, t_start: float = 0.0, t_end: float = 0.0,
         IdentificationError: If the bag is missing or unreadable, has no RigSample topic, or
             the window lies outside the record.
     """
-    from psr_ros.core.bag_columns import BagColumnsError, read_columns
+    from psr_ros.core.bag_columns import read_columns
+    from psr_ros.core.bag_storage import BagError
 
     path = Path(bag_path)
     if not path.exists():
@@ -249,7 +250,7 @@ def load_record(bag_path: str | Path, t_start: float = 0.0, t_end: float = 0.0,
                                   f'or .mcap/.db3 file')
     try:
         cols = read_columns(path, topic)
-    except BagColumnsError as err:
+    except BagError as err:
         raise IdentificationError(f'{err}; record /psr/rig/sample (psr_interfaces/msg/'
                                   f'RigSample) to identify from it') from err
     return record_from_columns(cols, str(path)).window(t_start, t_end)

@@ -32,7 +32,7 @@ errors, amplitude and trim errors per dwell, and overlays for figures (the paper
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -59,7 +59,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     'BuildOptions',
-    'DwellError',
+    'DwellComparison',
     'EnvelopeFit',
     'ModelBuild',
     'SegmentOverlay',
@@ -621,6 +621,35 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
                       tuple(tuple(s) for _, s in rows))
 
 
+
+def build_model_from_bags(bags: Sequence[str | Path], options: BuildOptions | None = None, *,
+                          topic: str | None = None, progress: bool = False,
+                          on_stage: Callable[[str, int], None] | None = None) -> ModelBuild:
+    """Read sweep bags and build the model table from them (as ``build_model``).
+
+    Args:
+        bags: Bag paths; each one's sweep status, if recorded, says whether it ramps.
+        options: Settings.
+        topic: RigSample topic (default: the bag reader's).
+        progress: Progress bar on the analysis.
+        on_stage: Called with ``('reading', bags read)`` before each bag is read and
+            ``('building', bags read)`` before the build; it may raise to stop.
+
+    Raises:
+        BagError: A bag cannot be read (the message names it).
+        AnalysisError: As ``build_model``.
+    """
+    from psr_ros.core.bag_columns import read_columns, reported_ramping
+
+    report = on_stage or (lambda stage, done: None)
+    records = []
+    for bag in bags:
+        report('reading', len(records))
+        records.append(read_columns(bag, topic))
+    report('building', len(records))
+    return build_model(records, options, progress=progress, sources=[str(b) for b in bags],
+                       ramping=[reported_ramping(b) for b in bags])
+
 def write_table(build: ModelBuild, path: str | Path) -> Path:
     """Write the built table as YAML (what ``load_table`` reads).
 
@@ -665,7 +694,7 @@ class SegmentOverlay:
 
 
 @dataclass(frozen=True)
-class DwellError:
+class DwellComparison:
     """Attractor errors of the model over one dwell (or one segment of a sweep).
 
     Attributes:
@@ -708,7 +737,7 @@ class ValidationResult:
     n_segments: int
     segment_delta_e: NDArray[np.float64]
     segment_rms_theta: NDArray[np.float64]
-    dwells: tuple[DwellError, ...]
+    dwells: tuple[DwellComparison, ...]
     overlays: tuple[SegmentOverlay, ...]
     source: str = ''
 
@@ -783,7 +812,7 @@ def validate_model(table: LimitCycleTable, cols: SweepColumns, segment: float = 
     seg_rms = np.sqrt(np.mean(err_th ** 2, axis=0))
     seg_de = np.mean(de[idx], axis=0)
     feat = oscillation_features(theta, fs, band)
-    dwells: list[DwellError] = []
+    dwells: list[DwellComparison] = []
     d = sweep_direction(t, np.asarray(cols.delta_e_cmd, float), 4.0, 0.01 * _DEG)
     still = d == 0
     edges = np.flatnonzero(np.diff(still.astype(np.int8))) + 1
@@ -794,7 +823,7 @@ def validate_model(table: LimitCycleTable, cols: SweepColumns, segment: float = 
         run = simulate(table, theta[s0], q[s0], de[s0:s1], dt, n - 1)
         tail = slice(int(0.5 * n), n)
         fm = oscillation_features(np.asarray(run.theta), fs, band)
-        dwells.append(DwellError(float(np.median(de[s0:s1])), n * dt,
+        dwells.append(DwellComparison(float(np.median(de[s0:s1])), n * dt,
                                  float(np.median(feat.envelope[s0:s1][tail])),
                                  float(np.median(fm.envelope[tail])),
                                  float(np.mean(theta[s0:s1][tail])),
@@ -804,7 +833,7 @@ def validate_model(table: LimitCycleTable, cols: SweepColumns, segment: float = 
         for j in range(n_seg):
             sl = idx[:, j]
             half = slice((m + 1) // 2, m + 1)
-            dwells.append(DwellError(float(seg_de[j]), segment,
+            dwells.append(DwellComparison(float(seg_de[j]), segment,
                                      float(np.median(feat.envelope[sl][half])),
                                      float(np.median(env_m[j][half])),
                                      float(np.mean(theta[sl][half])),

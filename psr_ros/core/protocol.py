@@ -22,6 +22,8 @@ from typing import ClassVar, Self
 
 import numpy as np
 
+from psr_ros.errors import InputError, PsrError
+
 PROTOCOL_VERSION = 2
 """Protocol version carried in every frame header and in HELLO / HELLO_ACK.
 
@@ -51,7 +53,7 @@ SEQ_MODULO = 1 << 16
 """Frame sequence numbers wrap at this value."""
 
 
-class ProtocolError(ValueError):
+class ProtocolError(PsrError, ValueError):
     """A message or frame cannot be encoded or decoded as the protocol defines it."""
 
 
@@ -761,7 +763,7 @@ class FrameDecoder:
 # --- fault injection ----------------------------------------------------------------------------
 
 
-class FaultSpecError(ValueError):
+class FaultSpecError(InputError):
     """A ``--faults`` specification cannot be parsed."""
 
 

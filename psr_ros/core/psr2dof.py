@@ -83,6 +83,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from psr_ros.core.rig_config import STANDARD_GRAVITY
+from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
@@ -131,7 +132,7 @@ _COMPLEX_STEP = 1e-30
 vanish below rounding, and there is no subtraction to lose digits in."""
 
 
-class Psr2DofError(ValueError):
+class Psr2DofError(InputError):
     """A configuration or input cannot be used by the 2-DOF model."""
 
 

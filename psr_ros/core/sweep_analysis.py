@@ -80,7 +80,7 @@ __all__ = [
     'BifurcationEvent',
     'BinSummary',
     'HysteresisBand',
-    'LocationError',
+    'LocationUncertainty',
     'OnlineOrbitDiagram',
     'OrbitPoint',
     'PhasePortrait',
@@ -156,7 +156,7 @@ class SweepAnalysisOptions:
         bootstrap_seed: Seed of the bootstrap, so that an analysis is reproducible.
         jump_transit_fraction: The part of a jump's transit (the δe the envelope takes from
             a quarter to three quarters of the way between the attractors) that is its
-            standard error; see ``LocationError``.
+            standard error; see ``LocationUncertainty``.
     """
 
     q_tol: float = 2.0 * _DEG
@@ -326,7 +326,7 @@ class OnsetFit:
         delta_e_range: (low, high) of the bins used, rad.
         width: w, rad.
         delta_e_se: Standard error of δe_H from the fit's curvature, rad (bins taken as
-            independent; it does not describe the onset's error: see ``LocationError``).
+            independent; it does not describe the onset's error: see ``LocationUncertainty``).
         joint: Fitted to both sweep directions together.
         alternative: The noisy-normal-form shape fitted to the same window (``onset_fit``),
             whose onset sets the model error; None until the error is computed.
@@ -355,7 +355,7 @@ class OnsetFit:
 
 
 @dataclass(frozen=True)
-class LocationError:
+class LocationUncertainty:
     """Uncertainty of a located bifurcation.
 
     Supercritical Hopf (``method='bootstrap+model'``): the statistical error is the standard
@@ -393,7 +393,7 @@ class LocationError:
 
     @classmethod
     def combine(cls, delta_e: float, statistical: float, model: float, method: str,
-                replicates: int = 0) -> LocationError:
+                replicates: int = 0) -> LocationUncertainty:
         """The error of a location from its two parts."""
         se = math.hypot(statistical, model)
         ci = (delta_e - _Z95 * se, delta_e + _Z95 * se) if math.isfinite(se) else \
@@ -430,7 +430,7 @@ class BifurcationEvent:
     fit: OnsetFit | None = None
     t: float = math.nan
     fit_single: OnsetFit | None = None
-    error: LocationError | None = None
+    error: LocationUncertainty | None = None
     n_records: int = 1
 
 
@@ -976,8 +976,8 @@ def _normal_form_onset(bins: Sequence[BinSummary], fit: OnsetFit,
 
 
 def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions,
-                 ) -> tuple[float, LocationError, OnsetCurve | None]:
-    """The reported onset, its error (``LocationError``) and the normal-form fit.
+                 ) -> tuple[float, LocationUncertainty, OnsetCurve | None]:
+    """The reported onset, its error (``LocationUncertainty``) and the normal-form fit.
 
     The onset is the midpoint of the rounded ramp's and the normal form's (``onset_fit``
     explains why both). The model error is half the range of the onsets both shapes give on
@@ -989,7 +989,7 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
                   key=lambda b: (b.direction, b.direction * b.delta_e))
     alternative = _normal_form_onset(bins, fit, opts)
     if alternative is None:
-        return fit.delta_e, LocationError.combine(fit.delta_e, math.nan, math.nan,
+        return fit.delta_e, LocationUncertainty.combine(fit.delta_e, math.nan, math.nan,
                                                   'bootstrap+model'), None
     onset = 0.5 * (fit.delta_e + alternative.delta_e)
     variants = [fit.delta_e, alternative.delta_e]
@@ -1015,14 +1015,14 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
         # An onset the resamples mostly fail to find has no meaningful spread.
         if found >= max(2, opts.onset_bootstrap // 2):
             statistical = float(np.std(located, ddof=1))
-    return onset, LocationError.combine(onset, statistical, model, 'bootstrap+model',
+    return onset, LocationUncertainty.combine(onset, statistical, model, 'bootstrap+model',
                                         found), alternative
 
 
 def _with_errors(events: list[BifurcationEvent], searches: dict[int, _OnsetSearch],
                  opts: SweepAnalysisOptions) -> list[BifurcationEvent]:
     """Locate every fitted onset at its shapes' midpoint with its error (a joint fit once)."""
-    done: dict[int, tuple[OnsetFit, float, float, LocationError, int]] = {}
+    done: dict[int, tuple[OnsetFit, float, float, LocationUncertainty, int]] = {}
     out = []
     for e in events:
         if e.fit is None or id(e.fit) not in searches:
@@ -1133,7 +1133,7 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
         records = max(b.records for b in bins[max(0, k - 1): k + 2])
         events.append(BifurcationEvent(typ, x, _trim_at(bins, x), direction, a_old, a_new,
                                        side if typ == 'hopf_subcritical' else '', t=t_j,
-                                       error=LocationError.combine(x, spread, 0.0,
+                                       error=LocationUncertainty.combine(x, spread, 0.0,
                                                                    'bins+transit'),
                                        n_records=records))
     # Folds of the fixed-point branch: θ jumps between consecutive fixed-point bins.
@@ -1144,7 +1144,7 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
                     not any(abs(j - k) <= 2 for j in jumps):
                 x = bins[k + 1].delta_e
                 # Somewhere within the bin either side of the middle one.
-                err = LocationError.combine(x, 2.0 * opts.bin_width / math.sqrt(12.0), 0.0,
+                err = LocationUncertainty.combine(x, 2.0 * opts.bin_width / math.sqrt(12.0), 0.0,
                                             'bins')
                 events.append(BifurcationEvent('fold', x, bins[k + 1].theta_centre, direction,
                                                b0.amplitude, b2.amplitude, error=err,

@@ -227,8 +227,7 @@ class FitNode(ParameterizedNode):
                      step: Callable[[str, int], None] | None = None,
                      ) -> tuple[Path, ModelBuild, int]:
         """Read the bags, build and write the table; ``step(stage, bags_read)`` reports."""
-        from psr_ros.core.bag_columns import BagColumnsError, read_columns, reported_ramping
-        from psr_ros.core.model_builder import build_model, write_table
+        from psr_ros.core.model_builder import build_model_from_bags, write_table
 
         report = step or (lambda stage, done: None)
         if not request.bag_paths:
@@ -240,20 +239,12 @@ class FitNode(ParameterizedNode):
             self.param('report_dir'), request.output_table,
             f'limit_cycle_{time.strftime("%Y%m%d-%H%M%S")}.yaml', field='output_table',
             suffixes=('.yaml', '.yml'), overwrite=request.overwrite)
-        records = []
-        for bag in request.bag_paths:
-            report('reading', len(records))
-            try:
-                records.append(read_columns(bag))
-            except BagColumnsError as error:
-                raise InputError(str(error)) from error
-        report('building', len(records))
-        build = build_model(records, sources=list(request.bag_paths),
-                            ramping=[reported_ramping(b) for b in request.bag_paths])
-        report('writing', len(records))
+        bags = list(request.bag_paths)
+        build = build_model_from_bags(bags, on_stage=report)
+        report('writing', len(bags))
         output.parent.mkdir(parents=True, exist_ok=True)
         write_table(build, output)
-        return output, build, len(records)
+        return output, build, len(bags)
 
     # ---- fit/derivatives ----------------------------------------------------------------------
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from psr_ros.errors import PsrError
 from psr_ros.nodes.daq_node import DaqNode
 from psr_ros.nodes.estimator_node import EstimatorNode
 from psr_ros.nodes.fit_node import FitNode
@@ -48,7 +49,7 @@ _BLOCK = re.compile(r'<!-- parameters: (?P<node>\w+) [^>]*-->\n(?P<table>.*?)' +
                     re.escape(END_MARKER), re.DOTALL)
 
 
-class ParameterDocsError(ValueError):
+class ParameterDocsError(PsrError, ValueError):
     """The README's parameter markers are missing, unknown or repeated."""
 
 

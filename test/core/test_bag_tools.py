@@ -21,12 +21,12 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
-from psr_ros.core.bag_columns import BagColumnsError, read_columns
+from psr_ros.core.bag_columns import read_columns
+from psr_ros.core.bag_storage import BagError, find_bags
 from psr_ros.core.bag_tools import (
     RIG_SAMPLE_UNITS,
     bag_info,
     export_bag,
-    find_bags,
     format_info,
     recover_bag,
 )
@@ -481,7 +481,7 @@ def test_flipped_bit_in_a_chunk_is_reported_and_recover_drops_that_chunk(
         f'{bag / "metadata.yaml"} claims 1000 messages of {RIG}; the storage holds 900',
     ]
     assert f'Damage:       {damage.describe()}' in format_info(info)
-    with pytest.raises(BagColumnsError, match=rf'chunk {k} at byte {offset} fails its CRC.*recov'):
+    with pytest.raises(BagError, match=rf'chunk {k} at byte {offset} fails its CRC.*recov'):
         read_columns(bag)
     with pytest.raises(InputError, match='damaged.*psr bag recover'):
         export_bag(bag, tmp_path / 'out')
