@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     assert rig.damping_dwells is not None, 'the rig config has no damping_dwells section'
     plant = Plant1Dof.from_config(rig)
     truth = {p.branch: p.delta_e / DEG for p in plant.ground_truth().points
-             if p.kind == 'supercritical_hopf'}
+             if p.kind == 'hopf_supercritical'}
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     levels = [x * DEG for x in (*args.small, *args.large)]
     opts = DwellOptions(model=args.model, hopf_model=args.hopf_model)

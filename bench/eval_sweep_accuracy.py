@@ -46,8 +46,6 @@ from psr_ros.core.sweep_simulation import (  # noqa: E402
 DEG = math.pi / 180.0
 PAPER_RATE = 25.0 * DEG / 3600.0
 COLUMNS = ('stamp', 'theta', 'q', 'delta_e', 'delta_e_cmd', 'status')
-JSON_TYPE = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
-             'cyclic_fold': 'cyclic_fold'}
 VERDICT_Z = 3.3  # the demo's verdict: the truth within 3.3 standard errors
 SEARCH = 3.0  # deg: an event further than this from the truth is not a match
 
@@ -61,14 +59,14 @@ def expected_points(gt: GroundTruth1Dof) -> list[tuple[str, str, int, float]]:
     """
     out = []
     count = {k: sum(1 for p in gt.points if p.kind == k)
-             for k in ('subcritical_hopf', 'cyclic_fold')}
+             for k in ('hopf_subcritical', 'cyclic_fold')}
     for p in gt.points:
         x = p.delta_e / DEG
         tag = f' {p.branch}' if count.get(p.kind, 0) > 1 else ''
-        if p.kind == 'supercritical_hopf':
+        if p.kind == 'hopf_supercritical':
             for d in (-1, 1):
                 out.append((f'sup_{p.branch} {d:+d}', p.kind, d, x))
-        elif p.kind == 'subcritical_hopf':
+        elif p.kind == 'hopf_subcritical':
             out.append((f'subcritical{tag} +1', p.kind, 1, x))
         elif p.kind == 'cyclic_fold':
             out.append((f'cyclic_fold{tag} -1', p.kind, -1, x))
@@ -100,7 +98,7 @@ def errors(res: SweepAnalysis, points: list[tuple[str, str, int, float]],
     out: dict[str, tuple[float, float]] = {}
     for label, kind, d, x in points:
         cand = [(e.delta_e / DEG - x, e.error.standard_error / DEG if e.error else math.nan)
-                for e in res.bifurcations if e.type == JSON_TYPE[kind] and e.direction == d
+                for e in res.bifurcations if e.type == kind and e.direction == d
                 and abs(e.delta_e / DEG - x) <= SEARCH]
         out[label] = min(cand, key=lambda c: abs(c[0])) if cand else (math.nan, math.nan)
     return out

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.errors import AnalysisError
 from psr_ros.launcher import GraphLauncher, LaunchResult
 
@@ -45,9 +46,6 @@ DERIVATIVE_TOLERANCE = 0.02
 # times CLa, through the rig's sensor noise) the error bar alone decides.
 RESOLVED_FRACTION = 1.0 / 3.0
 DELAY_TOLERANCE = 0.002  # s
-# Ground-truth kinds of the plant and the bifurcation types of bifurcation.json.
-JSON_TYPE = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
-             'cyclic_fold': 'cyclic_fold', 'fold': 'fold'}
 
 
 @dataclass(frozen=True)
@@ -236,11 +234,11 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
     found = analysis['bifurcations']
     lines, ok = [], True
     for point in truth.points:
-        kind = JSON_TYPE[point.kind]
+        kind = point.kind
         expected = math.degrees(point.delta_e)
         # A supercritical Hopf has no hysteresis: both sweep directions must find it. A jump
         # is seen by the direction that leaves the attractor, whichever that is.
-        directions = (-1, 1) if kind == 'hopf_supercritical' else (0,)
+        directions = (-1, 1) if kind == BifurcationKind.HOPF_SUPERCRITICAL else (0,)
         for direction in directions:
             candidates = [f for f in found if f['type'] == kind
                           and direction in (0, f['direction'])

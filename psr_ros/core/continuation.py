@@ -50,6 +50,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
+
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
@@ -1007,7 +1009,7 @@ def continue_equilibria(problem: ContinuationProblem, x0: Sequence[float] | NDAr
     if start is None:
         msg = f'no equilibrium found near the initial guess at parameter {p0:.6g}'
         return ContinuationResult((), (), False, msg, f.calls, time.perf_counter() - t0)
-    tests = {'fold': _fold_test, 'hopf': _hopf_test}
+    tests = {BifurcationKind.FOLD: _fold_test, BifurcationKind.HOPF: _hopf_test}
     back = _follow(sys, start, -1.0, bounds, opts, tests) if p0 > bounds[0] else _Trace()
     fwd = _follow(sys, start, 1.0, bounds, opts, tests) if p0 < bounds[1] else _Trace()
     k = problem.output_index
@@ -1026,7 +1028,8 @@ def continue_equilibria(problem: ContinuationProblem, x0: Sequence[float] | NDAr
                                                 opts.fd_step) if smooth else math.nan
                 typ, src = 'hopf', ''
                 if math.isfinite(l1) and abs(l1) > 1e-8:
-                    typ = 'hopf_subcritical' if l1 > 0.0 else 'hopf_supercritical'
+                    typ = (BifurcationKind.HOPF_SUBCRITICAL if l1 > 0.0
+                           else BifurcationKind.HOPF_SUPERCRITICAL)
                     src = 'lyapunov'
                 note = '' if smooth else ('non-smooth Hopf: the eigenvalues jump across the '
                                           'imaginary axis; l1 undefined')
@@ -1164,7 +1167,7 @@ def _cycle_point(sys: _CycleSystem, y: NDArray[np.float64], jac: NDArray[np.floa
 def _follow_cycles(sys: _CycleSystem, start: _Point, bounds: tuple[float, float],
                    opts: ContinuationOptions) -> tuple[_Trace, _CycleSystem]:
     """Follow a cycle branch in the direction of start.tangent, refining the mesh if needed."""
-    tests = {'cyclic_fold': _fold_test, 'period_doubling': _pd_test}
+    tests = {BifurcationKind.CYCLIC_FOLD: _fold_test, BifurcationKind.PERIOD_DOUBLING: _pd_test}
     total = _Trace()
     cur = start
     steps_left = opts.max_steps
@@ -1424,7 +1427,7 @@ def _classify(hopf: SpecialPoint, cycle: Branch, end: int) -> SpecialPoint:
     if side == 0 or hopf.stable_side == 0:
         return hopf
     sub = side == hopf.stable_side
-    typ = 'hopf_subcritical' if sub else 'hopf_supercritical'
+    typ = BifurcationKind.HOPF_SUBCRITICAL if sub else BifurcationKind.HOPF_SUPERCRITICAL
     if hopf.criticality_from == 'lyapunov':
         if typ != hopf.type:
             return replace(hopf, message=(hopf.message + '; ' if hopf.message else '')

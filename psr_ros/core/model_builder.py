@@ -41,6 +41,7 @@ import numpy as np
 import yaml
 from scipy.ndimage import uniform_filter1d
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.limit_cycle_model import simulate
 from psr_ros.core.limit_cycle_table import LimitCycleTable, TableError
 from psr_ros.core.sweep_analysis import (
@@ -213,7 +214,7 @@ def _bin_kinds(analysis: SweepAnalysis) -> dict[int, str]:
     for b in analysis.bins:
         seen.setdefault(b.index, []).append(b)
     fits = [e.fit for e in analysis.bifurcations
-            if e.type == 'hopf_supercritical' and e.fit is not None]
+            if e.type == BifurcationKind.HOPF_SUPERCRITICAL and e.fit is not None]
     out: dict[int, str] = {}
     for i, group in seen.items():
         kinds = {_F if b.kind == FIXED_POINT else _C for b in group}
@@ -240,14 +241,15 @@ def _event_positions(analysis: SweepAnalysis) -> list[float]:
     """Distinct bifurcation locations (rad): one per supercritical Hopf (both directions
     averaged), each jump of its own."""
     out: list[float] = []
-    sup = sorted(e.delta_e for e in analysis.bifurcations if e.type == 'hopf_supercritical')
+    sup = sorted(e.delta_e for e in analysis.bifurcations
+                 if e.type == BifurcationKind.HOPF_SUPERCRITICAL)
     for x in sup:
         if out and abs(x - out[-1]) <= analysis.options.onset_window:
             continue
         near = [y for y in sup if abs(y - x) <= analysis.options.onset_window]
         out.append(float(np.mean(near)))
     out += [e.delta_e for e in analysis.bifurcations
-            if e.type in ('hopf_subcritical', 'cyclic_fold', 'fold')]
+            if BifurcationKind(e.type).is_jump]
     return sorted(out)
 
 
@@ -322,7 +324,8 @@ def _transients(records: Sequence[SweepColumns], analysis: SweepAnalysis,
         env_s = uniform_filter1d(feat.envelope, size=max(1, int(fs)), mode='nearest')
         # Jumps of the sweep.
         for e in analysis.bifurcations:
-            if e.type not in ('hopf_subcritical', 'cyclic_fold') or not math.isfinite(e.t):
+            if (e.type not in (BifurcationKind.HOPF_SUBCRITICAL, BifurcationKind.CYCLIC_FOLD)
+                    or not math.isfinite(e.t)):
                 continue
             if not t[0] <= e.t <= t[-1]:
                 continue
@@ -507,7 +510,7 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
     amp = np.array([b.amplitude for b in analysis.bins])
     om_x, om_v = _omega_curve(analysis)
     events = list(analysis.bifurcations)
-    sup = [e for e in events if e.type == 'hopf_supercritical' and e.fit is not None]
+    sup = [e for e in events if e.type == BifurcationKind.HOPF_SUPERCRITICAL and e.fit is not None]
     rows_x = _row_positions(regions, opts.row_step, opts.event_gap, float(xs.min()),
                             float(xs.max()))
     h = opts.smoothing

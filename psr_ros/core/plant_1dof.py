@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.rig_config import RigConfig, RigConfigError, SensorConfig, TurbulenceConfig
 
 if TYPE_CHECKING:
@@ -629,13 +630,13 @@ class Plant1Dof:
         p = self.params
         tr = self.trim
         points = (
-            BifurcationPoint('supercritical_hopf', 'small', p.small_hopf,
+            BifurcationPoint(BifurcationKind.HOPF_SUPERCRITICAL, 'small', p.small_hopf,
                              float(tr(p.small_hopf)), 0.0),
-            BifurcationPoint('supercritical_hopf', 'large', p.sup_hopf, float(tr(p.sup_hopf)),
-                             0.0),
-            BifurcationPoint('subcritical_hopf', 'large', p.sub_hopf, float(tr(p.sub_hopf)),
-                             0.0),
-            BifurcationPoint('cyclic_fold', 'large', p.fold, float(tr(p.fold)),
+            BifurcationPoint(BifurcationKind.HOPF_SUPERCRITICAL, 'large', p.sup_hopf,
+                             float(tr(p.sup_hopf)), 0.0),
+            BifurcationPoint(BifurcationKind.HOPF_SUBCRITICAL, 'large', p.sub_hopf,
+                             float(tr(p.sub_hopf)), 0.0),
+            BifurcationPoint(BifurcationKind.CYCLIC_FOLD, 'large', p.fold, float(tr(p.fold)),
                              p.fold_amplitude),
         )
         return GroundTruth1Dof(self, points)

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.plant_1dof import BifurcationPoint, InvariantSet, _Reader
 from psr_ros.core.plant_oscillator import (
     PATH,
@@ -210,12 +211,13 @@ class StuartLandauPlant(OscillatorPlant):
         p = self.params
         tr = self.trim
         if p.criticality == 'supercritical':
-            points = [BifurcationPoint('supercritical_hopf', 'large', p.hopf,
+            points = [BifurcationPoint(BifurcationKind.HOPF_SUPERCRITICAL, 'large', p.hopf,
                                        float(tr(p.hopf)), 0.0)]
             return OscillatorGroundTruth(self, points, None)
         assert p.fold is not None
-        points = [BifurcationPoint('subcritical_hopf', 'large', p.hopf, float(tr(p.hopf)), 0.0),
-                  BifurcationPoint('cyclic_fold', 'large', p.fold, float(tr(p.fold)),
+        points = [BifurcationPoint(BifurcationKind.HOPF_SUBCRITICAL, 'large', p.hopf,
+                                   float(tr(p.hopf)), 0.0),
+                  BifurcationPoint(BifurcationKind.CYCLIC_FOLD, 'large', p.fold, float(tr(p.fold)),
                                    p.fold_amplitude)]
         return OscillatorGroundTruth(self, points, (p.fold, p.hopf))
 

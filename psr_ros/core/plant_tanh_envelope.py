@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.limit_cycle_model import _lam, select_envelope
 from psr_ros.core.limit_cycle_table import (
     LimitCycleTable,
@@ -287,15 +288,17 @@ class TanhEnvelopePlant(OscillatorPlant):
                 for end in (0, -1)
                 if (br.start_event, br.end_event)[end] == b.kind and br.delta_e[end] == x)
             if b.kind == 'hopf':
-                kind = 'supercritical_hopf' if br.stable else 'subcritical_hopf'
+                kind = (BifurcationKind.HOPF_SUPERCRITICAL if br.stable
+                        else BifurcationKind.HOPF_SUBCRITICAL)
                 amp = 0.0
             else:
-                kind = 'cyclic_fold'
+                kind = BifurcationKind.CYCLIC_FOLD
                 amp = float(br.amplitude[end])
             points.append(BifurcationPoint(kind, family, x, float(self.trim(x)), amp))
         band = None
-        for fold in (p for p in points if p.kind == 'cyclic_fold'):
-            sub = [p for p in points if p.kind == 'subcritical_hopf' and p.branch == fold.branch]
+        for fold in (p for p in points if p.kind == BifurcationKind.CYCLIC_FOLD):
+            sub = [p for p in points
+                   if p.kind == BifurcationKind.HOPF_SUBCRITICAL and p.branch == fold.branch]
             if sub:
                 band = (fold.delta_e, sub[0].delta_e)
                 break

@@ -13,6 +13,7 @@ count up among themselves means the rig restarted.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 from psr_ros.core import protocol as p
 
@@ -20,6 +21,16 @@ _US_WRAP = 1 << 32
 _SEQ_WRAP = 1 << 32
 RESTART_RUN = 3
 """Consecutive samples behind the last one, counting up, that mean the rig restarted."""
+
+
+class LinkState(StrEnum):
+    """The host's view of the serial link, as the driver's diagnostics report it."""
+
+    UNCONFIGURED = 'unconfigured'   # no port opened (a managed driver before configure)
+    CONNECTING = 'connecting'
+    CONNECTED = 'connected'         # port open, no sample yet
+    STREAMING = 'streaming'
+    DISCONNECTED = 'disconnected'   # port lost or not openable; reopening with backoff
 
 
 @dataclass(frozen=True)

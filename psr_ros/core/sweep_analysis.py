@@ -62,6 +62,7 @@ from scipy.optimize import least_squares
 from scipy.signal import butter, hilbert, sosfiltfilt
 from scipy.special import ndtr
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.onset_fit import (
     NORMAL_FORM,
     ROUNDED_RAMP,
@@ -915,7 +916,8 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
         return None
     a_cyc = bins[k + 1].amplitude if entering else bins[k].amplitude
     a_fix = bins[k].amplitude if entering else bins[k + 1].amplitude
-    ev = BifurcationEvent('hopf_supercritical', fit.delta_e, _trim_at(bins, fit.delta_e),
+    ev = BifurcationEvent(BifurcationKind.HOPF_SUPERCRITICAL, fit.delta_e,
+                          _trim_at(bins, fit.delta_e),
                           direction, a_fix if entering else a_cyc,
                           a_cyc if entering else a_fix, 'higher' if side > 0 else 'lower', fit)
     return ev, _OnsetSearch(x_t, side, lo, hi, x0, tuple(bins))
@@ -931,7 +933,8 @@ def _joint_onsets(events: list[BifurcationEvent], searches: dict[int, _OnsetSear
     Both events then carry the joint location (the per-direction fit stays in ``fit_single``).
     """
     out = list(events)
-    sup = [i for i, e in enumerate(out) if e.type == 'hopf_supercritical' and id(e) in searches]
+    sup = [i for i, e in enumerate(out)
+           if e.type == BifurcationKind.HOPF_SUPERCRITICAL and id(e) in searches]
     used: set[int] = set()
     for i in sup:
         for j in sup:
@@ -990,7 +993,7 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
     alternative = _normal_form_onset(bins, fit, opts)
     if alternative is None:
         return fit.delta_e, LocationUncertainty.combine(fit.delta_e, math.nan, math.nan,
-                                                  'bootstrap+model'), None
+                                                        'bootstrap+model'), None
     onset = 0.5 * (fit.delta_e + alternative.delta_e)
     variants = [fit.delta_e, alternative.delta_e]
     for factor in _MODEL_WINDOWS:
@@ -1016,7 +1019,7 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
         if found >= max(2, opts.onset_bootstrap // 2):
             statistical = float(np.std(located, ddof=1))
     return onset, LocationUncertainty.combine(onset, statistical, model, 'bootstrap+model',
-                                        found), alternative
+                                              found), alternative
 
 
 def _with_errors(events: list[BifurcationEvent], searches: dict[int, _OnsetSearch],
@@ -1126,15 +1129,16 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
         if a_new > a_old and not old_cycle:
             # The fixed point lost stability with no small cycle to take over: subcritical.
             # The unstable cycle born there exists on the side the sweep came from.
-            typ, side = 'hopf_subcritical', 'lower' if direction > 0 else 'higher'
+            typ, side = BifurcationKind.HOPF_SUBCRITICAL, 'lower' if direction > 0 else 'higher'
         else:
-            typ, side = 'cyclic_fold', ''
+            typ, side = BifurcationKind.CYCLIC_FOLD, ''
         spread = math.hypot(opts.jump_transit_fraction * transit, opts.bin_width / math.sqrt(3.0))
         records = max(b.records for b in bins[max(0, k - 1): k + 2])
         events.append(BifurcationEvent(typ, x, _trim_at(bins, x), direction, a_old, a_new,
-                                       side if typ == 'hopf_subcritical' else '', t=t_j,
+                                       side if typ == BifurcationKind.HOPF_SUBCRITICAL else '',
+                                       t=t_j,
                                        error=LocationUncertainty.combine(x, spread, 0.0,
-                                                                   'bins+transit'),
+                                                                         'bins+transit'),
                                        n_records=records))
     # Folds of the fixed-point branch: θ jumps between consecutive fixed-point bins.
     for k in range(n - 2):
@@ -1144,11 +1148,11 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
                     not any(abs(j - k) <= 2 for j in jumps):
                 x = bins[k + 1].delta_e
                 # Somewhere within the bin either side of the middle one.
-                err = LocationUncertainty.combine(x, 2.0 * opts.bin_width / math.sqrt(12.0), 0.0,
-                                            'bins')
-                events.append(BifurcationEvent('fold', x, bins[k + 1].theta_centre, direction,
-                                               b0.amplitude, b2.amplitude, error=err,
-                                               n_records=bins[k + 1].records))
+                err = LocationUncertainty.combine(x, 2.0 * opts.bin_width / math.sqrt(12.0),
+                                                  0.0, 'bins')
+                events.append(BifurcationEvent(BifurcationKind.FOLD, x, bins[k + 1].theta_centre,
+                                               direction, b0.amplitude, b2.amplitude,
+                                               error=err, n_records=bins[k + 1].records))
     # Continuous transitions between fixed point and cycle. Classification flickers where
     # small cycles sit in the turbulence, so transitions closer than onset_window to one that
     # located an onset are that onset; a transition where none was found leaves the next one
@@ -1198,7 +1202,7 @@ def _hysteresis(by_dir: dict[int, list[BinSummary]], events: Sequence[Bifurcatio
         else:
             runs.append([i])
     w = opts.bin_width
-    jumps = [e.delta_e for e in events if e.type in ('hopf_subcritical', 'cyclic_fold', 'fold')]
+    jumps = [e.delta_e for e in events if BifurcationKind(e.type).is_jump]
     out = []
     for run in runs:
         lo = (run[0] - 0.5) * w

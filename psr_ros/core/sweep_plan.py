@@ -19,13 +19,31 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from psr_ros.core.rig_config import DampingDwellsConfig
 
-SETTLING, RAMPING, DWELLING, DONE = 'settling', 'ramping', 'dwelling', 'done'
-DOUBLET, FREE_RESPONSE = 'doublet', 'free_response'
+
+
+class SweepState(StrEnum):
+    """The states of a sweep run, as SweepStatus.state and the RunSweep feedback carry them."""
+
+    IDLE = 'idle'
+    SETTLING = 'settling'
+    RAMPING = 'ramping'
+    DWELLING = 'dwelling'
+    DOUBLET = 'doublet'
+    FREE_RESPONSE = 'free_response'
+    HOLDING = 'holding'      # rig samples stopped; the run waits for them
+    DONE = 'done'
+    ABORTED = 'aborted'
+
+    @property
+    def running(self) -> bool:
+        """A run is under way (its plan commands the tailplane or waits to)."""
+        return self not in (SweepState.IDLE, SweepState.DONE, SweepState.ABORTED)
 
 
 @dataclass(frozen=True)
@@ -70,7 +88,7 @@ class Segment:
     the doublet of a damping-dwell plan (-1 outside one).
     """
 
-    state: str
+    state: SweepState
     t_start: float
     duration: float
     delta_e_from: float
@@ -100,7 +118,7 @@ class PlanPoint:
     """
 
     delta_e: float
-    state: str
+    state: SweepState
     direction: int
     target: float
     progress: float
@@ -144,8 +162,8 @@ class SweepPlan:
         segments: list[Segment] = []
         t = 0.0
         if request.settle_time > 0:
-            segments.append(Segment(SETTLING, t, request.settle_time, request.delta_e_start,
-                                    request.delta_e_start, 0))
+            segments.append(Segment(SweepState.SETTLING, t, request.settle_time,
+                                    request.delta_e_start, request.delta_e_start, 0))
             t += request.settle_time
         if request.is_dwell_plan:
             t = self._dwells(segments, t)
@@ -169,20 +187,21 @@ class SweepPlan:
             if to == position:
                 return t
             duration = abs(to - position) / request.rate
-            segments.append(Segment(RAMPING, t, duration, position, to,
+            segments.append(Segment(SweepState.RAMPING, t, duration, position, to,
                                     1 if to > position else -1, dwell=dwell))
             position = to
             return t + duration
 
         for i, level in enumerate(request.dwell_delta_e):
             t = ramp(level, i)
-            segments.append(Segment(DWELLING, t, spec.spacing, level, level, 0, dwell=i))
+            segments.append(Segment(SweepState.DWELLING, t, spec.spacing, level, level, 0, dwell=i))
             t += spec.spacing
             for k in range(spec.doublets_per_dwell):
-                segments.append(Segment(DOUBLET, t, 2.0 * spec.half_period, level, level, 0,
-                                        amplitude=spec.amplitude, dwell=i, doublet=k))
+                segments.append(Segment(SweepState.DOUBLET, t, 2.0 * spec.half_period, level,
+                                        level, 0, amplitude=spec.amplitude, dwell=i,
+                                        doublet=k))
                 t += 2.0 * spec.half_period
-                segments.append(Segment(FREE_RESPONSE, t, spec.spacing, level, level, 0,
+                segments.append(Segment(SweepState.FREE_RESPONSE, t, spec.spacing, level, level, 0,
                                         dwell=i, doublet=k))
                 t += spec.spacing
         return ramp(request.delta_e_end, -1)
@@ -196,11 +215,11 @@ class SweepPlan:
         position = leg_from
         for stop in [*stops, leg_to]:
             duration = abs(stop - position) / request.rate
-            segments.append(Segment(RAMPING, t, duration, position, stop, direction))
+            segments.append(Segment(SweepState.RAMPING, t, duration, position, stop, direction))
             t += duration
             position = stop
             if stop != leg_to and request.dwell_time > 0:
-                segments.append(Segment(DWELLING, t, request.dwell_time, stop, stop, 0))
+                segments.append(Segment(SweepState.DWELLING, t, request.dwell_time, stop, stop, 0))
                 t += request.dwell_time
         return t
 
@@ -208,12 +227,12 @@ class SweepPlan:
         """The schedule `t` seconds after the start (clamped to the schedule)."""
         if t >= self.duration:
             end = self.segments[-1].delta_e_to
-            return PlanPoint(end, DONE, 0, end, 1.0)
+            return PlanPoint(end, SweepState.DONE, 0, end, 1.0)
         t = max(t, 0.0)
         for segment in self.segments:
             if t < segment.t_end:
                 fraction = (t - segment.t_start) / segment.duration if segment.duration else 1.0
-                if segment.state == DOUBLET:
+                if segment.state == SweepState.DOUBLET:
                     sign = 1.0 if fraction < 0.5 else -1.0
                     delta_e = segment.delta_e_from + sign * segment.amplitude
                 else:
@@ -226,13 +245,13 @@ class SweepPlan:
 
     def _leg_end(self, segment: Segment) -> float:
         request = self.request
-        if segment.state == SETTLING:
+        if segment.state == SweepState.SETTLING:
             return request.delta_e_start
         if request.is_dwell_plan:
             return segment.delta_e_to
         index = self.segments.index(segment)
         for later in self.segments[index:]:
-            if later.state == RAMPING and later.delta_e_to in (request.delta_e_end,
+            if later.state == SweepState.RAMPING and later.delta_e_to in (request.delta_e_end,
                                                                request.delta_e_start):
                 return later.delta_e_to
         return request.delta_e_end
@@ -242,5 +261,5 @@ class SweepPlan:
         values: Sequence[float] = [s.delta_e_from for s in self.segments] + \
             [s.delta_e_to for s in self.segments] + \
             [s.delta_e_from + sign * s.amplitude for s in self.segments
-             if s.state == DOUBLET for sign in (-1.0, 1.0)]
+             if s.state == SweepState.DOUBLET for sign in (-1.0, 1.0)]
         return min(values), max(values)

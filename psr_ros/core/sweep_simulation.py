@@ -44,7 +44,7 @@ from psr_ros.core.plant_family import plant_from_config
 from psr_ros.core.plant_oscillator import OscillatorPlant
 from psr_ros.core.rig_config import RigConfig, load_rig_config
 from psr_ros.core.servo import Servo, ServoDynamics
-from psr_ros.core.sweep_plan import DOUBLET, SweepPlan, SweepRequest
+from psr_ros.core.sweep_plan import SweepPlan, SweepRequest, SweepState
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
@@ -185,7 +185,7 @@ class SweepProfile:
         t: list[float] = [0.0]
         d: list[float] = [plan.segments[0].delta_e_from]
         for seg in plan.segments:
-            if seg.state == DOUBLET:
+            if seg.state == SweepState.DOUBLET:
                 mid = seg.t_start + 0.5 * seg.duration
                 lo, hi = seg.delta_e_from - seg.amplitude, seg.delta_e_from + seg.amplitude
                 t += [seg.t_start, seg.t_start, mid, mid, seg.t_end, seg.t_end]

@@ -18,6 +18,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
+
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
@@ -27,12 +29,12 @@ __all__ = ['continuation_figure', 'save_continuation_figure']
 
 _DPI = 120
 _MARKERS = {
-    'hopf_supercritical': ('o', 'tab:blue', 'supercritical Hopf'),
-    'hopf_subcritical': ('o', 'tab:red', 'subcritical Hopf'),
-    'hopf': ('o', 'tab:purple', 'Hopf'),
-    'fold': ('s', 'tab:orange', 'fold'),
-    'cyclic_fold': ('D', 'tab:orange', 'cyclic fold'),
-    'period_doubling': ('^', 'tab:green', 'period doubling'),
+    BifurcationKind.HOPF_SUPERCRITICAL: ('o', 'tab:blue', 'supercritical Hopf'),
+    BifurcationKind.HOPF_SUBCRITICAL: ('o', 'tab:red', 'subcritical Hopf'),
+    BifurcationKind.HOPF: ('o', 'tab:purple', 'Hopf'),
+    BifurcationKind.FOLD: ('s', 'tab:orange', 'fold'),
+    BifurcationKind.CYCLIC_FOLD: ('D', 'tab:orange', 'cyclic fold'),
+    BifurcationKind.PERIOD_DOUBLING: ('^', 'tab:green', 'period doubling'),
 }
 
 

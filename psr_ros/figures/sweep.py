@@ -23,6 +23,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
+
 if TYPE_CHECKING:
     from psr_ros.core.model_builder import ModelBuild, ValidationResult
     from psr_ros.core.sweep_analysis import PhasePortrait, SweepAnalysis
@@ -31,8 +33,8 @@ __all__ = ['bifurcation_figure', 'model_figure', 'phase_figure', 'save', 'valida
 
 _DPI = 120
 _DIR_STYLE = {-1: ('tab:blue', 'v', 'decreasing δe'), 1: ('tab:red', '^', 'increasing δe')}
-_EVENT_MARK = {'hopf_supercritical': 'o', 'hopf_subcritical': 's', 'cyclic_fold': 'D',
-               'fold': 'X'}
+_EVENT_MARK = {BifurcationKind.HOPF_SUPERCRITICAL: 'o', BifurcationKind.HOPF_SUBCRITICAL: 's',
+               BifurcationKind.CYCLIC_FOLD: 'D', BifurcationKind.FOLD: 'X'}
 
 
 def _figure(width: float, height: float) -> Figure:

@@ -38,7 +38,7 @@ from std_srvs.srv import SetBool, Trigger
 from psr_ros.core import protocol as p
 from psr_ros.core.rig_clock import RigClockMapping
 from psr_ros.core.rig_config import RigConfig, load_rig_config
-from psr_ros.core.rig_link import LinkSample, RigLink
+from psr_ros.core.rig_link import LinkSample, LinkState, RigLink
 from psr_ros.core.tailplane_guard import (
     CONFIRM_TIMEOUT,
     GuardFlag,
@@ -158,7 +158,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         self._stop.set()           # no link threads until configured
         self._reader: threading.Thread | None = None
         self._guard_thread: threading.Thread | None = None
-        self._link_state = 'unconfigured'
+        self._link_state: LinkState = LinkState.UNCONFIGURED
 
         self.sample_pub = self.create_publisher(RigSample, RIG_SAMPLE, SAMPLE_QOS)
         self.joint_pub = self.create_publisher(JointState, RIG_JOINT_STATES, MIRROR_QOS)
@@ -249,7 +249,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         self._write_timeouts = 0
         self._last_sample_wall = 0.0
         self._last_hello_wall = -math.inf
-        self._link_state = 'connecting'
+        self._link_state = LinkState.CONNECTING
         self._last_error = ''
         self._identity_problem = 'the rig has not identified itself yet'
         self._reader_failures = 0
@@ -354,7 +354,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
             if text != self._last_error:
                 self.get_logger().warning(text)
             self._last_error = text
-            self._link_state = 'disconnected'
+            self._link_state = LinkState.DISCONNECTED
             return False
         with self._lock:
             self.link.reset_stream()
@@ -363,7 +363,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         # The stale clock restarts before the guard thread can see the new port.
         self._last_sample_wall = time.monotonic()
         self._port = port
-        self._link_state = 'connected'
+        self._link_state = LinkState.CONNECTED
         self.get_logger().info(f'opened {url}; asking the rig to identify itself')
         # HELLO starts a new session on the rig (it disarms); DISARM says so explicitly for
         # a rig that kept its state while the link was down.
@@ -389,7 +389,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
                 pass
             self.get_logger().warning(reason)
             self._last_error = reason
-        self._link_state = 'disconnected'
+        self._link_state = LinkState.DISCONNECTED
 
     def _encode(self, message: p.Message) -> bytes:
         with self._lock:
@@ -483,7 +483,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         sample = linked.sample
         now = time.monotonic()
         self._last_sample_wall = now
-        self._link_state = 'streaming'
+        self._link_state = LinkState.STREAMING
         with self._lock:
             stamp_ns = self.clock_map.stamp(linked.rig_time, arrival_ns)
             self._rate_monitor.tick(linked.rig_time)
@@ -632,7 +632,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
                     'first (lifecycle transition activate)')
         if self._fatal:
             return f'refused: {self._fatal}'
-        if self._link_state != 'streaming':
+        if self._link_state != LinkState.STREAMING:
             return f'refused: the rig link is {self._link_state} ({self._last_error})'
         with self._lock:
             if self._identity_problem:
@@ -640,7 +640,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
             return self.guard.arm_refusal()
 
     def _rig_shows_disarmed(self) -> bool:
-        return self._link_state == 'streaming' and not self._rig_status & p.Status.ARMED
+        return self._link_state == LinkState.STREAMING and not self._rig_status & p.Status.ARMED
 
     async def _on_arm(self, request: SetBool.Request,
                       response: SetBool.Response) -> SetBool.Response:
@@ -781,7 +781,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
                       else ''):
             if error:
                 report.summary(ERROR, error)
-        if self._link_state != 'streaming':
+        if self._link_state != LinkState.STREAMING:
             report.summary(ERROR, f'link {self._link_state}: {self._last_error}')
         elif window_samples == 0:
             report.summary(ERROR, 'no samples in the last report period')
@@ -823,7 +823,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
                 thread.join(timeout=2.0)
         self._close_port('node shutting down')
         self._configured = False
-        self._link_state = 'unconfigured'
+        self._link_state = LinkState.UNCONFIGURED
 
     def destroy_node(self) -> None:
         # The threads outlive the node otherwise, still polling the port and the guard.

@@ -39,7 +39,7 @@ from psr_ros.core.sweep_analysis import (
     SweepAnalysisOptions,
     max_quasi_static_rate,
 )
-from psr_ros.core.sweep_plan import DONE, DOUBLET, SweepPlan, SweepRequest
+from psr_ros.core.sweep_plan import SweepPlan, SweepRequest, SweepState
 from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
@@ -61,7 +61,6 @@ from psr_ros.nodes.common import (
 from psr_ros.nodes.diagnostics import OK, STALE, WARN, RigRateMonitor, StatusBuilder
 from psr_ros.paths import config_directory
 
-IDLE, HOLDING, ABORTED = 'idle', 'holding', 'aborted'
 POINT_KINDS = {'fixed_point': BifurcationPoint.FIXED_POINT,
                'cycle_max': BifurcationPoint.CYCLE_MAX, 'cycle_min': BifurcationPoint.CYCLE_MIN}
 RESTART_POLICIES = ('resume', 'abort')
@@ -109,7 +108,7 @@ class SweepNode(ParameterizedNode):
         self.rig = load_rig_config(self.param('rig_config'))
         self.table = load_table(self.param('table'))
         self._lock = threading.Lock()
-        self.state = IDLE
+        self.state: SweepState = SweepState.IDLE
         self.plan: SweepPlan | None = None
         self.run_id = ''
         self._plan_time = 0.0           # rig s into the plan
@@ -236,7 +235,7 @@ class SweepNode(ParameterizedNode):
                                  tuple(self.param('dwell_deflections')) if dwell_time > 0
                                  else (), dwell_time)
         with self._lock:
-            if self.state not in (IDLE, ABORTED, DONE):
+            if self.state.running:
                 response.accepted = False
                 response.message = f'refused: sweep {self.run_id} is {self.state}; abort it first'
                 return response
@@ -307,9 +306,9 @@ class SweepNode(ParameterizedNode):
 
     def _on_abort(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
-            running = self.state not in (IDLE, ABORTED, DONE)
+            running = self.state.running
             if running:
-                self._finish(ABORTED, 'abort requested')
+                self._finish(SweepState.ABORTED, 'abort requested')
         response.success = True
         response.message = f'sweep {self.run_id} aborted; the rig is disarmed' \
             if running else 'no sweep running'
@@ -328,19 +327,19 @@ class SweepNode(ParameterizedNode):
         result = RunSweep.Result(accepted=started.accepted, run_id=started.run_id,
                                  message=started.message)
         if not started.accepted:
-            result.final_state = IDLE
+            result.final_state = SweepState.IDLE
             goal_handle.abort()
             return result
         run_id, first_point = started.run_id, self.points_published
         while True:
             with self._lock:
                 mine = self.run_id == run_id
-                if goal_handle.is_cancel_requested and mine and self.state not in (ABORTED, DONE):
-                    self._finish(ABORTED, 'canceled by the sweep/run client')
+                if goal_handle.is_cancel_requested and mine and self.state.running:
+                    self._finish(SweepState.ABORTED, 'canceled by the sweep/run client')
                     self.get_logger().warning(f'sweep {run_id} canceled; the rig is disarmed')
                 state, reason = self.state, self._end_reason
                 feedback = self._feedback()
-            if state in (ABORTED, DONE) or not mine:
+            if state in (SweepState.ABORTED, SweepState.DONE) or not mine:
                 break
             feedback.points = self.points_published - first_point
             goal_handle.publish_feedback(feedback)
@@ -349,7 +348,7 @@ class SweepNode(ParameterizedNode):
         result.points = self.points_published - first_point
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
-        elif state == DONE:
+        elif state == SweepState.DONE:
             goal_handle.succeed()
         else:
             goal_handle.abort()
@@ -396,20 +395,20 @@ class SweepNode(ParameterizedNode):
             self._last_sample_wall = time.monotonic()
             self._window_samples += 1
             self._rate_monitor.tick(stamp)
-            if self.plan is None or self.state in (IDLE, ABORTED, DONE):
+            if self.plan is None or not self.state.running:
                 return
             reason = self._abort_reason(sample.status)
             if reason:
-                self._finish(ABORTED, reason)
+                self._finish(SweepState.ABORTED, reason)
                 self.get_logger().error(f'sweep {self.run_id} aborted: {reason}')
                 return
-            if self.state == HOLDING:
+            if self.state == SweepState.HOLDING:
                 if self.param('on_driver_restart') == 'abort':
-                    self._finish(ABORTED, 'the rig link came back after a hold')
+                    self._finish(SweepState.ABORTED, 'the rig link came back after a hold')
                     self.get_logger().error(f'sweep {self.run_id} aborted: the rig link came '
                                             'back after a hold (on_driver_restart = abort)')
                     return
-                self.state = self._point.state if self._point else IDLE
+                self.state = self._point.state if self._point else SweepState.IDLE
                 self._last_stamp = None
                 self.get_logger().warning(f'sweep {self.run_id} resumes after a hold; the rig '
                                           'stayed armed')
@@ -421,11 +420,11 @@ class SweepNode(ParameterizedNode):
             # A doublet's edges are steps (a ramp moves a little every sample): each goes out
             # on the sample it falls on, not at the next command_rate tick.
             stepped = (self._point.delta_e != self._command
-                       and DOUBLET in (self._point.state, self.state))
+                       and SweepState.DOUBLET in (self._point.state, self.state))
             self._command = self._point.delta_e
             points = []
-            if self._point.state == DONE:
-                self._finish(DONE, 'the plan is complete')
+            if self._point.state == SweepState.DONE:
+                self._finish(SweepState.DONE, 'the plan is complete')
                 self.get_logger().info(f'sweep {self.run_id} done')
                 if self.diagram is not None:
                     points = self.diagram.flush()
@@ -453,9 +452,9 @@ class SweepNode(ParameterizedNode):
     def _publish_command(self) -> None:
         now = time.monotonic()
         with self._lock:
-            running = self.state not in (IDLE, ABORTED, DONE, HOLDING)
+            running = self.state.running and self.state != SweepState.HOLDING
             if running and now - self._last_sample_wall > self.param('link_timeout'):
-                self.state = HOLDING
+                self.state = SweepState.HOLDING
                 self.get_logger().warning(f'sweep {self.run_id} holds: no rig samples for '
                                           f'{self.param("link_timeout"):g} s')
             if not running:
@@ -472,16 +471,16 @@ class SweepNode(ParameterizedNode):
         with self._lock:
             state, run_id, point = self.state, self.run_id, self._point
             samples, self._window_samples = self._window_samples, 0
-            running = state not in (IDLE, ABORTED, DONE)
+            running = state.running
             if samples:
                 self._rate_monitor.check(report)
             reason = self._end_reason
         progress = float(point.progress) if point is not None and running else math.nan
-        if state == HOLDING:
+        if state == SweepState.HOLDING:
             report.summary(WARN, f'sweep {run_id} holds: no rig samples')
         elif running and not samples:
             report.summary(STALE, f'sweep {run_id} is {state} but no rig samples arrive')
-        elif state == ABORTED:
+        elif state == SweepState.ABORTED:
             report.summary(WARN, f'sweep {run_id} aborted: {reason}')
         else:
             report.summary(OK, f'{state} {run_id}'.strip() if running else state)
@@ -501,9 +500,9 @@ class SweepNode(ParameterizedNode):
                                   dwell_index=-1, doublet_index=-1)
             if point is not None:
                 message.delta_e_target = point.target
-                message.direction = point.direction if state not in (DONE, ABORTED) else 0
-                message.progress = float(point.progress if state != DONE else 1.0)
-                if state not in (DONE, ABORTED, IDLE):
+                message.direction = point.direction if state.running else 0
+                message.progress = float(point.progress if state != SweepState.DONE else 1.0)
+                if state.running:
                     message.dwell_index, message.doublet_index = point.dwell, point.doublet
         message.header.stamp = self.get_clock().now().to_msg()
         self.status_pub.publish(message)

@@ -164,13 +164,11 @@ def test_emulator_matches_ground_truth():
     lo, hi = -25.0 * DEG, 0.0
     res = bifurcation_diagram(setup.problem, setup.equilibrium_guess(lo), lo, (lo, hi))
     assert res.success, res.message
-    names = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
-             'cyclic_fold': 'cyclic_fold'}
     truth = plant.ground_truth()
     assert len(res.special_points) == len(truth.points)
     for gt in truth.points:
         sp = min(res.special_points, key=lambda s: abs(s.parameter - gt.delta_e))
-        assert sp.type == names[gt.kind]
+        assert sp.type == gt.kind
         assert sp.parameter == pytest.approx(gt.delta_e, abs=1e-4 * DEG)
         assert sp.theta == pytest.approx(gt.theta, abs=1e-6)
         assert sp.amplitude == pytest.approx(gt.amplitude, abs=1e-4 * DEG)

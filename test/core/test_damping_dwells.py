@@ -206,7 +206,7 @@ def test_noise_free_onsets_of_both_branches() -> None:
     assert [len(g) for g in analysis.groups] == [3, 3]
     large, small = analysis.onsets   # ascending δe
     truth = {p.branch: p.delta_e for p in PLANT.ground_truth().points
-             if p.kind == 'supercritical_hopf'}
+             if p.kind == 'hopf_supercritical'}
     # Only σ(δe)'s curvature is left: a line through levels 0.5-1 deg away misses by < 0.1 deg.
     assert small.delta_e == pytest.approx(truth['small'], abs=0.1 * DEG)
     assert large.delta_e == pytest.approx(truth['large'], abs=0.1 * DEG)

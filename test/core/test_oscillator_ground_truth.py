@@ -130,7 +130,7 @@ def test_supercritical_fixed_point_rate_changes_sign_at_the_hopf() -> None:
     sec, gt = _section('stuart_landau_super'), _gt('stuart_landau_super')
     hopf = sec['hopf_deg']
     (point,) = gt.points
-    assert (point.kind, point.delta_e) == ('supercritical_hopf', pytest.approx(hopf * DEG))
+    assert (point.kind, point.delta_e) == ('hopf_supercritical', pytest.approx(hopf * DEG))
     assert gt.hysteresis is None
     for d in (hopf + 0.3, hopf + 0.05, hopf - 0.05, hopf - 0.3):
         de = d * DEG
@@ -146,7 +146,7 @@ def test_supercritical_fixed_point_rate_changes_sign_at_the_hopf() -> None:
 def test_subcritical_cycles_and_basins() -> None:
     sec, gt = _section('stuart_landau_sub'), _gt('stuart_landau_sub')
     assert [(p.kind, round(p.delta_e / DEG, 9)) for p in gt.points] == [
-        ('subcritical_hopf', sec['hopf_deg']), ('cyclic_fold', sec['fold_deg'])]
+        ('hopf_subcritical', sec['hopf_deg']), ('cyclic_fold', sec['fold_deg'])]
     assert gt.hysteresis == pytest.approx((sec['fold_deg'] * DEG, sec['hopf_deg'] * DEG))
     for d in (-12.5, -13.0, -13.9):  # inside the band: trim S, unstable cycle, stable cycle
         de = d * DEG
@@ -213,9 +213,9 @@ def test_tanh_envelope_points_are_the_tables() -> None:
     gt = _gt('hawk_tanh_envelope')
     got = [(p.kind, p.branch, round(p.delta_e / DEG, 9), round(p.amplitude / DEG, 9))
            for p in gt.points]
-    assert got == [('supercritical_hopf', 'small', -2.5, 0.0),
-                   ('supercritical_hopf', 'large', -8.0, 0.0),
-                   ('subcritical_hopf', 'large', -19.5, 0.0),
+    assert got == [('hopf_supercritical', 'small', -2.5, 0.0),
+                   ('hopf_supercritical', 'large', -8.0, 0.0),
+                   ('hopf_subcritical', 'large', -19.5, 0.0),
                    ('cyclic_fold', 'large', -21.0, 5.0)]
     assert gt.hysteresis == pytest.approx((-21.0 * DEG, -19.5 * DEG))
     for d, sets in TABLE1_SETS.items():

@@ -67,8 +67,8 @@ def test_ground_truth_reproduces_table1(plant: Plant1Dof) -> None:
 def test_bifurcation_points(plant: Plant1Dof) -> None:
     gt = plant.ground_truth()
     got = [(p.kind, p.branch, round(p.delta_e / DEG, 9)) for p in gt.points]
-    assert got == [('supercritical_hopf', 'small', -2.5), ('supercritical_hopf', 'large', -7.5),
-                   ('subcritical_hopf', 'large', -19.5), ('cyclic_fold', 'large', -21.0)]
+    assert got == [('hopf_supercritical', 'small', -2.5), ('hopf_supercritical', 'large', -7.5),
+                   ('hopf_subcritical', 'large', -19.5), ('cyclic_fold', 'large', -21.0)]
     assert gt.hysteresis == pytest.approx((-21.0 * DEG, -19.5 * DEG))
     fold = gt.points[-1]
     assert fold.amplitude == pytest.approx(6.8 * DEG)

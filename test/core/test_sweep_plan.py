@@ -9,16 +9,7 @@ import numpy as np
 import pytest
 
 from psr_ros.core.rig_config import DampingDwellsConfig, load_rig_config
-from psr_ros.core.sweep_plan import (
-    DONE,
-    DOUBLET,
-    DWELLING,
-    FREE_RESPONSE,
-    RAMPING,
-    SETTLING,
-    SweepPlan,
-    SweepRequest,
-)
+from psr_ros.core.sweep_plan import SweepPlan, SweepRequest, SweepState
 from psr_ros.core.sweep_simulation import SweepProfile
 
 DEG = math.pi / 180.0
@@ -37,12 +28,13 @@ def dwell_plan(levels: tuple[float, ...] = (-3.0, -3.5), start: float = -5.0,
 def test_levels_are_visited_in_order_with_their_doublets() -> None:
     plan = dwell_plan()
     states = [(s.state, s.dwell, s.doublet) for s in plan.segments]
-    per_level = [(DWELLING, None, -1)] + [(kind, None, k) for k in range(3)
-                                          for kind in (DOUBLET, FREE_RESPONSE)]
-    expected = [(SETTLING, -1, -1), (RAMPING, 0, -1)]
+    per_level = [(SweepState.DWELLING, None, -1)] + [
+        (kind, None, k) for k in range(3)
+        for kind in (SweepState.DOUBLET, SweepState.FREE_RESPONSE)]
+    expected = [(SweepState.SETTLING, -1, -1), (SweepState.RAMPING, 0, -1)]
     expected += [(state, 0, k) for state, _, k in per_level]
-    expected += [(RAMPING, 1, -1)] + [(state, 1, k) for state, _, k in per_level]
-    expected += [(RAMPING, -1, -1)]
+    expected += [(SweepState.RAMPING, 1, -1)] + [(state, 1, k) for state, _, k in per_level]
+    expected += [(SweepState.RAMPING, -1, -1)]
     assert states == expected
     # settle 10 s, ramp 2 deg at 0.25 deg/s, a level (6 + 3 x 7 s), 0.5 deg ramp, a level,
     # and the 1.5 deg ramp back to -5 deg.
@@ -50,20 +42,22 @@ def test_levels_are_visited_in_order_with_their_doublets() -> None:
     assert level == pytest.approx(27.0)
     assert plan.duration == pytest.approx(10.0 + 8.0 + level + 2.0 + level + 6.0)
     end = plan.at(plan.duration + 1.0)
-    assert end.state == DONE and end.delta_e == pytest.approx(-5.0 * DEG)
+    assert end.state == SweepState.DONE and end.delta_e == pytest.approx(-5.0 * DEG)
 
 
 def test_doublet_timing_and_indices() -> None:
     plan = dwell_plan()
-    first = next(s for s in plan.segments if s.state == DOUBLET)
+    first = next(s for s in plan.segments if s.state == SweepState.DOUBLET)
     t0 = first.t_start
     assert t0 == pytest.approx(10.0 + 8.0 + SPEC.spacing)
     level = -3.0 * DEG
-    for dt, value, state in [(-0.01, level, DWELLING), (0.0, level + SPEC.amplitude, DOUBLET),
-                             (0.49, level + SPEC.amplitude, DOUBLET),
-                             (0.5, level - SPEC.amplitude, DOUBLET),
-                             (0.99, level - SPEC.amplitude, DOUBLET),
-                             (1.0, level, FREE_RESPONSE), (6.99, level, FREE_RESPONSE)]:
+    for dt, value, state in [(-0.01, level, SweepState.DWELLING),
+                             (0.0, level + SPEC.amplitude, SweepState.DOUBLET),
+                             (0.49, level + SPEC.amplitude, SweepState.DOUBLET),
+                             (0.5, level - SPEC.amplitude, SweepState.DOUBLET),
+                             (0.99, level - SPEC.amplitude, SweepState.DOUBLET),
+                             (1.0, level, SweepState.FREE_RESPONSE),
+                             (6.99, level, SweepState.FREE_RESPONSE)]:
         point = plan.at(t0 + dt)
         assert point.delta_e == pytest.approx(value), dt
         assert point.state == state
@@ -71,9 +65,9 @@ def test_doublet_timing_and_indices() -> None:
         assert point.direction == 0
     assert (plan.at(t0 + 0.2).dwell, plan.at(t0 + 0.2).doublet) == (0, 0)
     second = plan.at(t0 + 7.2)
-    assert (second.state, second.dwell, second.doublet) == (DOUBLET, 0, 1)
+    assert (second.state, second.dwell, second.doublet) == (SweepState.DOUBLET, 0, 1)
     ramp = plan.at(10.0 + 4.0)
-    assert ramp.state == RAMPING and ramp.dwell == 0 and ramp.direction == 1
+    assert ramp.state == SweepState.RAMPING and ramp.dwell == 0 and ramp.direction == 1
     assert ramp.delta_e == pytest.approx(-4.0 * DEG)
 
 
@@ -126,7 +120,8 @@ def test_invalid_dwell_plans_are_refused(change: dict[str, object], text: str) -
 
 def test_sweeps_are_unchanged() -> None:
     plan = SweepPlan(SweepRequest(-5 * DEG, -9 * DEG, 0.1 * DEG, 2.0, round_trip=True))
-    assert [s.state for s in plan.segments] == [SETTLING, RAMPING, RAMPING]
+    assert [s.state for s in plan.segments] == [SweepState.SETTLING, SweepState.RAMPING,
+                                                SweepState.RAMPING]
     assert plan.duration == pytest.approx(2.0 + 80.0)
     point = plan.at(22.0)
     assert point.delta_e == pytest.approx(-7.0 * DEG) and (point.dwell, point.doublet) == (-1, -1)
