@@ -23,13 +23,13 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from psr_ros.core.psr2dof import Psr2DofModel, RigConstants
+from psr_ros.core.psr2dof import Psr2DofConstants, Psr2DofModel
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 DEG = math.pi / 180.0
 
 # Used only when the shipped configuration is not available (same rig numbers).
-FALLBACK_CONSTANTS = RigConstants(
+FALLBACK_CONSTANTS = Psr2DofConstants(
     r=1.26, r_st=0.31, r_cp=0.63, mass_model=10.0, mass_strut=5.18, mass_cb=40.0 / 9.80665,
     cb_x=0.525, cb_z=0.10, pitch_inertia=1.653, wing_area=0.30, chord=0.40,
     strut_area=0.0381 * 1.26, lift_poly=(0.844, 0.001, -0.927, -0.018),

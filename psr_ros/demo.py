@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -192,10 +194,11 @@ def _sweep(options: DemoOptions, graph: _BackgroundGraph, node: Node,
 
 
 def _psr(*argv: str, allowed: tuple[int, ...] = (0,)) -> int:
-    from psr_ros.cli.main import main
-
+    # As a user would run it: its own process, its own exit code.
     _say('psr ' + ' '.join(argv))
-    code = main(list(argv))
+    sys.stdout.flush()
+    code = subprocess.run([sys.executable, '-m', 'psr_ros.cli.main', *argv],
+                          check=False).returncode
     if code not in allowed:
         raise AnalysisError(f'`psr {argv[0]} {argv[1]}` failed with exit code {code}')
     return code

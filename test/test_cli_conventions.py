@@ -17,8 +17,8 @@ import pytest
 from psr_ros.cli import main as cli_main
 from psr_ros.core.excitation import impulse_record, write_record_bag
 from psr_ros.core.identification import model_from_config
+from psr_ros.core.progress import progress_wanted
 from psr_ros.core.rig_config import load_rig_config
-from psr_ros.progress import progress_wanted
 
 RIG = Path(__file__).resolve().parents[1] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 # A fixed delay makes one identification a single inner fit (about a second).

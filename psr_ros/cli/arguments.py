@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from psr_ros.progress import progress_wanted
+from psr_ros.core.progress import progress_wanted
 
 
 def finite_float(text: str) -> float:

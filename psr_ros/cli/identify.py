@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -32,8 +31,8 @@ from psr_ros.cli.arguments import (
     set_default_subcommand,
     show_progress,
 )
+from psr_ros.core.progress import progress_bar
 from psr_ros.errors import AnalysisError, InputError
-from psr_ros.progress import progress_bar
 
 if TYPE_CHECKING:
     from tqdm import tqdm
@@ -49,34 +48,6 @@ if TYPE_CHECKING:
 DEFAULT_FORM = 'derivatives'
 FORMS = (DEFAULT_FORM, 'sensitivity', 'campaign', 'tare')
 DEFAULT_WORKERS = 2
-
-
-def write_identification_report(result: IdentificationResult, out_dir: Path | str,
-                                figures: bool = True) -> Path:
-    """Write ``derivatives.json`` (the contract), ``identification.json`` and the figures.
-
-    Args:
-        result: The identification.
-        out_dir: Folder (created if missing).
-        figures: Also draw ``fit.png`` and ``loads.png``.
-
-    Returns:
-        Path of ``derivatives.json``.
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / 'derivatives.json'
-    _write_json(path, result.to_dict())
-    _write_json(out / 'identification.json', result.details())
-    if figures:
-        from psr_ros.figures.identification import save_identification_figures
-
-        save_identification_figures(result, out)
-    return path
-
-
-def _write_json(path: Path, doc: Any) -> None:
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + '\n', encoding='utf-8')
 
 
 def _load_model(rig: Path | None) -> tuple[Psr2DofModel, Any]:
@@ -191,13 +162,14 @@ def _print_result(result: IdentificationResult, path: Path) -> None:
 
 def _run_identify(args: argparse.Namespace) -> int:
     from psr_ros.core.identification import load_record
+    from psr_ros.figures.identification import save_identification_report
 
     bag = _one_bag(args, DEFAULT_FORM)
     model, cfg = _load_model(args.rig)
     options = _options(args, cfg)
     record = load_record(bag, args.t_start, args.t_end)
     result = _identify_with_progress(record, model, options, show_progress(args))
-    path = write_identification_report(result, args.out, figures=not args.no_figures)
+    path = save_identification_report(result, args.out, figures=not args.no_figures)
     _print_result(result, path)
     if not result.success:
         raise AnalysisError(f'the fit did not converge ({result.message}); results written '
@@ -210,7 +182,9 @@ def _run_sensitivity(args: argparse.Namespace) -> int:
         SENSITIVITY_VARIABLES,
         load_record,
         sensitivity_analysis,
+        write_json,
     )
+    from psr_ros.figures.identification import save_identification_report
 
     bag = _one_bag(args, 'sensitivity')
     model, cfg = _load_model(args.rig)
@@ -226,9 +200,9 @@ def _run_sensitivity(args: argparse.Namespace) -> int:
                                           refine_delay=args.refine_delay,
                                           map_jobs=_counted(run, bar))
     out: Path = args.out
-    write_identification_report(base, out, figures=not args.no_figures)
+    save_identification_report(base, out, figures=not args.no_figures)
     path = out / 'sensitivity.json'
-    _write_json(path, result.to_dict())
+    write_json(path, result.to_dict())
     if not args.no_figures:
         from psr_ros.figures.identification import sensitivity_figure
 
@@ -242,7 +216,7 @@ def _run_sensitivity(args: argparse.Namespace) -> int:
 
 
 def _run_campaign(args: argparse.Namespace) -> int:
-    from psr_ros.core.identification import identify_campaign, load_record
+    from psr_ros.core.identification import identify_campaign, load_record, write_json
 
     model, cfg = _load_model(args.rig)
     options = _options(args, cfg)
@@ -253,7 +227,7 @@ def _run_campaign(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     path = out / 'campaign.json'
-    _write_json(path, result.to_dict())
+    write_json(path, result.to_dict())
     if not args.no_figures:
         from psr_ros.figures.identification import campaign_figure
 
@@ -309,6 +283,7 @@ def _run_tare(args: argparse.Namespace) -> int:
     import numpy as np
     import yaml
 
+    from psr_ros.core.identification import write_json
     from psr_ros.core.psr2dof import Psr2DofError, fit_strut_tare
 
     gamma, lift, drag = read_tare_csv(args.csv)
@@ -338,7 +313,7 @@ def _run_tare(args: argparse.Namespace) -> int:
     yaml_path = out / 'strut_tare.yaml'
     yaml_path.write_text(header + yaml.safe_dump({'strut': fit.to_config_dict()},
                                                  default_flow_style=None), encoding='utf-8')
-    _write_json(out / 'strut_tare.json', {
+    write_json(out / 'strut_tare.json', {
         'lift_poly': list(fit.lift_poly), 'drag_poly': list(fit.drag_poly),
         'lift_residual_ss': fit.lift_residual_ss, 'drag_residual_ss': fit.drag_residual_ss,
         'lift_rms': fit.lift_rms, 'drag_rms': fit.drag_rms, 'n_points': fit.n_points,

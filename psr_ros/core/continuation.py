@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
-    'Branch',
+    'ContinuationBranch',
     'ContinuationOptions',
     'ContinuationProblem',
     'ContinuationResult',
@@ -70,7 +70,7 @@ __all__ = [
 
 Rhs = Callable[['NDArray[np.float64]', float], 'NDArray[np.float64]']
 
-# Branch end states (``Branch.status``).
+# Branch end states (``ContinuationBranch.status``).
 BOUND, HOPF_END, MAX_STEPS, STEP_FAILED, START_FAILED = (
     'parameter_bound', 'hopf', 'max_steps', 'step_too_small', 'start_failed')
 
@@ -160,7 +160,7 @@ class ContinuationOptions:
 
 
 @dataclass(frozen=True)
-class Branch:
+class ContinuationBranch:
     """A continued branch; arrays along the branch (N points).
 
     Attributes:
@@ -245,13 +245,13 @@ class ContinuationResult:
     Attributes:
         branches: The branches.
         special_points: Located bifurcations, in the order found.
-        success: Every branch reached a natural end (see ``Branch.success``).
+        success: Every branch reached a natural end (see ``ContinuationBranch.success``).
         message: Summary; names every branch that could not be finished and why.
         nfev: Right-hand-side calls (each with many states).
         elapsed: Wall time (s).
     """
 
-    branches: tuple[Branch, ...]
+    branches: tuple[ContinuationBranch, ...]
     special_points: tuple[SpecialPoint, ...]
     success: bool
     message: str
@@ -323,15 +323,15 @@ def _dfdp(f: _Counter, x: NDArray[np.float64], p: float, hp: float,
     return d_up if side > 0.0 else d_dn
 
 
-def _remember(sys: _EquilibriumSystem | _CycleSystem, p: float) -> None:
-    if p != sys.p_ref:
-        sys.p_prev, sys.p_ref = sys.p_ref, p
+def _remember(system: _EquilibriumSystem | _CycleSystem, p: float) -> None:
+    if p != system.p_ref:
+        system.p_prev, system.p_ref = system.p_ref, p
 
 
-def _side(sys: _EquilibriumSystem | _CycleSystem) -> float:
+def _side(system: _EquilibriumSystem | _CycleSystem) -> float:
     # Near a fold of a non-smooth model the missing side lies ahead; the branch is known to
     # exist in the direction it came from.
-    d = sys.p_prev - sys.p_ref
+    d = system.p_prev - system.p_ref
     return math.copysign(1.0, d) if d != 0.0 and math.isfinite(d) else 0.0
 
 
@@ -516,34 +516,34 @@ class _Point:
     mesh: int = 0
 
 
-def _dot(sys: _System, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
-    return float(np.sum(sys.weights * a * b))
+def _dot(system: _System, a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    return float(np.sum(system.weights * a * b))
 
 
-def _tangent(sys: _System, jac: NDArray[np.float64], prev: NDArray[np.float64] | None
+def _tangent(system: _System, jac: NDArray[np.float64], prev: NDArray[np.float64] | None
              ) -> NDArray[np.float64]:
     """Unit (scaled) null vector of the Jacobian, oriented along ``prev``."""
     size = jac.shape[1]
     if prev is None:
         # Null vector by SVD, in scaled variables so that the choice is unit independent.
-        s = 1.0 / np.sqrt(sys.weights)
+        s = 1.0 / np.sqrt(system.weights)
         _, _, vt = np.linalg.svd(jac * s[None, :])
         t = vt[-1] * s
     else:
-        a = np.vstack([jac, sys.weights * prev])
+        a = np.vstack([jac, system.weights * prev])
         rhs = np.zeros(size)
         rhs[-1] = 1.0
         try:
             t = np.linalg.solve(a, rhs)
         except np.linalg.LinAlgError:
-            return _tangent(sys, jac, None)
-    t = t / math.sqrt(_dot(sys, t, t))
-    if prev is not None and _dot(sys, t, prev) < 0.0:
+            return _tangent(system, jac, None)
+    t = t / math.sqrt(_dot(system, t, t))
+    if prev is not None and _dot(system, t, prev) < 0.0:
         t = -t
     return t
 
 
-def _correct(sys: _System, guess: NDArray[np.float64], opts: ContinuationOptions, *,
+def _correct(system: _System, guess: NDArray[np.float64], opts: ContinuationOptions, *,
              tangent: NDArray[np.float64] | None = None,
              anchor: NDArray[np.float64] | None = None,
              fix_param: float | None = None
@@ -559,11 +559,11 @@ def _correct(sys: _System, guess: NDArray[np.float64], opts: ContinuationOptions
     size = y.size
     row = np.zeros(size)
     if fix_param is None:
-        row = sys.weights * tangent
+        row = system.weights * tangent
     else:
         row[-1] = 1.0
     for it in range(1, opts.max_newton + 1):
-        res, jac = sys.residual_jacobian(y)
+        res, jac = system.residual_jacobian(y)
         if not np.all(np.isfinite(res)) or not np.all(np.isfinite(jac)):
             return y, jac, it, False
         extra = row @ (y - anchor) if fix_param is None else y[-1] - fix_param
@@ -573,17 +573,17 @@ def _correct(sys: _System, guess: NDArray[np.float64], opts: ContinuationOptions
         except np.linalg.LinAlgError:
             return y, jac, it, False
         y = y + dy
-        step = math.sqrt(_dot(sys, dy, dy))
+        step = math.sqrt(_dot(system, dy, dy))
         if not math.isfinite(step) or step > 1e3:
             return y, jac, it, False
         if step < opts.newton_tol:
-            res, jac = sys.residual_jacobian(y)
+            res, jac = system.residual_jacobian(y)
             ok = bool(np.all(np.isfinite(res)) and np.all(np.isfinite(jac)))
             return y, jac, it, ok
     return y, jac, opts.max_newton, False
 
 
-def _locate(sys: _System, a: _Point, b: _Point, ds: float, test: Callable[[_Point], float],
+def _locate(system: _System, a: _Point, b: _Point, ds: float, test: Callable[[_Point], float],
             opts: ContinuationOptions) -> tuple[_Point, bool]:
     """Point between a and b where ``test`` changes sign (bisection-secant on arclength).
 
@@ -600,7 +600,7 @@ def _locate(sys: _System, a: _Point, b: _Point, ds: float, test: Callable[[_Poin
         sigma = lo - glo * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
         if not (lo + 0.1 * (hi - lo) < sigma < hi - 0.1 * (hi - lo)):
             sigma = 0.5 * (lo + hi)
-        pt = _point_at(sys, a, ds * sigma, opts)
+        pt = _point_at(system, a, ds * sigma, opts)
         if pt is None:
             break
         g = test(pt)
@@ -617,16 +617,16 @@ def _locate(sys: _System, a: _Point, b: _Point, ds: float, test: Callable[[_Poin
     return best, smooth
 
 
-def _point_at(sys: _System, a: _Point, ds: float, opts: ContinuationOptions) -> _Point | None:
+def _point_at(system: _System, a: _Point, ds: float, opts: ContinuationOptions) -> _Point | None:
     """The branch point at arclength ds from a (along a's tangent), with its tangent."""
     pred = a.y + ds * a.tangent
-    sys.set_reference(a.y)
-    y, jac, _, ok = _correct(sys, pred, opts, tangent=a.tangent, anchor=pred)
+    system.set_reference(a.y)
+    y, jac, _, ok = _correct(system, pred, opts, tangent=a.tangent, anchor=pred)
     if not ok:
         return None
-    t = _tangent(sys, jac, a.tangent)
-    spec, stable = sys.spectrum(y, jac)
-    return _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
+    t = _tangent(system, jac, a.tangent)
+    spec, stable = system.spectrum(y, jac)
+    return _Point(y, t, jac, spec, stable, getattr(system, 'm', 0))
 
 
 def _hopf_test(pt: _Point) -> float:
@@ -656,7 +656,7 @@ class _Trace:
     message: str = ''
 
 
-def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, float],
+def _follow(system: _System, start: _Point, direction: float, bounds: tuple[float, float],
             opts: ContinuationOptions, tests: dict[str, Callable[[_Point], float]],
             ) -> _Trace:
     """Follow a branch from ``start`` along ``direction * start.tangent``."""
@@ -677,7 +677,7 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
         tried_jump = tried_corner = False
         while new is None:
             pred = cur.y + ds * cur.tangent
-            sys.set_reference(cur.y)
+            system.set_reference(cur.y)
             fix = None
             if pred[-1] > hi or pred[-1] < lo:
                 # Land exactly on the bound (natural parameter) from the interpolated guess.
@@ -686,13 +686,13 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
                 pred = cur.y + frac * ds * cur.tangent
                 fix = target
             if fix is None:
-                y, jac, its, ok = _correct(sys, pred, opts, tangent=cur.tangent, anchor=pred)
+                y, jac, its, ok = _correct(system, pred, opts, tangent=cur.tangent, anchor=pred)
             else:
-                y, jac, its, ok = _correct(sys, pred, opts, fix_param=fix)
+                y, jac, its, ok = _correct(system, pred, opts, fix_param=fix)
             if ok:
-                dist = math.sqrt(_dot(sys, y - cur.y, y - cur.y))
-                t = _tangent(sys, jac, cur.tangent)
-                turn = _dot(sys, t, cur.tangent)
+                dist = math.sqrt(_dot(system, y - cur.y, y - cur.y))
+                t = _tangent(system, jac, cur.tangent)
+                turn = _dot(system, t, cur.tangent)
                 # A large turn at a large step means the corrector may have jumped branches;
                 # at small steps it is a genuine corner (the piecewise-linear tables).
                 if dist > 3.0 * ds + 1e-12 or (turn < opts.min_cos_turn and ds > 1e3 * opts.ds_min):
@@ -700,19 +700,19 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
                 # A corrector that moves as far as the step itself has left the predicted
                 # branch for a neighbour (two cycles close together near a fold).
                 moved = y - pred
-                if fix is None and math.sqrt(_dot(sys, moved, moved)) > 0.5 * ds + 1e-12:
+                if fix is None and math.sqrt(_dot(system, moved, moved)) > 0.5 * ds + 1e-12:
                     ok = False
             if ok:
-                spec, stable = sys.spectrum(y, jac)
-                new = _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
+                spec, stable = system.spectrum(y, jac)
+                new = _Point(y, t, jac, spec, stable, getattr(system, 'm', 0))
                 at_bound = fix is not None
                 break
-            if not tried_jump and abs(cur.tangent[-1]) * math.sqrt(sys.weights[-1]) < 0.3:
+            if not tried_jump and abs(cur.tangent[-1]) * math.sqrt(system.weights[-1]) < 0.3:
                 # Near a turning point the corrector may fail because f is not smooth in p
                 # there (the branch's far side exists, the field beyond the fold differs):
                 # cross the fold at fixed p instead of creeping up to it.
                 tried_jump = True
-                jumped = _jump_fold(sys, tr.points, opts)
+                jumped = _jump_fold(system, tr.points, opts)
                 if jumped is not None:
                     new, fold_jump = jumped
                     its = opts.max_newton
@@ -723,7 +723,7 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
                 # the branch by more than a right angle, where no hyperplane normal to the old
                 # tangent meets the new side. The parameter still moves on, so step it.
                 tried_corner = True
-                crossed = _cross_corner(sys, cur, opts)
+                crossed = _cross_corner(system, cur, opts)
                 if crossed is not None:
                     new, its, ds = crossed, 4, opts.ds  # start afresh past the corner
                     break
@@ -732,7 +732,7 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
                 tr.message = (f'step fell below ds_min = {opts.ds_min:g} at parameter '
                               f'{cur.y[-1]:.6g} (corrector did not converge)')
                 return tr
-        collapsed = isinstance(sys, _CycleSystem) and _cycle_collapsed(sys, cur, new, opts)
+        collapsed = isinstance(system, _CycleSystem) and _cycle_collapsed(system, cur, new, opts)
         # Special points between cur and new (none where a cycle crossed zero amplitude: the
         # turn there is the Hopf point at the branch's end, not a fold).
         for name, test in tests.items() if not collapsed else ():
@@ -746,20 +746,20 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
             elif at_bound:
                 pt, smooth = new, False
             else:
-                pt, smooth = _locate(sys, cur, new, ds, test, opts)
+                pt, smooth = _locate(system, cur, new, ds, test, opts)
             tr.events.append((name, pt, smooth))
         # User points (exact parameter values) strictly inside the step.
         p0, p1 = cur.y[-1], new.y[-1]
         for v in user:
             if min(p0, p1) < v < max(p0, p1):
                 guess = cur.y + (v - p0) / (p1 - p0) * (new.y - cur.y)
-                sys.set_reference(cur.y)
-                y, jac, _, ok = _correct(sys, guess, opts, fix_param=v)
+                system.set_reference(cur.y)
+                y, jac, _, ok = _correct(system, guess, opts, fix_param=v)
                 if ok:
-                    spec, stable = sys.spectrum(y, jac)
-                    tr.points.append(_Point(y, _tangent(sys, jac, cur.tangent), jac, spec,
-                                            stable, getattr(sys, 'm', 0)))
-        if collapsed and not _mirrored(sys, cur, new):
+                    spec, stable = system.spectrum(y, jac)
+                    tr.points.append(_Point(y, _tangent(system, jac, cur.tangent), jac, spec,
+                                            stable, getattr(system, 'm', 0)))
+        if collapsed and not _mirrored(system, cur, new):
             # Negligible amplitude: keep the point. A mirrored orbit (the cycle passed through
             # zero amplitude and came back half a period shifted) would only retrace the branch.
             tr.points.append(new)
@@ -784,7 +784,7 @@ def _follow(sys: _System, start: _Point, direction: float, bounds: tuple[float, 
     return tr
 
 
-def _cross_corner(sys: _System, cur: _Point, opts: ContinuationOptions) -> _Point | None:
+def _cross_corner(system: _System, cur: _Point, opts: ContinuationOptions) -> _Point | None:
     """One natural-parameter step past a corner of the branch, or None.
 
     Steps of ``ds``, ``ds/10`` and ``ds/100`` in the parameter along the direction the branch
@@ -792,27 +792,27 @@ def _cross_corner(sys: _System, cur: _Point, opts: ContinuationOptions) -> _Poin
     turning points (the parameter cannot move on there): those are left to ``_jump_fold``.
     """
     tp = float(cur.tangent[-1])
-    if abs(tp) * math.sqrt(sys.weights[-1]) < 0.3:
+    if abs(tp) * math.sqrt(system.weights[-1]) < 0.3:
         return None
     ref = np.zeros_like(cur.tangent)
     ref[-1] = math.copysign(1.0, tp)  # the parameter keeps its direction across a corner
     for dp in (opts.ds, 0.1 * opts.ds, 0.01 * opts.ds):
         guess = cur.y + (dp / abs(tp)) * cur.tangent
-        sys.set_reference(cur.y)
-        y, jac, _, ok = _correct(sys, guess, opts, fix_param=float(cur.y[-1] + math.copysign(
+        system.set_reference(cur.y)
+        y, jac, _, ok = _correct(system, guess, opts, fix_param=float(cur.y[-1] + math.copysign(
             dp, tp)))
         if not ok:
             continue
         d = y - cur.y
-        if math.sqrt(_dot(sys, d, d)) > 10.0 * dp / abs(tp):
+        if math.sqrt(_dot(system, d, d)) > 10.0 * dp / abs(tp):
             continue  # landed on another branch
-        t = _tangent(sys, jac, ref)
-        spec, stable = sys.spectrum(y, jac)
-        return _Point(y, t, jac, spec, stable, getattr(sys, 'm', 0))
+        t = _tangent(system, jac, ref)
+        spec, stable = system.spectrum(y, jac)
+        return _Point(y, t, jac, spec, stable, getattr(system, 'm', 0))
     return None
 
 
-def _jump_fold(sys: _System, points: list[_Point], opts: ContinuationOptions
+def _jump_fold(system: _System, points: list[_Point], opts: ContinuationOptions
                ) -> tuple[_Point, _Point] | None:
     """Cross a turning point ahead at fixed parameter (for fields non-smooth in p there).
 
@@ -826,8 +826,8 @@ def _jump_fold(sys: _System, points: list[_Point], opts: ContinuationOptions
     if len(points) < 3:
         return None
     a, b, c = points[-3:]
-    s_b = -math.sqrt(_dot(sys, c.y - b.y, c.y - b.y))
-    s_a = s_b - math.sqrt(_dot(sys, b.y - a.y, b.y - a.y))
+    s_b = -math.sqrt(_dot(system, c.y - b.y, c.y - b.y))
+    s_a = s_b - math.sqrt(_dot(system, b.y - a.y, b.y - a.y))
     s_pts = np.array([s_a, s_b, 0.0])
     ys = np.array([a.y, b.y, c.y])
     if len({a.mesh, b.mesh, c.mesh}) != 1 or s_b == 0.0 or s_a == s_b:
@@ -842,19 +842,19 @@ def _jump_fold(sys: _System, points: list[_Point], opts: ContinuationOptions
     s_far = 2.0 * s_star
     guess = coef[0] * s_far**2 + coef[1] * s_far + coef[2]
     vertex = coef[0] * s_star**2 + coef[1] * s_star + coef[2]
-    sys.set_reference(c.y)
-    y, jac, _, ok = _correct(sys, guess, opts, fix_param=float(c.y[-1]))
+    system.set_reference(c.y)
+    y, jac, _, ok = _correct(system, guess, opts, fix_param=float(c.y[-1]))
     if not ok:
         return None
     d = y - c.y
-    dist = math.sqrt(_dot(sys, d, d))
-    if dist < 0.5 * s_far or _dot(sys, d, c.tangent) <= 0.0:
+    dist = math.sqrt(_dot(system, d, d))
+    if dist < 0.5 * s_far or _dot(system, d, c.tangent) <= 0.0:
         return None
     # Beyond the vertex the tangent keeps its state part and reverses its parameter part.
     ref = c.tangent.copy()
     ref[-1] = -ref[-1]
-    t = _tangent(sys, jac, ref)
-    spec, stable = sys.spectrum(y, jac)
+    t = _tangent(system, jac, ref)
+    spec, stable = system.spectrum(y, jac)
     far = _Point(y, t, jac, spec, stable, c.mesh)
     # The vertex again, now interpolated between both sides (exact for a parabola p(s)).
     s3 = np.array([s_b, 0.0, dist])
@@ -865,40 +865,40 @@ def _jump_fold(sys: _System, points: list[_Point], opts: ContinuationOptions
             vertex = coef[0] * s_star**2 + coef[1] * s_star + coef[2]
     tv = c.tangent.copy()
     tv[-1] = 0.0
-    fold = _Point(vertex, tv / math.sqrt(_dot(sys, tv, tv)), c.jac, c.spectrum, c.stable,
+    fold = _Point(vertex, tv / math.sqrt(_dot(system, tv, tv)), c.jac, c.spectrum, c.stable,
                   c.mesh)
     return far, fold
 
 
-def _signed_amplitude(sys: _CycleSystem, y: NDArray[np.float64],
+def _signed_amplitude(system: _CycleSystem, y: NDArray[np.float64],
                       mode: NDArray[np.float64]) -> float:
-    u = sys.profile(y)
-    dev = (u - u.mean(axis=0)) / sys.xs
+    u = system.profile(y)
+    dev = (u - u.mean(axis=0)) / system.xs
     return float(np.sum(dev * mode))
 
 
-def _mirrored(sys: _System, a: _Point, b: _Point) -> bool:
+def _mirrored(system: _System, a: _Point, b: _Point) -> bool:
     """b is a's branch come back through zero amplitude (signed projection changed sign)."""
-    if not isinstance(sys, _CycleSystem):
+    if not isinstance(system, _CycleSystem):
         return False
-    ua = sys.profile(a.y)
-    mode = (ua - ua.mean(axis=0)) / sys.xs
-    return _signed_amplitude(sys, a.y, mode) > 0.0 >= _signed_amplitude(sys, b.y, mode)
+    ua = system.profile(a.y)
+    mode = (ua - ua.mean(axis=0)) / system.xs
+    return _signed_amplitude(system, a.y, mode) > 0.0 >= _signed_amplitude(system, b.y, mode)
 
 
-def _cycle_collapsed(sys: _CycleSystem, a: _Point, b: _Point, opts: ContinuationOptions
+def _cycle_collapsed(system: _CycleSystem, a: _Point, b: _Point, opts: ContinuationOptions
                      ) -> bool:
     """True when the cycle passed through zero amplitude (or became negligible)."""
-    ua = sys.profile(a.y)
-    mode = (ua - ua.mean(axis=0)) / sys.xs
+    ua = system.profile(a.y)
+    mode = (ua - ua.mean(axis=0)) / system.xs
     norm = math.sqrt(float(np.sum(mode * mode)))
     if norm == 0.0:
         return False
     mode = mode / norm
-    sa = _signed_amplitude(sys, a.y, mode)
-    sb = _signed_amplitude(sys, b.y, mode)
-    k = sys.f.problem.output_index
-    amp_b = 0.5 * float(np.ptp(sys.profile(b.y)[:, k])) / sys.xs[k]
+    sa = _signed_amplitude(system, a.y, mode)
+    sb = _signed_amplitude(system, b.y, mode)
+    k = system.f.problem.output_index
+    amp_b = 0.5 * float(np.ptp(system.profile(b.y)[:, k])) / system.xs[k]
     return (sa > 0.0 and sb <= 0.0) or amp_b < opts.collapse_amplitude
 
 
@@ -911,24 +911,28 @@ def _cycle_extrema(u: NDArray[np.float64], k: int) -> tuple[float, float]:
 
 
 def _branch(kind: str, points: list[_Point], k: int, n: int, status: str, success: bool,
-            message: str) -> Branch:
+            message: str) -> ContinuationBranch:
     par = np.array([pt.y[-1] for pt in points])
     if kind == 'equilibrium':
         states = np.array([pt.y[:-1] for pt in points])
         th = states[:, k]
-        return Branch(kind, par, states, th, th.copy(), th.copy(), np.zeros_like(th),
-                      np.full(th.size, np.nan), np.array([pt.stable for pt in points]),
-                      np.array([pt.spectrum for pt in points]), (), status, success, message)
+        return ContinuationBranch(kind, par, states, th, th.copy(), th.copy(),
+                                  np.zeros_like(th), np.full(th.size, np.nan),
+                                  np.array([pt.stable for pt in points]),
+                                  np.array([pt.spectrum for pt in points]), (), status, success,
+                                  message)
     profiles = tuple(pt.y[:-2].reshape(-1, n) for pt in points)
     ext = np.array([_cycle_extrema(u, k) for u in profiles])
     tmax, tmin = ext[:, 0], ext[:, 1]
-    return Branch(kind, par, np.array([u[0] for u in profiles]), 0.5 * (tmax + tmin), tmax,
-                  tmin, 0.5 * (tmax - tmin), np.array([pt.y[-2] for pt in points]),
-                  np.array([pt.stable for pt in points]),
-                  np.array([pt.spectrum for pt in points]), profiles, status, success, message)
+    return ContinuationBranch(kind, par, np.array([u[0] for u in profiles]),
+                              0.5 * (tmax + tmin), tmax, tmin, 0.5 * (tmax - tmin),
+                              np.array([pt.y[-2] for pt in points]),
+                              np.array([pt.stable for pt in points]),
+                              np.array([pt.spectrum for pt in points]), profiles, status,
+                              success, message)
 
 
-def _merge(kind: str, back: _Trace, fwd: _Trace, k: int, n: int) -> Branch:
+def _merge(kind: str, back: _Trace, fwd: _Trace, k: int, n: int) -> ContinuationBranch:
     """One branch from the two directions (back reversed, then forward)."""
     pts = list(reversed(back.points[1:])) + fwd.points if back.points else fwd.points
     ends = [t for t in (back, fwd) if t.points]
@@ -939,10 +943,10 @@ def _merge(kind: str, back: _Trace, fwd: _Trace, k: int, n: int) -> Branch:
     return _branch(kind, pts, k, n, status, ok, msg)
 
 
-def _special(kind_name: str, pt: _Point, sys: _System, branch_index: int, smooth: bool,
+def _special(kind_name: str, pt: _Point, system: _System, branch_index: int, smooth: bool,
              k: int) -> SpecialPoint:
-    if isinstance(sys, _CycleSystem):
-        u = sys.profile(pt.y)
+    if isinstance(system, _CycleSystem):
+        u = system.profile(pt.y)
         tmax, tmin = _cycle_extrema(u, k)
         return SpecialPoint(kind_name, float(pt.y[-1]), 0.5 * (tmax + tmin), 0.5 * (tmax - tmin),
                             u[0].copy(), branch_index, period=float(pt.y[-2]), smooth=smooth)
@@ -954,17 +958,17 @@ def _special(kind_name: str, pt: _Point, sys: _System, branch_index: int, smooth
 # ---- equilibria -----------------------------------------------------------------------------
 
 
-def _start_equilibrium(sys: _EquilibriumSystem, x0: NDArray[np.float64], p0: float,
+def _start_equilibrium(system: _EquilibriumSystem, x0: NDArray[np.float64], p0: float,
                        opts: ContinuationOptions) -> _Point | None:
     y0 = np.concatenate([np.asarray(x0, dtype=float), [p0]])
-    y, jac, _, ok = _correct(sys, y0, opts, fix_param=p0)
+    y, jac, _, ok = _correct(system, y0, opts, fix_param=p0)
     if not ok:
         return None
-    t = _tangent(sys, jac, None)
+    t = _tangent(system, jac, None)
     # Orient towards increasing parameter (the caller picks the directions).
     if t[-1] < 0.0:
         t = -t
-    spec, stable = sys.spectrum(y, jac)
+    spec, stable = system.spectrum(y, jac)
     return _Point(y, t, jac, spec, stable)
 
 
@@ -1003,21 +1007,21 @@ def continue_equilibria(problem: ContinuationProblem, x0: Sequence[float] | NDAr
     t0 = time.perf_counter()
     opts = options or ContinuationOptions()
     f = _Counter(problem)
-    sys = _EquilibriumSystem(f, opts)
+    system = _EquilibriumSystem(f, opts)
     bounds = _span(problem, p_span)
-    start = _start_equilibrium(sys, np.asarray(x0, dtype=float), float(p0), opts)
+    start = _start_equilibrium(system, np.asarray(x0, dtype=float), float(p0), opts)
     if start is None:
         msg = f'no equilibrium found near the initial guess at parameter {p0:.6g}'
         return ContinuationResult((), (), False, msg, f.calls, time.perf_counter() - t0)
     tests = {BifurcationKind.FOLD: _fold_test, BifurcationKind.HOPF: _hopf_test}
-    back = _follow(sys, start, -1.0, bounds, opts, tests) if p0 > bounds[0] else _Trace()
-    fwd = _follow(sys, start, 1.0, bounds, opts, tests) if p0 < bounds[1] else _Trace()
+    back = _follow(system, start, -1.0, bounds, opts, tests) if p0 > bounds[0] else _Trace()
+    fwd = _follow(system, start, 1.0, bounds, opts, tests) if p0 < bounds[1] else _Trace()
     k = problem.output_index
     branch = _merge('equilibrium', back, fwd, k, problem.dim)
     specials: list[SpecialPoint] = []
     for trace in (back, fwd):
         for name, pt, smooth in trace.events:
-            sp = _special(name, pt, sys, 0, smooth, k)
+            sp = _special(name, pt, system, 0, smooth, k)
             if name == 'hopf':
                 a, b = _neighbours(trace, pt)
                 valid, w = _hopf_valid(pt, smooth, a, b)
@@ -1070,7 +1074,7 @@ def _span(problem: ContinuationProblem, p_span: tuple[float, float] | None
     return max(a, lo), min(b, hi)
 
 
-def _summary(branches: Sequence[Branch]) -> str:
+def _summary(branches: Sequence[ContinuationBranch]) -> str:
     bad = [f'{b.kind} branch {i} unfinished ({b.status}): {b.message}'
            for i, b in enumerate(branches) if not b.success]
     if not branches:
@@ -1157,14 +1161,14 @@ def first_lyapunov_coefficient(problem: ContinuationProblem, x: Sequence[float] 
 # ---- cycles -----------------------------------------------------------------------------------
 
 
-def _cycle_point(sys: _CycleSystem, y: NDArray[np.float64], jac: NDArray[np.float64],
+def _cycle_point(system: _CycleSystem, y: NDArray[np.float64], jac: NDArray[np.float64],
                  prev_tangent: NDArray[np.float64]) -> _Point:
-    t = _tangent(sys, jac, prev_tangent)
-    spec, stable = sys.spectrum(y, jac)
-    return _Point(y, t, jac, spec, stable, sys.m)
+    t = _tangent(system, jac, prev_tangent)
+    spec, stable = system.spectrum(y, jac)
+    return _Point(y, t, jac, spec, stable, system.m)
 
 
-def _follow_cycles(sys: _CycleSystem, start: _Point, bounds: tuple[float, float],
+def _follow_cycles(system: _CycleSystem, start: _Point, bounds: tuple[float, float],
                    opts: ContinuationOptions) -> tuple[_Trace, _CycleSystem]:
     """Follow a cycle branch in the direction of start.tangent, refining the mesh if needed."""
     tests = {BifurcationKind.CYCLIC_FOLD: _fold_test, BifurcationKind.PERIOD_DOUBLING: _pd_test}
@@ -1172,35 +1176,35 @@ def _follow_cycles(sys: _CycleSystem, start: _Point, bounds: tuple[float, float]
     cur = start
     steps_left = opts.max_steps
     while True:
-        tr = _follow(sys, cur, 1.0, bounds, replace(opts, max_steps=steps_left), tests)
+        tr = _follow(system, cur, 1.0, bounds, replace(opts, max_steps=steps_left), tests)
         # Mesh check on the points of this pass; refine and resume from the first bad one.
-        bad = next((i for i, pt in enumerate(tr.points) if sys.tail(pt.y) > opts.tail_tol),
+        bad = next((i for i, pt in enumerate(tr.points) if system.tail(pt.y) > opts.tail_tol),
                    None)
-        if bad is None or sys.m * 2 > opts.max_mesh_points:
+        if bad is None or system.m * 2 > opts.max_mesh_points:
             total.points += tr.points if not total.points else tr.points[1:]
             total.events += tr.events
             total.status, total.message = tr.status, tr.message
             if bad is not None:
-                total.message += (f'; orbit not resolved by {sys.m} mesh points near parameter '
+                total.message += (f'; orbit not resolved by {system.m} mesh points near parameter '
                                   f'{tr.points[bad].y[-1]:.6g}')
-            return total, sys
+            return total, system
         keep = tr.points[:max(bad, 1)]
         total.points += keep if not total.points else keep[1:]
         total.events += [e for e in tr.events
                          if _between(e[1].y[-1], keep[0].y[-1], keep[-1].y[-1])]
         steps_left = max(steps_left - len(keep), 1)
         last = keep[-1]
-        new_sys = _CycleSystem(sys.f, opts, 2 * sys.m)
-        y = _refined(sys, new_sys, last.y)
+        new_sys = _CycleSystem(system.f, opts, 2 * system.m)
+        y = _refined(system, new_sys, last.y)
         new_sys.set_reference(y)
         y, jac, _, ok = _correct(new_sys, y, opts, fix_param=float(y[-1]))
         if not ok:
             total.status = STEP_FAILED
             total.message = f'mesh refinement to {new_sys.m} points failed at {y[-1]:.6g}'
-            return total, sys
-        t = _refined(sys, new_sys, last.tangent)
+            return total, system
+        t = _refined(system, new_sys, last.tangent)
         cur = _cycle_point(new_sys, y, jac, t / math.sqrt(_dot(new_sys, t, t)))
-        sys = new_sys
+        system = new_sys
         # Earlier points keep their own (coarser) profiles.
 
 
@@ -1240,18 +1244,18 @@ def continue_cycles(problem: ContinuationProblem, profile: NDArray[np.float64], 
     m = max(opts.mesh_points, 8)
     m += m % 2
     u = _resample(u, m) if u.shape[0] != m else u
-    sys = _CycleSystem(f, opts, m)
+    system = _CycleSystem(f, opts, m)
     y0 = np.concatenate([u.ravel(), [period, p0]])
-    sys.set_reference(y0)
-    y, jac, _, ok = _correct(sys, y0, opts, fix_param=float(p0))
+    system.set_reference(y0)
+    y, jac, _, ok = _correct(system, y0, opts, fix_param=float(p0))
     if not ok:
         return ContinuationResult((), (), False, f'no periodic orbit found near the guess at '
                                   f'parameter {p0:.6g}', f.calls, time.perf_counter() - t0)
-    t = _tangent(sys, jac, None)
+    t = _tangent(system, jac, None)
     if t[-1] < 0.0:
         t = -t
-    start = _cycle_point(sys, y, jac, t)
-    fwd, _ = _follow_cycles(sys, start, bounds, opts)
+    start = _cycle_point(system, y, jac, t)
+    fwd, _ = _follow_cycles(system, start, bounds, opts)
     back = _Trace()
     if both_directions:
         sys_b = _CycleSystem(f, opts, m)
@@ -1322,26 +1326,26 @@ def switch_at_hopf(problem: ContinuationProblem, hopf: SpecialPoint,
     q = vr[:, i]
     m = max(opts.mesh_points, 8)
     m += m % 2
-    sys = _CycleSystem(f, opts, m)
+    system = _CycleSystem(f, opts, m)
     s = np.arange(m) / m
     mode = np.real(q[None, :] * np.exp(2j * math.pi * s)[:, None])
     y_h = np.concatenate([np.tile(x_h, m), [2.0 * math.pi / omega, p_h]])
     tau = np.concatenate([mode.ravel(), [0.0, 0.0]])
-    tau = tau / math.sqrt(_dot(sys, tau, tau))
+    tau = tau / math.sqrt(_dot(system, tau, tau))
     ds = opts.ds
     first = None
     while ds >= opts.ds_min:
         pred = y_h + ds * tau
-        sys.set_reference(pred)
-        y, jc, _, ok = _correct(sys, pred, opts, tangent=tau, anchor=pred)
+        system.set_reference(pred)
+        y, jc, _, ok = _correct(system, pred, opts, tangent=tau, anchor=pred)
         if ok:
-            first = _cycle_point(sys, y, jc, tau)
+            first = _cycle_point(system, y, jc, tau)
             break
         ds *= 0.5
     if first is None:
         return ContinuationResult((), (), False, f'could not start the cycle branch at the Hopf '
                                   f'point {p_h:.6g}', f.calls, time.perf_counter() - t0)
-    fwd, _ = _follow_cycles(sys, first, bounds, opts)
+    fwd, _ = _follow_cycles(system, first, bounds, opts)
     return _cycle_result(problem, _Trace(), fwd, f, t0, 0)
 
 
@@ -1414,7 +1418,7 @@ def bifurcation_diagram(problem: ContinuationProblem, x0: Sequence[float] | NDAr
                               time.perf_counter() - t0)
 
 
-def _classify(hopf: SpecialPoint, cycle: Branch, end: int) -> SpecialPoint:
+def _classify(hopf: SpecialPoint, cycle: ContinuationBranch, end: int) -> SpecialPoint:
     """Criticality from the side the cycles lie on; kept from l1 where that exists."""
     par = cycle.parameter if end > 0 else cycle.parameter[::-1]
     amps = cycle.amplitude if end > 0 else cycle.amplitude[::-1]

@@ -35,6 +35,7 @@ Units: SI, angles in rad, derivatives per rad; times in s.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -45,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from psr_ros.core.psr2dof import Psr2DofError, Psr2DofModel, RigConstants, SimResult, held_input
+from psr_ros.core.psr2dof import Psr2DofConstants, Psr2DofError, Psr2DofModel, SimResult, held_input
 from psr_ros.core.psr2dof import _stage_inputs as _rk4_stage_inputs  # simulate's exact inputs
 from psr_ros.core.rig_config import AERO_NAMES
 from psr_ros.errors import AnalysisError, InputError
@@ -1198,7 +1199,7 @@ class ModelSpec:
         tare_speed: Dynamic pressure of the strut tare, one of ``psr2dof.TARE_SPEEDS``.
     """
 
-    constants: RigConstants
+    constants: Psr2DofConstants
     aero: Mapping[str, float]
     tare_speed: str = 'model'
 
@@ -1562,3 +1563,22 @@ __all__ = [
     'load_record', 'model_from_config', 'parse_fix', 'process_job_map', 'record_from_columns',
     'sensitivity_analysis', 'whiteness',
 ]
+
+
+def write_json(path: Path, doc: Any) -> None:
+    """Write a result document as strict JSON (a nan is a bug in the document, not a value)."""
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+
+
+def write_identification_json(result: IdentificationResult, out_dir: Path | str) -> Path:
+    """Write ``derivatives.json`` (the contract) and ``identification.json`` into ``out_dir``.
+
+    Returns:
+        Path of ``derivatives.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / 'derivatives.json'
+    write_json(path, result.to_dict())
+    write_json(out / 'identification.json', result.details())
+    return path

@@ -65,7 +65,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     'Bifurcation',
-    'Branch',
+    'CycleBranch',
     'InferredBifurcation',
     'InvariantSets',
     'LimitCycleTable',
@@ -185,7 +185,7 @@ class InferredBifurcation:
 
 
 @dataclass(frozen=True)
-class Branch:
+class CycleBranch:
     """A limit-cycle branch: amplitude as a function of delta_e over an interval.
 
     Attributes:
@@ -624,7 +624,7 @@ class LimitCycleTable:
                    f'fold, cycles_on: {side}, pair: P}}')
         return _fail(self.source, where, 'bifurcations', problem, fix)
 
-    def _build_branches(self) -> tuple[Branch, ...]:
+    def _build_branches(self) -> tuple[CycleBranch, ...]:
         src = self.source
         rows = self.rows
         for b in self.bifurcations:
@@ -688,7 +688,7 @@ class LimitCycleTable:
 
     def _make_branch(
         self, nodes: list[tuple[float, float | None, bool]], start: str, end: str
-    ) -> Branch:
+    ) -> CycleBranch:
         x = np.array([n[0] for n in nodes])
         row_amps = [n[1] for n in nodes if not n[2]]
         if not row_amps and any(n[1] is None for n in nodes):
@@ -704,7 +704,7 @@ class LimitCycleTable:
             shape[sing[:-1] & ~sing[1:]] = _SQRT_LEFT
             shape[~sing[:-1] & sing[1:]] = _SQRT_RIGHT
         stable = self._branch_stability(x, y, sing)
-        return Branch(stable, x, y, shape, start, end)
+        return CycleBranch(stable, x, y, shape, start, end)
 
     def _branch_stability(
         self, x: NDArray[np.float64], y: NDArray[np.float64], sing: NDArray[np.bool_]
@@ -741,7 +741,7 @@ class LimitCycleTable:
                 y = branches[i].amplitude.copy()
                 y[node] = mid
                 b = branches[i]
-                branches[i] = Branch(b.stable, b.delta_e, y, b.segment_shape, b.start_event,
+                branches[i] = CycleBranch(b.stable, b.delta_e, y, b.segment_shape, b.start_event,
                                      b.end_event)
         self.branches = tuple(branches)
 

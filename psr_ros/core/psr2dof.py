@@ -142,7 +142,7 @@ class Psr2DofError(InputError):
 
 
 @dataclass(frozen=True)
-class RigConstants:
+class Psr2DofConstants:
     """Mechanical and flow constants of a 2-DOF rig, reduced to what the equations need.
 
     Attributes:
@@ -187,7 +187,7 @@ class RigConstants:
     gravity: float = STANDARD_GRAVITY
 
     @classmethod
-    def from_config(cls, cfg: RigConfig) -> RigConstants:
+    def from_config(cls, cfg: RigConfig) -> Psr2DofConstants:
         """Extract the constants from a rig configuration.
 
         Args:
@@ -433,7 +433,7 @@ class TareFit:
 _Rhs = Callable[[Any, Any, Any, Any, Any], tuple[Any, ...]]
 
 
-def _make_rhs(c: RigConstants, aero: Mapping[str, Any], aero_off: bool, tare_speed: str,
+def _make_rhs(c: Psr2DofConstants, aero: Mapping[str, Any], aero_off: bool, tare_speed: str,
               lib: tuple[Any, ...], full: bool) -> _Rhs:
     """Build f(γ, γ̇, θ, θ̇, η_delayed) -> (γ̈, θ̈[, outputs...]) with constants in closure cells.
 
@@ -626,7 +626,7 @@ class Psr2DofModel:
             r_cp γ̇ sin γ)``). The tare coefficients stay functions of γ in all three.
     """
 
-    def __init__(self, constants: RigConstants, aero: Mapping[str, float],
+    def __init__(self, constants: Psr2DofConstants, aero: Mapping[str, float],
                  aero_off: bool = False, tare_speed: str = 'model') -> None:
         """Build the right-hand sides; see the class docstring for the arguments."""
         if tare_speed not in TARE_SPEEDS:
@@ -655,7 +655,7 @@ class Psr2DofModel:
         Returns:
             The model.
         """
-        return cls(RigConstants.from_config(cfg), _merge_aero(cfg.aero, aero), aero_off,
+        return cls(Psr2DofConstants.from_config(cfg), _merge_aero(cfg.aero, aero), aero_off,
                    tare_speed)
 
     def with_aero(self, aero: AeroConfig | Mapping[str, float]) -> Psr2DofModel:
@@ -1039,7 +1039,7 @@ def gimbal_angle(theta: ArrayLike, gamma: ArrayLike) -> Any:
     return np.asarray(theta) - np.asarray(gamma)
 
 
-def wind_off_heave_angle(cfg: RigConfig | RigConstants) -> float:
+def wind_off_heave_angle(cfg: RigConfig | Psr2DofConstants) -> float:
     """Wind-off static heave angle γ_e, rad.
 
     The potential ``-A cos γ + B cos(φ - γ)`` equals ``-R cos(γ - γ_e)`` with
@@ -1052,12 +1052,12 @@ def wind_off_heave_angle(cfg: RigConfig | RigConstants) -> float:
     Returns:
         γ_e, rad (negative: an aft counterbalance swings the model forward wind-off).
     """
-    c = cfg if isinstance(cfg, RigConstants) else RigConstants.from_config(cfg)
+    c = cfg if isinstance(cfg, Psr2DofConstants) else Psr2DofConstants.from_config(cfg)
     a, b = c.pendulum_moment, c.counterbalance_moment
     return math.atan2(-b * math.sin(c.phi), a - b * math.cos(c.phi))
 
 
-def heave_frequency_small(cfg: RigConfig | RigConstants) -> float:
+def heave_frequency_small(cfg: RigConfig | Psr2DofConstants) -> float:
     """Analytic small-oscillation heave frequency with aerodynamics off, rad/s.
 
     From the potential in ``wind_off_heave_angle``: ``ω² = R / I_γ`` with
@@ -1073,7 +1073,7 @@ def heave_frequency_small(cfg: RigConfig | RigConstants) -> float:
     Raises:
         Psr2DofError: If the rig has no gravity stiffness (perfectly balanced) or no inertia.
     """
-    c = cfg if isinstance(cfg, RigConstants) else RigConstants.from_config(cfg)
+    c = cfg if isinstance(cfg, Psr2DofConstants) else Psr2DofConstants.from_config(cfg)
     a, b = c.pendulum_moment, c.counterbalance_moment
     stiffness = math.hypot(a - b * math.cos(c.phi), b * math.sin(c.phi))
     if stiffness <= 0.0 or c.heave_inertia <= 0.0:
@@ -1262,7 +1262,7 @@ def _merge_aero(base: Any, override: Any) -> dict[str, float]:
 
 __all__ = [
     'AERO_KEYS', 'TARE_SPEEDS', 'Psr2DofError', 'Psr2DofModel', 'Psr2DofOutputs',
-    'Psr2DofSensitivities', 'RigConstants', 'SimResult', 'TareFit', 'TrimResult',
+    'Psr2DofSensitivities', 'Psr2DofConstants', 'SimResult', 'TareFit', 'TrimResult',
     'fit_strut_tare', 'gimbal_angle', 'heave_frequency_small', 'held_input',
     'wind_off_heave_angle',
 ]

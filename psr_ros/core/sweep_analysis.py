@@ -71,8 +71,8 @@ from psr_ros.core.onset_fit import (
     fit_curve,
     onset_shape,
 )
+from psr_ros.core.progress import progress_bar
 from psr_ros.errors import AnalysisError, InputError
-from psr_ros.progress import progress_bar
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -1352,7 +1352,7 @@ def analyze_sweep(records: SweepColumns | Sequence[SweepColumns],
         records: RigSample columns (``read_columns``) of the sweep(s); several records (e.g.
             the decreasing and the increasing run) are pooled.
         options: Settings.
-        progress: Show a progress bar over the records (``psr_ros.progress``).
+        progress: Show a progress bar over the records (``psr_ros.core.progress``).
         sources: Record names for the result.
 
     Returns:

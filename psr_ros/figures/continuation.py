@@ -23,7 +23,7 @@ from psr_ros.core.bifurcation_kind import BifurcationKind
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from psr_ros.core.continuation import Branch, ContinuationResult
+    from psr_ros.core.continuation import ContinuationBranch, ContinuationResult
 
 __all__ = ['continuation_figure', 'save_continuation_figure']
 
@@ -46,7 +46,7 @@ def _runs(stable: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, ends)]
 
 
-def _draw_branch(ax: Axes, branch: Branch, colour: str) -> None:
+def _draw_branch(ax: Axes, branch: ContinuationBranch, colour: str) -> None:
     x = np.degrees(branch.parameter)
     # Each run goes from its first point to the first point of the next run, so the curve is
     # continuous; the style is that of the run.

@@ -29,6 +29,7 @@ __all__ = [
     'fit_figure',
     'loads_figure',
     'save_identification_figures',
+    'save_identification_report',
     'sensitivity_figure',
     'tare_figure',
 ]
@@ -230,3 +231,23 @@ def tare_figure(gamma: np.ndarray, cl: np.ndarray, cd: np.ndarray, fit: TareFit)
     ax2.set_ylabel('C_D,st')
     ax2.legend(fontsize=8)
     return fig
+
+
+def save_identification_report(result: IdentificationResult, out_dir: Path | str,
+                               figures: bool = True) -> Path:
+    """The report folder: ``derivatives.json``, ``identification.json`` and the figures.
+
+    Args:
+        result: The identification.
+        out_dir: Folder (created if missing).
+        figures: Also draw ``fit.png`` and ``loads.png``.
+
+    Returns:
+        Path of ``derivatives.json``.
+    """
+    from psr_ros.core.identification import write_identification_json
+
+    path = write_identification_json(result, out_dir)
+    if figures:
+        save_identification_figures(result, Path(out_dir))
+    return path

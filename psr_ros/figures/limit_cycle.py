@@ -1,8 +1,9 @@
 """Figures of the tanh-envelope limit-cycle model: time history, phase plane, C_m surface.
 
-Everything is drawn from the result dataclasses of ``psr_ros.cli.model`` (nothing is computed
-here but unit conversion) on a ``matplotlib.figure.Figure`` with the Agg canvas, so no pyplot
-global state is touched and no display is needed. Angles are shown in degrees.
+Everything is drawn from the result dataclasses of ``psr_ros.core.limit_cycle_offline``
+(nothing is computed here but unit conversion) on a ``matplotlib.figure.Figure`` with the Agg
+canvas, so no pyplot global state is touched and no display is needed. Angles are shown in
+degrees.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from psr_ros.cli.model import CmSurface, InvariantSet, SimulationHistory
+    from psr_ros.core.limit_cycle_offline import CmSurface, ModelInvariantSet, SimulationHistory
 
 __all__ = [
     'cm_surface_figure',
@@ -36,7 +37,7 @@ def _new_figure(width: float, height: float) -> Figure:
     return figure
 
 
-def _draw_sets(ax: Axes, sets: tuple[InvariantSet, ...]) -> None:
+def _draw_sets(ax: Axes, sets: tuple[ModelInvariantSet, ...]) -> None:
     """The invariant sets as ellipses in the (theta, q) plane: solid stable, dashed unstable."""
     chi = np.linspace(0.0, 2.0 * math.pi, 241)
     for s in sets:

@@ -309,9 +309,9 @@ class FitNode(ParameterizedNode):
         folder = Path(str(self.param('report_dir'))) / (
             f'{Path(bag).name or "bag"}-{time.strftime("%Y%m%d-%H%M%S")}'
             f'-{int(time.time() * 1e3) % 1000:03d}')
-        from psr_ros.cli.identify import write_identification_report
+        from psr_ros.figures.identification import save_identification_report
 
-        report = write_identification_report(result, folder,
+        report = save_identification_report(result, folder,
                                              figures=bool(self.param('write_figures')))
         return result, report
 

@@ -153,7 +153,7 @@ def test_small_oscillation_heave_frequency_matches_analytic() -> None:
 
 
 def test_counterbalance_geometry_matches_the_paper() -> None:
-    c = m.RigConstants.from_config(local_config())
+    c = m.Psr2DofConstants.from_config(local_config())
     assert c.r_cb == pytest.approx(math.hypot(0.525, 0.10))
     assert c.phi == pytest.approx(math.atan2(0.525, 0.10))
     # At γ = 0 the counterbalance moment is M_cb g x and it drives γ̈ < 0 (bottom forward).

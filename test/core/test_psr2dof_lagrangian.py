@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from psr_ros.core.psr2dof import AERO_KEYS, Psr2DofModel, RigConstants
+from psr_ros.core.psr2dof import AERO_KEYS, Psr2DofConstants, Psr2DofModel
 from psr_ros.core.rig_config import load_rig_config
 
 RIG = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
@@ -76,7 +76,7 @@ class Oracle:
     d_pitch: Callable[..., Any] | None
 
 
-def derive(c: RigConstants, dep: Departures, with_gradients: bool) -> Oracle:
+def derive(c: Psr2DofConstants, dep: Departures, with_gradients: bool) -> Oracle:
     """Derive the equations of motion of the rig with constants ``c`` (Gatto Eqs. 1-14)."""
     t = sp.Symbol('t')
     gamma = sp.Function('gamma')(t)
@@ -206,12 +206,12 @@ def relative_error(value: np.ndarray, truth: np.ndarray) -> float:
 
 
 @pytest.fixture(scope='module')
-def constants() -> RigConstants:
-    return RigConstants.from_config(load_rig_config(RIG))
+def constants() -> Psr2DofConstants:
+    return Psr2DofConstants.from_config(load_rig_config(RIG))
 
 
 @pytest.fixture(scope='module')
-def oracle(constants: RigConstants) -> Oracle:
+def oracle(constants: Psr2DofConstants) -> Oracle:
     return derive(constants, Departures(), with_gradients=True)
 
 
@@ -224,7 +224,7 @@ def states() -> np.ndarray:
     return rng.uniform(low, high, size=(N_STATES, 5)).T
 
 
-def test_right_hand_side_matches_the_lagrangian(oracle: Oracle, constants: RigConstants,
+def test_right_hand_side_matches_the_lagrangian(oracle: Oracle, constants: Psr2DofConstants,
                                                  states: np.ndarray) -> None:
     model = Psr2DofModel(constants, AERO)
     p = [AERO[n] for n in AERO_KEYS]
@@ -238,7 +238,7 @@ def test_right_hand_side_matches_the_lagrangian(oracle: Oracle, constants: RigCo
     assert relative_error(scalar[3], tdd[:200]) < RTOL
 
 
-def test_sensitivities_match_the_lagrangian(oracle: Oracle, constants: RigConstants,
+def test_sensitivities_match_the_lagrangian(oracle: Oracle, constants: Psr2DofConstants,
                                             states: np.ndarray) -> None:
     model = Psr2DofModel(constants, AERO)
     p = [AERO[n] for n in AERO_KEYS]
@@ -264,7 +264,7 @@ def test_sensitivities_match_the_lagrangian(oracle: Oracle, constants: RigConsta
     np.testing.assert_array_equal(b, sens.b_delta_e[:, 0])
 
 
-def test_oracle_rejects_a_tare_at_the_freestream(oracle: Oracle, constants: RigConstants,
+def test_oracle_rejects_a_tare_at_the_freestream(oracle: Oracle, constants: Psr2DofConstants,
                                                  states: np.ndarray) -> None:
     # The check can fail: the tare at ½ρV_o² (the model's former default) is not the paper's.
     p = [AERO[n] for n in AERO_KEYS]
@@ -275,7 +275,7 @@ def test_oracle_rejects_a_tare_at_the_freestream(oracle: Oracle, constants: RigC
 
 
 @pytest.mark.parametrize('switch', ['PRINTED_HEAVE_FORCE_SIGN', 'WIND_AXES', 'DELTA_V_OVER_V0'])
-def test_every_departure_from_the_printed_paper_matters(constants: RigConstants,
+def test_every_departure_from_the_printed_paper_matters(constants: Psr2DofConstants,
                                                          states: np.ndarray,
                                                          switch: str) -> None:
     # Flipping any one switch back to the printed paper gives equations the model does not
