@@ -11,8 +11,8 @@ from rosbags.highlevel import AnyReader
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from psr_ros.core.bag_columns import DEFAULT_TOPIC  # noqa: E402
-from psr_ros.core.bag_types import psr_typestore  # noqa: E402
+from psr_ros.core.bag.columns import DEFAULT_TOPIC  # noqa: E402
+from psr_ros.core.bag.types import psr_typestore  # noqa: E402
 
 
 def read_with_anyreader(path: Path, fields: Sequence[str]) -> dict[str, np.ndarray]:

@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from anyreader_baseline import read_with_anyreader  # noqa: E402
 
-from psr_ros.core.bag_columns import DEFAULT_TOPIC, VALUE_COLUMNS, read_columns  # noqa: E402
-from psr_ros.core.bag_types import RIG_SAMPLE, encode_rig_samples, psr_typestore  # noqa: E402
+from psr_ros.core.bag.columns import DEFAULT_TOPIC, VALUE_COLUMNS, read_columns  # noqa: E402
+from psr_ros.core.bag.types import RIG_SAMPLE, encode_rig_samples, psr_typestore  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000  # ns
 RATE = 1000.0  # Hz

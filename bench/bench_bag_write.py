@@ -25,8 +25,8 @@ from rosbags.rosbag2.enums import StoragePlugin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore, rig_sample_cdr  # noqa: E402
-from psr_ros.core.bag_writer import BagRecorder  # noqa: E402
+from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore, rig_sample_cdr  # noqa: E402
+from psr_ros.core.bag.writer import BagRecorder  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000  # ns
 TOPIC = '/psr/rig/sample'

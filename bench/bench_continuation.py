@@ -21,12 +21,12 @@ import math  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from psr_ros.core.continuation import ContinuationResult, bifurcation_diagram  # noqa: E402
-from psr_ros.core.continuation_models import (  # noqa: E402
+from psr_ros.core.continuation.problems import (  # noqa: E402
     ModelSetup,
     emulator_problem,
     estimator_problem,
 )
+from psr_ros.core.continuation.solver import ContinuationResult, bifurcation_diagram  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -57,9 +57,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--repeat', type=int, default=3)
     args = parser.parse_args()
-    from psr_ros.core.limit_cycle_table import load_table
-    from psr_ros.core.plant_1dof import Plant1Dof
-    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
+    from psr_ros.core.limit_cycle.table import load_table
+    from psr_ros.core.rig.config import load_rig_config
 
     table = load_table(CONFIG / 'models' / 'hawk_table1.yaml')
     report('estimator (tanh-envelope, hawk_table1)', *run(estimator_problem(table), args.repeat))

@@ -23,8 +23,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from psr_ros.core.limit_cycle_model import predict_next  # noqa: E402
-from psr_ros.core.limit_cycle_table import LimitCycleTable, load_table  # noqa: E402
+from psr_ros.core.limit_cycle.model import predict_next  # noqa: E402
+from psr_ros.core.limit_cycle.table import LimitCycleTable, load_table  # noqa: E402
 
 TABLE = Path(__file__).resolve().parents[1] / 'config' / 'models' / 'hawk_table1.yaml'
 

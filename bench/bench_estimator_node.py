@@ -39,8 +39,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from psr_ros.core.limit_cycle_model import simulate
-from psr_ros.core.limit_cycle_table import load_table
+from psr_ros.core.limit_cycle.model import simulate
+from psr_ros.core.limit_cycle.table import load_table
 from psr_ros.nodes.common import ESTIMATOR_ESTIMATE, RIG_SAMPLE, SAMPLE_QOS, run_node
 from psr_ros.nodes.estimator_node import EstimatorNode
 

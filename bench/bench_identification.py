@@ -3,8 +3,8 @@
 Not a test. The record is the paper's excitation (+10 deg x 0.2 s tailplane impulse from trim,
 0.05 deg white noise on θ and γ, 50 ms delay) simulated with the shipped M2370 rig.
 
-* fast: ``psr_ros.core.identification.identify`` with its defaults (delay grid 0.01-0.4 s
-  every 20 ms with coarse fits, bounded-Brent refinement, curvature points, error bars),
+* fast: ``psr_ros.core.derivatives.identification.identify`` with its defaults (delay grid 0.01-0.4
+s every 20 ms with coarse fits, bounded-Brent refinement, curvature points, error bars),
   started from derivatives 20 % off the truth.
 * naive: the straightforward implementation: every residual evaluation integrates the model
   with ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-6, max_step 5 ms so the 0.2 s impulse
@@ -28,14 +28,14 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
-from psr_ros.core.excitation import impulse_record
-from psr_ros.core.identification import (
+from psr_ros.core.derivatives.identification import (
     PARAMETER_NAMES,
     IdentificationOptions,
     identify,
     model_from_config,
 )
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.emulation.excitation import impulse_record
+from psr_ros.core.rig.config import load_rig_config
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 DELAY = 0.05

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from psr_ros.core.psr2dof import Psr2DofConstants, Psr2DofModel
+from psr_ros.core.derivatives.psr2dof import Psr2DofConstants, Psr2DofModel
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 DEG = math.pi / 180.0
@@ -44,7 +44,7 @@ FALLBACK_AERO = {
 def load_model() -> tuple[Psr2DofModel, str]:
     """The shipped M2370 model, or the fallback numbers if the file is not there."""
     if CONFIG.is_file():
-        from psr_ros.core.rig_config import load_rig_config
+        from psr_ros.core.rig.config import load_rig_config
 
         return Psr2DofModel.from_config(load_rig_config(CONFIG)), CONFIG.name
     return Psr2DofModel(FALLBACK_CONSTANTS, FALLBACK_AERO), 'built-in M2370 numbers'

@@ -26,7 +26,7 @@ TICKS = os.sysconf('SC_CLK_TCK')
 
 BARE_READER = """
 import sys, time, serial
-from psr_ros.core.rig_link import RigLink, LinkSample
+from psr_ros.core.rig.link import RigLink, LinkSample
 port = serial.serial_for_url(sys.argv[1], timeout=0.02)
 link, n, end = RigLink(), 0, time.monotonic() + float(sys.argv[2])
 while time.monotonic() < end:
@@ -85,7 +85,7 @@ def main() -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from psr_interfaces.msg import RigSample
 
-    from psr_ros.core.bag_columns import read_columns
+    from psr_ros.core.bag.columns import read_columns
     from psr_ros.nodes.common import SAMPLE_QOS
 
     with tempfile.TemporaryDirectory() as tmp_name:

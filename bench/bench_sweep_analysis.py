@@ -21,9 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from anyreader_baseline import read_with_anyreader  # noqa: E402
 
-from psr_ros.core.bag_columns import read_columns  # noqa: E402
-from psr_ros.core.sweep_analysis import analyze_sweep  # noqa: E402
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag  # noqa: E402
+from psr_ros.core.bag.columns import read_columns  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record, write_bag  # noqa: E402
+from psr_ros.core.sweep.analysis import analyze_sweep  # noqa: E402
 
 DEG = math.pi / 180.0
 FIELDS = ('theta', 'q', 'delta_e', 'delta_e_cmd', 'status')

@@ -19,8 +19,8 @@ import numpy as np
 
 from psr_ros.core.cbc.branch import ContinuationOptions
 from psr_ros.core.cbc.run import CbcPlan, simulate_cbc
-from psr_ros.core.plant_family import plant_from_config
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.emulation.plant_family import plant_from_config
+from psr_ros.core.rig.config import load_rig_config
 
 DEG = math.pi / 180.0
 RIGS = Path(__file__).resolve().parents[1] / 'config' / 'rigs'

@@ -28,11 +28,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from psr_ros.core.damping_dwells import DwellOptions, analyze_dwells  # noqa: E402
-from psr_ros.core.plant_1dof import Plant1Dof  # noqa: E402
-from psr_ros.core.rig_config import load_rig_config  # noqa: E402
-from psr_ros.core.sweep_analysis import analyze_sweep  # noqa: E402
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record  # noqa: E402
+from psr_ros.core.emulation.plant_energy_radius import Plant1Dof  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record  # noqa: E402
+from psr_ros.core.rig.config import load_rig_config  # noqa: E402
+from psr_ros.core.sweep.analysis import analyze_sweep  # noqa: E402
+from psr_ros.core.sweep.damping_dwells import DwellOptions, analyze_dwells  # noqa: E402
 
 DEG = math.pi / 180.0
 PAPER_RATE = 25.0 * DEG / 3600.0

@@ -33,15 +33,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from psr_ros.core.bag_columns import read_columns  # noqa: E402
-from psr_ros.core.plant_1dof import GroundTruth1Dof  # noqa: E402
-from psr_ros.core.plant_family import plant_from_config  # noqa: E402
-from psr_ros.core.rig_config import RigConfig, load_rig_config  # noqa: E402
-from psr_ros.core.sweep_analysis import SweepAnalysis, analyze_sweep  # noqa: E402
-from psr_ros.core.sweep_simulation import (  # noqa: E402
+from psr_ros.core.bag.columns import read_columns  # noqa: E402
+from psr_ros.core.emulation.plant_energy_radius import GroundTruth1Dof  # noqa: E402
+from psr_ros.core.emulation.plant_family import plant_from_config  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import (  # noqa: E402
     SweepProfile,
     simulate_record,
 )
+from psr_ros.core.rig.config import RigConfig, load_rig_config  # noqa: E402
+from psr_ros.core.sweep.analysis import SweepAnalysis, analyze_sweep  # noqa: E402
 
 DEG = math.pi / 180.0
 PAPER_RATE = 25.0 * DEG / 3600.0

@@ -1,8 +1,8 @@
 """Offline jobs (campaign and sensitivity fits) on a Dask distributed cluster.
 
 ``dask_job_map(address)`` connects to a running scheduler and yields a
-``psr_ros.core.identification.JobMap`` that submits every job to the cluster's workers. The
-workers need psr_ros importable (the same version), since the job functions are sent by name.
+``psr_ros.core.derivatives.identification.JobMap`` that submits every job to the cluster's workers.
+The workers need psr_ros importable (the same version), since the job functions are sent by name.
 ``distributed`` is imported only here, so the commands that do not use a cluster do not pay
 for its import.
 """
@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
-    from psr_ros.core.identification import JobMap
+    from psr_ros.core.derivatives.identification import JobMap
 
 __all__ = ['CONNECT_TIMEOUT', 'SchedulerError', 'dask_job_map']
 

@@ -226,8 +226,8 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
     that show it, and hold the truth within VERDICT_Z of its own standard error. The
     hysteresis band (its edges are the jumps already checked) must be found.
     """
-    from psr_ros.core.plant_1dof import Plant1Dof
-    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
+    from psr_ros.core.rig.config import load_rig_config
     from psr_ros.paths import config_directory
 
     plant = Plant1Dof.from_config(load_rig_config(config_directory() / 'rigs' /
@@ -303,7 +303,7 @@ def derivative_check(value: float, std_error: float, truth: float) -> tuple[bool
 
 def compare_derivatives(derivatives_json: Path) -> tuple[bool, list[str]]:
     """Identified derivatives against the emulator's; returns (all within, report)."""
-    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.core.rig.config import load_rig_config
     from psr_ros.paths import config_directory
 
     rig = load_rig_config(config_directory() / 'rigs' / 'm2370_2dof.yaml')
@@ -346,7 +346,7 @@ def run_demo(options: DemoOptions) -> int:
     _psr('model', 'build', str(bag), '--out', str(model))  # table.yaml and table.png
     _psr('model', 'validate', '--table', str(model / 'table.yaml'), '--bag', str(bag), '--out',
          str(validation))
-    from psr_ros.core.limit_cycle_table import load_table
+    from psr_ros.core.limit_cycle.table import load_table
 
     low, high = (math.degrees(x) for x in load_table(model / 'table.yaml').delta_e_range)
     # Exit 1 here means a branch could not be finished; the diagram and the reason are still

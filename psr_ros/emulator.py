@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from psr_ros.core import protocol as p
-from psr_ros.core.rig_config import load_rig_config
-from psr_ros.core.rig_firmware import RigFirmware
-from psr_ros.core.rig_plants import build_firmware
+from psr_ros.core.emulation.firmware import RigFirmware
+from psr_ros.core.emulation.rig_physics import build_firmware
+from psr_ros.core.rig import protocol as p
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.errors import InputError
 
 STATUS_PERIOD = 1.0     # s of rig time between STATUS frames

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from psr_ros.core import protocol as p
+from psr_ros.core.rig import protocol as p
 
 REPO = Path(__file__).resolve().parent.parent
 

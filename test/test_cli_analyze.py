@@ -16,12 +16,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
 from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
 
 from psr_ros.cli import analyze, model, model_build  # noqa: E402
-from psr_ros.core.limit_cycle_table import load_table  # noqa: E402
-from psr_ros.core.sweep_simulation import (  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import (  # noqa: E402
     SweepProfile,
     simulate_record,
     write_bag,
 )
+from psr_ros.core.limit_cycle.table import load_table  # noqa: E402
 from psr_ros.errors import AnalysisError, PsrError  # noqa: E402
 
 DEG = math.pi / 180.0
@@ -120,7 +120,7 @@ def test_model_build_takes_the_sweep_managers_word(tmp_path: Path) -> None:
 @pytest.fixture(scope='module')
 def dwell_plan_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A damping-dwell plan on both sides of the stable range, in a quiet tunnel."""
-    from psr_ros.core.rig_config import DampingDwellsConfig
+    from psr_ros.core.rig.config import DampingDwellsConfig
 
     doublets = DampingDwellsConfig(amplitude=0.25 * DEG, half_period=0.5, spacing=8.0,
                                    doublets_per_dwell=3)

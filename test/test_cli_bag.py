@@ -10,8 +10,8 @@ import pytest
 
 from psr_ros.cli import bag as bag_cli
 from psr_ros.cli import main as cli_main
-from psr_ros.core.bag_types import RIG_SAMPLE, rig_sample_cdr
-from psr_ros.core.bag_writer import BagRecorder
+from psr_ros.core.bag.types import RIG_SAMPLE, rig_sample_cdr
+from psr_ros.core.bag.writer import BagRecorder
 
 T0 = 1_700_000_000_000_000_000
 RIG = '/psr/rig/sample'

@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from psr_ros.cli import continuation
-from psr_ros.core.continuation import bifurcation_diagram
-from psr_ros.core.continuation_models import estimator_problem
-from psr_ros.core.limit_cycle_table import load_table
+from psr_ros.core.continuation.problems import estimator_problem
+from psr_ros.core.continuation.solver import bifurcation_diagram
+from psr_ros.core.limit_cycle.table import load_table
 from psr_ros.errors import InputError, PsrError
 from psr_ros.figures.continuation import continuation_figure
 from psr_ros.paths import config_directory

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
-from psr_ros.core.excitation import impulse_record, write_record_bag
-from psr_ros.core.identification import PARAMETER_NAMES, model_from_config
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.derivatives.identification import PARAMETER_NAMES, model_from_config
+from psr_ros.core.emulation.excitation import impulse_record, write_record_bag
+from psr_ros.core.rig.config import load_rig_config
 
 RIG = Path(__file__).resolve().parents[1] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 Run = Callable[..., tuple[int, str, str]]

@@ -20,8 +20,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
-from psr_ros.core import protocol as p
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.rig import protocol as p
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.nodes.daq_node import DaqNode
 
 REPO = Path(__file__).resolve().parent.parent

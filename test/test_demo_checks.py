@@ -91,8 +91,8 @@ def test_a_delay_off_by_5_ms_fails_and_the_live_ones_pass() -> None:
 @pytest.fixture(scope='module')
 def demo_records(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """bifurcation.json of offline round trips at the demo's rate (twice the paper's)."""
-    from psr_ros.core.sweep_analysis import analyze_sweep
-    from psr_ros.core.sweep_simulation import SweepProfile, simulate_record
+    from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record
+    from psr_ros.core.sweep.analysis import analyze_sweep
 
     out = []
     folder = tmp_path_factory.mktemp('demo_verdict')

@@ -15,8 +15,8 @@ from psr_interfaces.msg import ModelEstimate, RigSample
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from psr_ros.core.limit_cycle_model import SimulationResult, predict_next, simulate
-from psr_ros.core.limit_cycle_table import load_table
+from psr_ros.core.limit_cycle.model import SimulationResult, predict_next, simulate
+from psr_ros.core.limit_cycle.table import load_table
 from psr_ros.nodes.common import SAMPLE_QOS
 from psr_ros.nodes.estimator_node import EstimatorNode
 

@@ -22,10 +22,10 @@ from rclpy.parameter import Parameter
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
 
-from psr_ros.core.bag_types import psr_typestore
-from psr_ros.core.excitation import impulse_record, write_record_bag
-from psr_ros.core.identification import PARAMETER_NAMES, model_from_config
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.bag.types import psr_typestore
+from psr_ros.core.derivatives.identification import PARAMETER_NAMES, model_from_config
+from psr_ros.core.emulation.excitation import impulse_record, write_record_bag
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.nodes.fit_node import FitNode
 
 RIG = Path(__file__).resolve().parents[1] / 'config' / 'rigs' / 'm2370_2dof.yaml'
@@ -186,8 +186,8 @@ def test_bad_requests_fail_with_a_fix(ros, bag: Path, tmp_path: Path, case: str,
 def test_limit_cycle_model_service_builds_a_loadable_table(ros, tmp_path: Path) -> None:
     from psr_interfaces.srv import BuildLimitCycleModel
 
-    from psr_ros.core.limit_cycle_table import load_table
-    from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag
+    from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record, write_bag
+    from psr_ros.core.limit_cycle.table import load_table
 
     deg = math.pi / 180
     profile = SweepProfile.round_trip(0.0, -25.0 * deg, 2 * 25.0 * deg / 3600.0)
@@ -236,7 +236,7 @@ def test_limit_cycle_model_output_stays_in_report_dir(ros, tmp_path: Path, outpu
                                                       needle: str) -> None:
     from psr_interfaces.srv import BuildLimitCycleModel
 
-    from psr_ros.core.sweep_simulation import SweepProfile, simulate_record, write_bag
+    from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record, write_bag
 
     deg = math.pi / 180
     sweep_bag = write_bag(simulate_record(SweepProfile.round_trip(0.0, -2 * deg, 0.01 * deg),

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.core.bag_columns import read_columns
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.bag.columns import read_columns
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.demo import (
     DERIVATIVE_TOLERANCE,
     RESOLVED_FRACTION,

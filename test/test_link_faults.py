@@ -23,7 +23,7 @@ from psr_interfaces.srv import StartSweep
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool, Trigger
 
-from psr_ros.core import protocol as p
+from psr_ros.core.rig import protocol as p
 from psr_ros.nodes.daq_node import DaqNode
 from psr_ros.nodes.sweep_node import SweepNode
 

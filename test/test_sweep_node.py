@@ -22,8 +22,8 @@ from rclpy.publisher import Publisher
 from std_srvs.srv import SetBool, Trigger
 from test_daq_node import Emulator, make_node
 
-from psr_ros.core.damping_dwells import find_doublets
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.rig.config import load_rig_config
+from psr_ros.core.sweep.damping_dwells import find_doublets
 from psr_ros.nodes.sweep_node import SweepNode
 
 REPO = Path(__file__).resolve().parent.parent

@@ -74,7 +74,7 @@ rig:
                                # hysteresis band, as the paper reports, and blur its edges)
 
   # Optional: the tailplane doublets of damping-dwell plans (StartSweep dwell_delta_e; the
-  # analysis is psr_ros.core.damping_dwells). At each level: spacing, then per doublet
+  # analysis is psr_ros.core.sweep.damping_dwells). At each level: spacing, then per doublet
   # +amplitude for half_period, -amplitude for half_period, and spacing of free response.
   damping_dwells:
     amplitude_deg: 0.5         # deg: a ~1.2 deg free response near the onsets, 3.5x the
@@ -109,7 +109,7 @@ rig:
     max_control_deg: 8.0        # abort when |delta_e - delta_e0| exceeds this, deg
     max_tracking_error_deg: 4.0 # abort when |theta - theta*| exceeds this (loss of lock), deg
 
-  # Optional, dof 1 only: the physics twin (psr_ros.core.plant_1dof) and its bifurcation
+  # Optional, dof 1 only: the physics twin (psr_ros.core.emulation.plant_energy_radius) and its bifurcation
   # structure; the single source of its numbers. See docs/emulator_ground_truth.md.
   #   theta'' = (V/Vo)^2 [-omega^2 (theta - trim) - D(rho) theta'],
   #   rho = (theta - trim)^2 + (theta'/omega)^2, D vanishing on every cycle's circle.

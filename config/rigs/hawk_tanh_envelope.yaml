@@ -1,6 +1,6 @@
 # 1-DOF pitch rig whose plant is the tanh-envelope limit-cycle model of Table 1.
 #
-# A test plant of the sweep analysis (psr_ros.core.plant_tanh_envelope): the model of
+# A test plant of the sweep analysis (psr_ros.core.emulation.plant_tanh_envelope): the model of
 # Davidson, Lowenberg & di Bernardo 2003, "Experimental analysis and modelling of limit cycles
 # in a dynamic wind-tunnel rig", Sec. V, as an ODE: theta = trim(delta_e) + Psi sin(chi),
 # chi' = omega, and the amplitude follows the model's logistic envelope law

@@ -1,7 +1,7 @@
 # 1-DOF pitch rig with a Stuart-Landau test plant: a subcritical Hopf at -12 deg and a cyclic
 # fold at -14 deg, with hysteresis between them.
 #
-# A test plant of the sweep analysis (psr_ros.core.plant_stuart_landau): the quintic Hopf
+# A test plant of the sweep analysis (psr_ros.core.emulation.plant_stuart_landau): the quintic Hopf
 # normal form
 #   z' = (mu + i omega) z + b |z|^2 z - c |z|^4 z,   theta = trim(delta_e) + Re z,
 #   mu = m (delta_e - delta_e_H)  (the fixed point is stable below the Hopf),

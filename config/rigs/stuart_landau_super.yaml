@@ -1,6 +1,6 @@
 # 1-DOF pitch rig with a Stuart-Landau test plant: a supercritical Hopf at -9.5 deg.
 #
-# A test plant of the sweep analysis (psr_ros.core.plant_stuart_landau): the Hopf normal form
+# A test plant of the sweep analysis (psr_ros.core.emulation.plant_stuart_landau): the Hopf normal form
 #   z' = (mu + i omega) z - l |z|^2 z,   theta = trim(delta_e) + Re z,
 #   mu = m (delta_e_H - delta_e)  (cycles below the Hopf),
 # driven by a white pitch-acceleration disturbance and the Hawk rig's tunnel turbulence.

@@ -7,8 +7,8 @@ phase-plane density and time history at one deflection into ``DIR/phase_<DEG>deg
 ``psr analyze dwells BAG [BAG ...]
 --out DIR`` writes ``DIR/damping.json`` (per-level decay rates and the Hopf onsets where they
 extrapolate to zero; degrees) and ``DIR/damping.png``. Bags are read with
-``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep_analysis`` or
-``psr_ros.core.damping_dwells`` and rendered from its result.
+``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep.analysis`` or
+``psr_ros.core.sweep.damping_dwells`` and rendered from its result.
 """
 
 from __future__ import annotations
@@ -29,13 +29,13 @@ from psr_ros.cli.arguments import (
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:  # the core loads only when a command runs: `psr --help` stays fast
-    from psr_ros.core.sweep_analysis import SweepAnalysisOptions
+    from psr_ros.core.sweep.analysis import SweepAnalysisOptions
 
 __all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'phase_file_name', 'register']
 
 
 def _options(args: argparse.Namespace) -> SweepAnalysisOptions:
-    from psr_ros.core.sweep_analysis import SweepAnalysisOptions
+    from psr_ros.core.sweep.analysis import SweepAnalysisOptions
 
     kw = {}
     if args.q_tol is not None:
@@ -56,8 +56,8 @@ def _write(out: Path, stem: str, analysis: Any, figure: Callable[[Any], Any]) ->
 
 
 def handle_sweep(args: argparse.Namespace) -> int:
-    from psr_ros.core.bag_columns import read_columns
-    from psr_ros.core.sweep_analysis import analyze_sweep
+    from psr_ros.core.bag.columns import read_columns
+    from psr_ros.core.sweep.analysis import analyze_sweep
     from psr_ros.figures.sweep import bifurcation_figure
 
     opts = _options(args)
@@ -84,8 +84,8 @@ def handle_sweep(args: argparse.Namespace) -> int:
 
 
 def handle_dwells(args: argparse.Namespace) -> int:
-    from psr_ros.core.bag_columns import read_columns
-    from psr_ros.core.damping_dwells import DwellOptions, analyze_dwells
+    from psr_ros.core.bag.columns import read_columns
+    from psr_ros.core.sweep.damping_dwells import DwellOptions, analyze_dwells
     from psr_ros.figures.damping import damping_figure
 
     kw: dict[str, object] = {'model': args.model, 'hopf_model': args.hopf_model}
@@ -119,8 +119,8 @@ def handle_dwells(args: argparse.Namespace) -> int:
 
 
 def handle_phase(args: argparse.Namespace) -> int:
-    from psr_ros.core.bag_columns import read_columns
-    from psr_ros.core.sweep_analysis import phase_portrait
+    from psr_ros.core.bag.columns import read_columns
+    from psr_ros.core.sweep.analysis import phase_portrait
     from psr_ros.figures.sweep import phase_figure, save
 
     if not args.width > 0:

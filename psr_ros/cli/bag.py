@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 
 from psr_ros.cli.arguments import add_output_folder, output_folder
-from psr_ros.core.bag_storage import find_bags
-from psr_ros.core.bag_tools import (
+from psr_ros.core.bag.storage import find_bags
+from psr_ros.core.bag.tools import (
     bag_info,
     export_bag,
     format_info,

@@ -16,17 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from psr_ros.cli.arguments import add_output_folder
-from psr_ros.core.continuation import (
-    ContinuationOptions,
-    ContinuationResult,
-    bifurcation_diagram,
-)
-from psr_ros.core.continuation_models import (
+from psr_ros.core.continuation.problems import (
     ModelSetup,
     emulator_problem,
     estimator_problem,
     load_derivatives,
     psr2dof_problem,
+)
+from psr_ros.core.continuation.solver import (
+    ContinuationOptions,
+    ContinuationResult,
+    bifurcation_diagram,
 )
 from psr_ros.errors import AnalysisError, InputError
 
@@ -103,20 +103,20 @@ def _setup(args: argparse.Namespace) -> tuple[ModelSetup, str]:
         if args.table is None:
             raise InputError('--model estimator needs --table FILE (e.g. '
                              'config/models/hawk_table1.yaml)')
-        from psr_ros.core.limit_cycle_table import load_table
+        from psr_ros.core.limit_cycle.table import load_table
 
         table = load_table(args.table)
         return estimator_problem(table), f'estimator:{args.table}'
     if args.rig is None:
         raise InputError(f'--model {args.model} needs --rig FILE (a config/rigs/*.yaml)')
-    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.core.rig.config import load_rig_config
 
     cfg = load_rig_config(args.rig)
     if args.model == 'emulator':
-        from psr_ros.core.plant_1dof import Plant1Dof
+        from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
 
         return emulator_problem(Plant1Dof.from_config(cfg)), f'emulator:{args.rig}'
-    from psr_ros.core.psr2dof import Psr2DofError, Psr2DofModel
+    from psr_ros.core.derivatives.psr2dof import Psr2DofError, Psr2DofModel
 
     aero = load_derivatives(args.derivatives) if args.derivatives is not None else None
     try:

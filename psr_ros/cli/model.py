@@ -10,7 +10,7 @@ subcommands to the same group (e.g. ``model build``, ``model validate``) from th
         parser = model_subparsers(subparsers).add_parser('build', help='...')
         parser.set_defaults(handler=handle_build)
 
-The computations are ``psr_ros.core.limit_cycle_offline``'s; CSV, JSON, text and figures are
+The computations are ``psr_ros.core.limit_cycle.offline``'s; CSV, JSON, text and figures are
 rendered from its results. Degrees on the command line and in every output; SI radians inside.
 """
 
@@ -27,14 +27,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psr_ros.cli.arguments import add_output_folder, add_removed_option, finite_float
-from psr_ros.core.limit_cycle_model import Attractor, RigConstants, attractors
-from psr_ros.core.limit_cycle_offline import (
+from psr_ros.core.limit_cycle.model import Attractor, RigConstants, attractors
+from psr_ros.core.limit_cycle.offline import (
     SimulationHistory,
     compute_cm_surface,
     run_simulation,
 )
-from psr_ros.core.limit_cycle_table import LimitCycleTable, TableError, load_table
-from psr_ros.core.rig_config import RigConfigError, load_rig_config
+from psr_ros.core.limit_cycle.table import LimitCycleTable, TableError, load_table
+from psr_ros.core.rig.config import RigConfigError, load_rig_config
 from psr_ros.errors import InputError
 from psr_ros.paths import config_directory
 

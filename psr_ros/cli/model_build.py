@@ -27,7 +27,7 @@ TABLE_PNG = 'table.png'
 
 
 def handle_build(args: argparse.Namespace) -> int:
-    from psr_ros.core.model_builder import BuildOptions, build_model_from_bags, write_table
+    from psr_ros.core.limit_cycle.builder import BuildOptions, build_model_from_bags, write_table
 
     if not args.row_step > 0:
         raise InputError(f'--row-step must be > 0 deg, got {args.row_step:g}')
@@ -49,9 +49,9 @@ def handle_build(args: argparse.Namespace) -> int:
 
 
 def handle_validate(args: argparse.Namespace) -> int:
-    from psr_ros.core.bag_columns import read_columns
-    from psr_ros.core.limit_cycle_table import TableError, load_table
-    from psr_ros.core.model_builder import validate_model
+    from psr_ros.core.bag.columns import read_columns
+    from psr_ros.core.limit_cycle.builder import validate_model
+    from psr_ros.core.limit_cycle.table import TableError, load_table
     from psr_ros.figures.sweep import save, validation_figure
 
     if not args.segment > 0:

@@ -15,7 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 if TYPE_CHECKING:
-    from psr_ros.core.damping_dwells import DwellAnalysis
+    from psr_ros.core.sweep.damping_dwells import DwellAnalysis
 
 __all__ = ['damping_figure']
 

@@ -1,6 +1,6 @@
 """Figures of the tanh-envelope limit-cycle model: time history, phase plane, C_m surface.
 
-Everything is drawn from the result dataclasses of ``psr_ros.core.limit_cycle_offline``
+Everything is drawn from the result dataclasses of ``psr_ros.core.limit_cycle.offline``
 (nothing is computed here but unit conversion) on a ``matplotlib.figure.Figure`` with the Agg
 canvas, so no pyplot global state is touched and no display is needed. Angles are shown in
 degrees.
@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from psr_ros.core.limit_cycle_offline import CmSurface, ModelInvariantSet, SimulationHistory
+    from psr_ros.core.limit_cycle.offline import CmSurface, ModelInvariantSet, SimulationHistory
 
 __all__ = [
     'cm_surface_figure',

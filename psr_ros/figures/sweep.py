@@ -26,8 +26,8 @@ from matplotlib.figure import Figure
 from psr_ros.core.bifurcation_kind import BifurcationKind
 
 if TYPE_CHECKING:
-    from psr_ros.core.model_builder import ModelBuild, ValidationResult
-    from psr_ros.core.sweep_analysis import PhasePortrait, SweepAnalysis
+    from psr_ros.core.limit_cycle.builder import ModelBuild, ValidationResult
+    from psr_ros.core.sweep.analysis import PhasePortrait, SweepAnalysis
 
 __all__ = ['bifurcation_figure', 'model_figure', 'phase_figure', 'save', 'validation_figure']
 

@@ -35,17 +35,17 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
-from psr_ros.core import protocol as p
-from psr_ros.core.rig_clock import RigClockMapping
-from psr_ros.core.rig_config import RigConfig, load_rig_config
-from psr_ros.core.rig_link import LinkSample, LinkState, RigLink
-from psr_ros.core.tailplane_guard import (
+from psr_ros.core.rig import protocol as p
+from psr_ros.core.rig.clock import RigClockMapping
+from psr_ros.core.rig.config import RigConfig, load_rig_config
+from psr_ros.core.rig.guard import (
     CONFIRM_TIMEOUT,
     GuardFlag,
     RigOrder,
     ServoEnvelope,
     TailplaneGuard,
 )
+from psr_ros.core.rig.link import LinkSample, LinkState, RigLink
 from psr_ros.nodes.common import (
     DIAGNOSTICS,
     MIRROR_QOS,

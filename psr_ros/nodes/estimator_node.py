@@ -1,7 +1,7 @@
 """Limit-cycle model estimator node: one ModelEstimate per RigSample.
 
 For every sample on ``rig/sample`` the node runs the tanh-envelope model of
-``psr_ros.core.limit_cycle_model`` at the sample's tailplane angle and publishes on
+``psr_ros.core.limit_cycle.model`` at the sample's tailplane angle and publishes on
 ``estimator/estimate`` (stamp = the sample's stamp) the model state at this sample (theta_ddot,
 C_m, trim, A, A_u, omega, K, tau, phi), the prediction of the next sample (theta, q) by the
 exact frozen-parameter flow over dt, and the innovations (measured minus the prediction made
@@ -31,9 +31,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from psr_interfaces.msg import ModelEstimate, RigSample
 from std_srvs.srv import Trigger
 
-from psr_ros.core.limit_cycle_model import predict_next
-from psr_ros.core.limit_cycle_table import LimitCycleTable, TableError, load_table
-from psr_ros.core.rig_config import RigConfig, load_rig_config
+from psr_ros.core.limit_cycle.model import predict_next
+from psr_ros.core.limit_cycle.table import LimitCycleTable, TableError, load_table
+from psr_ros.core.rig.config import RigConfig, load_rig_config
 from psr_ros.nodes.common import (
     COMMAND_QOS,
     DIAGNOSTICS,

@@ -2,7 +2,7 @@
 
 Services (relative to the node namespace, default ``/psr``):
     ``fit/derivatives`` (psr_interfaces/srv/FitDerivatives): runs the two-tier output-error
-        identification of ``psr_ros.core.identification`` on the RigSample topic of
+        identification of ``psr_ros.core.derivatives.identification`` on the RigSample topic of
         ``bag_path`` (window ``t_start``-``t_end`` s from the record start, 0, 0 = all; delay
         range ``delay_min``-``delay_max`` s, 0, 0 = 0.01-0.4 s) with the rig configuration
         ``rig_config`` (empty: the ``rig_config`` parameter). It writes the report
@@ -49,7 +49,7 @@ from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
-from psr_ros.core.identification import (
+from psr_ros.core.derivatives.identification import (
     IdentificationOptions,
     Progress,
     ProgressCallback,
@@ -57,7 +57,7 @@ from psr_ros.core.identification import (
     load_record,
     model_from_config,
 )
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.errors import InputError, PsrError
 from psr_ros.nodes.common import (
     DIAGNOSTICS,
@@ -75,8 +75,8 @@ from psr_ros.paths import confined_output
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
-    from psr_ros.core.identification import IdentificationResult
-    from psr_ros.core.model_builder import ModelBuild
+    from psr_ros.core.derivatives.identification import IdentificationResult
+    from psr_ros.core.limit_cycle.builder import ModelBuild
 
 
 _T = TypeVar('_T')
@@ -227,7 +227,7 @@ class FitNode(ParameterizedNode):
                      step: Callable[[str, int], None] | None = None,
                      ) -> tuple[Path, ModelBuild, int]:
         """Read the bags, build and write the table; ``step(stage, bags_read)`` reports."""
-        from psr_ros.core.model_builder import build_model_from_bags, write_table
+        from psr_ros.core.limit_cycle.builder import build_model_from_bags, write_table
 
         report = step or (lambda stage, done: None)
         if not request.bag_paths:

@@ -24,8 +24,8 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
 
-from psr_ros.core.excitation import impulse_signal
-from psr_ros.core.rig_clock import RigTimeMap
+from psr_ros.core.emulation.excitation import impulse_signal
+from psr_ros.core.rig.clock import RigTimeMap
 from psr_ros.errors import AnalysisError
 from psr_ros.nodes.common import (
     COMMAND_QOS,

@@ -19,8 +19,8 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from psr_ros.core.bag_types import psr_typestore
-from psr_ros.core.bag_writer import BagRecorder, BagStorageError, TopicQos
+from psr_ros.core.bag.types import psr_typestore
+from psr_ros.core.bag.writer import BagRecorder, BagStorageError, TopicQos
 from psr_ros.nodes.common import (
     COMMAND_QOS,
     DIAGNOSTICS,

@@ -1,7 +1,7 @@
 """Sweep manager node: quasi-static tailplane sweeps and damping-dwell plans on rig time, with
 online orbit points.
 
-The schedule (psr_ros.core.sweep_plan) advances only with the rig samples' own clock, so it is
+The schedule (psr_ros.core.sweep.plan) advances only with the rig samples' own clock, so it is
 exact under any time scale and simply pauses when samples stop. Commands go out at a steady
 rate of rig time from the sample callback, and at once when the schedule steps (a doublet's
 edges); a wall-clock timer repeats the latest one when samples are sparse, so the driver's
@@ -32,14 +32,14 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.timer import Timer
 from std_srvs.srv import SetBool, Trigger
 
-from psr_ros.core.limit_cycle_table import load_table
-from psr_ros.core.rig_config import load_rig_config
-from psr_ros.core.sweep_analysis import (
+from psr_ros.core.limit_cycle.table import load_table
+from psr_ros.core.rig.config import load_rig_config
+from psr_ros.core.sweep.analysis import (
     OnlineOrbitDiagram,
     SweepAnalysisOptions,
     max_quasi_static_rate,
 )
-from psr_ros.core.sweep_plan import SweepPlan, SweepRequest, SweepState
+from psr_ros.core.sweep.plan import SweepPlan, SweepRequest, SweepState
 from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from psr_ros.core.bag_columns import RigSampleColumns
-from psr_ros.core.bag_types import (
+from psr_ros.core.bag.columns import RigSampleColumns
+from psr_ros.core.bag.types import (
     RIG_SAMPLE,
     RIG_SAMPLE_VALUES,
     SWEEP_STATUS,
@@ -18,8 +18,8 @@ from psr_ros.core.bag_types import (
     psr_typestore,
     rig_sample,
 )
-from psr_ros.core.sweep_analysis import SweepAnalysis, analyze_sweep
-from psr_ros.core.sweep_simulation import SweepProfile, SweepRecord, simulate_record
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, SweepRecord, simulate_record
+from psr_ros.core.sweep.analysis import SweepAnalysis, analyze_sweep
 
 DEG = math.pi / 180.0
 PAPER_RATE = 25.0 * DEG / 3600.0

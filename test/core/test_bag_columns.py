@@ -18,7 +18,7 @@ from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 from rosbags.typesys.store import Typestore  # noqa: E402
 
-from psr_ros.core.bag_columns import (  # noqa: E402
+from psr_ros.core.bag.columns import (  # noqa: E402
     DEFAULT_TOPIC,
     VALUE_COLUMNS,
     BagFormatError,
@@ -27,7 +27,7 @@ from psr_ros.core.bag_columns import (  # noqa: E402
     read_sweep_states,
     reported_ramping,
 )
-from psr_ros.core.bag_types import (  # noqa: E402
+from psr_ros.core.bag.types import (  # noqa: E402
     RIG_SAMPLE,
     encode_rig_samples,
     find_msg_dir,

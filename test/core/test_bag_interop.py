@@ -24,13 +24,13 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from psr_ros.core.bag_columns import read_columns
-from psr_ros.core.bag_tools import recover_bag
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
-from psr_ros.core.bag_writer import BagRecorder, TopicQos
-from psr_ros.core.excitation import write_record_bag
-from psr_ros.core.identification import RigRecord
-from psr_ros.core.sweep_simulation import write_bag
+from psr_ros.core.bag.columns import read_columns
+from psr_ros.core.bag.tools import recover_bag
+from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag.writer import BagRecorder, TopicQos
+from psr_ros.core.derivatives.identification import RigRecord
+from psr_ros.core.emulation.excitation import write_record_bag
+from psr_ros.core.emulation.sweep_simulation import write_bag
 
 REPO = Path(__file__).resolve().parents[2]
 SHARE = Path(sys.prefix) / 'share'  # where the ROS 2 wheels install each package's share/

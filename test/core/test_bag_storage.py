@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from psr_ros.core.bag_storage import (
+from psr_ros.core.bag.storage import (
     BagError,
     BagFormatError,
     TopicError,

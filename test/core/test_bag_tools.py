@@ -21,17 +21,17 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
-from psr_ros.core.bag_columns import read_columns
-from psr_ros.core.bag_storage import BagError, find_bags
-from psr_ros.core.bag_tools import (
+from psr_ros.core.bag.columns import read_columns
+from psr_ros.core.bag.storage import BagError, find_bags
+from psr_ros.core.bag.tools import (
     RIG_SAMPLE_UNITS,
     bag_info,
     export_bag,
     format_info,
     recover_bag,
 )
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore, rig_sample_cdr
-from psr_ros.core.bag_writer import BagRecorder
+from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore, rig_sample_cdr
+from psr_ros.core.bag.writer import BagRecorder
 from psr_ros.errors import InputError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -47,8 +47,8 @@ MAX_LOSS = 1000  # messages: 1 s at 1 kHz
 # `rate` messages per wall second, printing how many it has written every 100 messages.
 CHILD = textwrap.dedent("""
     import struct, sys, time
-    from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
-    from psr_ros.core.bag_writer import BagRecorder
+    from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
+    from psr_ros.core.bag.writer import BagRecorder
 
     path, storage, rate, every_n, every_s = sys.argv[1:6]
     ts = psr_typestore()

@@ -19,11 +19,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import full_disk as full_disk_helper  # noqa: E402
 from full_disk import FullDisk  # noqa: E402
 
-from psr_ros.core import bag_writer  # noqa: E402
-from psr_ros.core.bag_columns import read_columns
-from psr_ros.core.bag_tools import bag_info, recover_bag
-from psr_ros.core.bag_types import RIG_SAMPLE, psr_typestore
-from psr_ros.core.bag_writer import (
+from psr_ros.core.bag import writer as bag_writer  # noqa: E402
+from psr_ros.core.bag.columns import read_columns
+from psr_ros.core.bag.tools import bag_info, recover_bag
+from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
+from psr_ros.core.bag.writer import (
     BagBackendError,
     BagRecorder,
     BagRecorderError,

@@ -17,8 +17,8 @@ from psr_ros.core.cbc.controller import (
     design_controller,
     verify_on_plant,
 )
-from psr_ros.core.plant_family import plant_from_config
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.emulation.plant_family import plant_from_config
+from psr_ros.core.rig.config import load_rig_config
 
 RIGS = Path(__file__).resolve().parents[2] / 'config' / 'rigs'
 

@@ -16,7 +16,7 @@ from psr_ros.core.cbc.experiment import CbcAbortError, ControlledRig, Reference
 from psr_ros.core.cbc.result import CbcResult
 from psr_ros.core.cbc.run import CbcPlan, simulate_cbc
 from psr_ros.core.cbc.solver import CycleState, MeasurementOptions, solve_cycle
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.rig.config import load_rig_config
 
 RIGS = Path(__file__).resolve().parents[2] / 'config' / 'rigs'
 DEG = math.pi / 180.0

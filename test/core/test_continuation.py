@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from psr_ros.core.continuation import (
+from psr_ros.core.continuation.problems import emulator_problem, estimator_problem
+from psr_ros.core.continuation.solver import (
     ContinuationOptions,
     ContinuationProblem,
     ContinuationResult,
@@ -18,7 +19,6 @@ from psr_ros.core.continuation import (
     first_lyapunov_coefficient,
     switch_at_hopf,
 )
-from psr_ros.core.continuation_models import emulator_problem, estimator_problem
 from psr_ros.paths import config_directory
 
 DEG = math.pi / 180.0
@@ -106,7 +106,7 @@ def test_switch_at_hopf_alone(bautin):
 
 @pytest.fixture(scope='module')
 def table():
-    from psr_ros.core.limit_cycle_table import load_table
+    from psr_ros.core.limit_cycle.table import load_table
 
     return load_table(config_directory() / 'models' / 'hawk_table1.yaml')
 
@@ -156,8 +156,8 @@ def test_estimator_reproduces_table_rows(table, estimator_diagram):
 
 
 def test_emulator_matches_ground_truth():
-    from psr_ros.core.plant_1dof import Plant1Dof
-    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
+    from psr_ros.core.rig.config import load_rig_config
 
     plant = Plant1Dof.from_config(load_rig_config(config_directory() / 'rigs' / 'hawk_1dof.yaml'))
     setup = emulator_problem(plant)

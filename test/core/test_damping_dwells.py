@@ -9,7 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.core.damping_dwells import (
+from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record
+from psr_ros.core.rig.config import DampingDwellsConfig, load_rig_config
+from psr_ros.core.sweep.damping_dwells import (
     DwellOptions,
     analyze_dwells,
     find_doublets,
@@ -17,9 +20,6 @@ from psr_ros.core.damping_dwells import (
     group_onsets,
     locate_hopf,
 )
-from psr_ros.core.plant_1dof import Plant1Dof
-from psr_ros.core.rig_config import DampingDwellsConfig, load_rig_config
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record
 from psr_ros.errors import AnalysisError, InputError
 
 DEG = math.pi / 180.0

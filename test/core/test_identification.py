@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.core import identification as ident
-from psr_ros.core.excitation import impulse_record, impulse_signal, write_record_bag
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.derivatives import identification as ident
+from psr_ros.core.emulation.excitation import impulse_record, impulse_signal, write_record_bag
+from psr_ros.core.rig.config import load_rig_config
 
 RIG = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 DELAY = 0.05   # s, truth of the records made with the shipped derivatives

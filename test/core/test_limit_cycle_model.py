@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.core.limit_cycle_model import (
+from psr_ros.core.limit_cycle.model import (
     HAWK_RIG,
     EnvelopeParameters,
     FixedSetsModel,
@@ -22,7 +22,7 @@ from psr_ros.core.limit_cycle_model import (
     solve_envelope,
     vector_field,
 )
-from psr_ros.core.limit_cycle_table import (
+from psr_ros.core.limit_cycle.table import (
     LimitCycleTable,
     TableError,
     TableWarning,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from psr_ros.core.limit_cycle_table import (
+from psr_ros.core.limit_cycle.table import (
     LimitCycleTable,
     TableError,
     TableWarning,

@@ -15,16 +15,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _sweep_cases import DEG, round_trip, round_trip_analysis, steps_record  # noqa: E402
 
-from psr_ros.core.limit_cycle_model import attractors  # noqa: E402
-from psr_ros.core.limit_cycle_table import load_table  # noqa: E402
-from psr_ros.core.model_builder import (  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record  # noqa: E402
+from psr_ros.core.limit_cycle.builder import (  # noqa: E402
     ModelBuild,
     build_model,
     fit_logistic_envelope,
     validate_model,
     write_table,
 )
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record  # noqa: E402
+from psr_ros.core.limit_cycle.model import attractors  # noqa: E402
+from psr_ros.core.limit_cycle.table import load_table  # noqa: E402
 from psr_ros.errors import AnalysisError  # noqa: E402
 
 
@@ -145,7 +145,7 @@ def test_the_sweep_managers_word_decides_what_a_record_is() -> None:
 
 
 def test_fold_node_lies_between_the_cycles_next_to_it() -> None:
-    from psr_ros.core.model_builder import _FC, _fold_node_amplitude, _Region
+    from psr_ros.core.limit_cycle.builder import _FC, _fold_node_amplitude, _Region
 
     band = _Region(-21.0 * DEG, -19.5 * DEG, _FC)
     rows = [(-20.5 * DEG, [(0.0, True), (5.5 * DEG, False), (6.7 * DEG, True)]),
@@ -159,8 +159,8 @@ def test_fold_node_lies_between_the_cycles_next_to_it() -> None:
 
 
 def test_continuation_of_the_built_table_turns_at_the_cyclic_fold() -> None:
-    from psr_ros.core.continuation import ContinuationOptions, bifurcation_diagram
-    from psr_ros.core.continuation_models import estimator_problem
+    from psr_ros.core.continuation.problems import estimator_problem
+    from psr_ros.core.continuation.solver import ContinuationOptions, bifurcation_diagram
 
     setup = estimator_problem(built().table)
     lo, hi = setup.problem.param_bounds

@@ -1,4 +1,4 @@
-"""The onset shapes, their profiled fit and the block bootstrap (psr_ros.core.onset_fit)."""
+"""The onset shapes, their profiled fit and the block bootstrap (psr_ros.core.sweep.onset_fit)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from psr_ros.core.onset_fit import (
+from psr_ros.core.sweep.onset_fit import (
     NORMAL_FORM,
     ROUNDED_RAMP,
     block_resamples,

@@ -15,10 +15,10 @@ import yaml
 from scipy.integrate import solve_ivp
 from scipy.interpolate import PchipInterpolator
 
-from psr_ros.core.limit_cycle_table import load_table
-from psr_ros.core.plant_family import plant_from_config
-from psr_ros.core.rig_config import load_rig_config
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record
+from psr_ros.core.emulation.plant_family import plant_from_config
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record
+from psr_ros.core.limit_cycle.table import load_table
+from psr_ros.core.rig.config import load_rig_config
 
 DEG = math.pi / 180.0
 ROOT = Path(__file__).resolve().parents[2]

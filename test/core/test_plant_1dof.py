@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import yaml
 
-from psr_ros.core.plant_1dof import (
+from psr_ros.core.emulation.plant_energy_radius import (
     Gust,
     Plant1Dof,
     SensorModel,
     TunnelTurbulence,
     quantise,
 )
-from psr_ros.core.rig_config import RigConfig, RigConfigError, load_rig_config, rig_config_from_dict
+from psr_ros.core.rig.config import RigConfig, RigConfigError, load_rig_config, rig_config_from_dict
 
 DEG = math.pi / 180.0
 HAWK = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'hawk_1dof.yaml'

@@ -12,13 +12,13 @@ import pytest
 import yaml
 from scipy.linalg import solve_continuous_lyapunov
 
-from psr_ros.core.plant_1dof import Gust, Plant1Dof
-from psr_ros.core.plant_family import plant_from_config, plant_structure
-from psr_ros.core.plant_stuart_landau import StuartLandauPlant
-from psr_ros.core.plant_tanh_envelope import TanhEnvelopePlant
-from psr_ros.core.rig_config import RigConfigError, load_rig_config, rig_config_from_dict
-from psr_ros.core.rig_plants import HawkPitchPlant, OscillatorPitchPlant, build_plant
-from psr_ros.core.sweep_simulation import SweepProfile, simulate_record
+from psr_ros.core.emulation.plant_energy_radius import Gust, Plant1Dof
+from psr_ros.core.emulation.plant_family import plant_from_config, plant_structure
+from psr_ros.core.emulation.plant_stuart_landau import StuartLandauPlant
+from psr_ros.core.emulation.plant_tanh_envelope import TanhEnvelopePlant
+from psr_ros.core.emulation.rig_physics import HawkPitchPlant, OscillatorPitchPlant, build_plant
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record
+from psr_ros.core.rig.config import RigConfigError, load_rig_config, rig_config_from_dict
 
 DEG = math.pi / 180.0
 RIGS = Path(__file__).resolve().parents[2] / 'config' / 'rigs'

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from psr_ros.core import protocol as p
+from psr_ros.core.rig import protocol as p
 
 SAMPLE = p.Sample(
     rig_time_us=4_000_000_123,

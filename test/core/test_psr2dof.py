@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from psr_ros.core import psr2dof as m
+from psr_ros.core.derivatives import psr2dof as m
 
 DEG = math.pi / 180.0
 SHIPPED = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
@@ -62,7 +62,7 @@ def local_config(**aero: float) -> Any:
 
 def shipped_config() -> Any:
     """The shipped M2370 configuration, or skip if it (or its loader) is not there yet."""
-    rig_config = pytest.importorskip('psr_ros.core.rig_config')
+    rig_config = pytest.importorskip('psr_ros.core.rig.config')
     if not SHIPPED.is_file():
         pytest.skip(f'{SHIPPED.name} not shipped yet')
     return rig_config.load_rig_config(SHIPPED)
@@ -70,7 +70,7 @@ def shipped_config() -> Any:
 
 def validated_config() -> Any:
     """The local numbers through the real loader's validation (a real ``RigConfig``)."""
-    rig_config = pytest.importorskip('psr_ros.core.rig_config')
+    rig_config = pytest.importorskip('psr_ros.core.rig.config')
     cfg = local_config()
     doc = {
         'rig': {

@@ -5,7 +5,7 @@ for aircraft stability derivative estimation", term by term: positions (Eq. 1), 
 (Eq. 2), kinetic and potential energy (Eqs. 3-5), Lagrange's equations (Eqs. 6-7), the model's
 airspeed (Eq. 8), the generalised forces of the model and strut loads (Eqs. 8 and 10-13) by
 virtual work, and the aerodynamic model (Eq. 14). sympy differentiates; nothing is taken from
-``psr_ros.core.psr2dof`` but the rig's numbers. The hand-written right-hand side and its
+``psr_ros.core.derivatives.psr2dof`` but the rig's numbers. The hand-written right-hand side and its
 sensitivities must agree with the oracle on thousands of random states to 1e-10.
 
 Each deliberate departure from the printed paper is a named switch of ``Departures``; the
@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from psr_ros.core.psr2dof import AERO_KEYS, Psr2DofConstants, Psr2DofModel
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.derivatives.psr2dof import AERO_KEYS, Psr2DofConstants, Psr2DofModel
+from psr_ros.core.rig.config import load_rig_config
 
 RIG = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
 N_STATES = 4000

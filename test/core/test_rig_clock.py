@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from psr_ros.core.rig_clock import NS, RigClockMapping, RigTimeMap
+from psr_ros.core.rig.clock import NS, RigClockMapping, RigTimeMap
 
 T0_NS = 1_765_000_000 * NS
 

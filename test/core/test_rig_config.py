@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 import yaml
 
-from psr_ros.core.rig_config import (
+from psr_ros.core.rig.config import (
     AERO_NAMES,
     AeroConfig,
     RigConfig,

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.core import protocol as p
-from psr_ros.core.rig_config import load_rig_config
-from psr_ros.core.rig_plants import build_firmware
-from psr_ros.core.servo import Servo, ServoDynamics
+from psr_ros.core.emulation.rig_physics import build_firmware
+from psr_ros.core.emulation.servo import Servo, ServoDynamics
+from psr_ros.core.rig import protocol as p
+from psr_ros.core.rig.config import load_rig_config
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'rigs'
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from psr_ros.core import protocol as p
-from psr_ros.core.rig_link import LinkSample, RigLink
+from psr_ros.core.rig import protocol as p
+from psr_ros.core.rig.link import LinkSample, RigLink
 
 
 def receive(link: RigLink, data: bytes) -> tuple[list[LinkSample], list[p.Message]]:

@@ -14,10 +14,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis  # noqa: E402
 
-from psr_ros.core.bag_columns import read_columns  # noqa: E402
-from psr_ros.core.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape  # noqa: E402
-from psr_ros.core.plant_1dof import Plant1Dof  # noqa: E402
-from psr_ros.core.sweep_analysis import (  # noqa: E402
+from psr_ros.core.bag.columns import read_columns  # noqa: E402
+from psr_ros.core.emulation.plant_energy_radius import Plant1Dof  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import (  # noqa: E402
+    SweepProfile,
+    default_rig,
+    simulate_record,
+    write_bag,
+)
+from psr_ros.core.sweep.analysis import (  # noqa: E402
     BinSummary,
     BinTrace,
     OnlineOrbitDiagram,
@@ -28,12 +33,7 @@ from psr_ros.core.sweep_analysis import (  # noqa: E402
     phase_portrait,
     sweep_direction,
 )
-from psr_ros.core.sweep_simulation import (  # noqa: E402
-    SweepProfile,
-    default_rig,
-    simulate_record,
-    write_bag,
-)
+from psr_ros.core.sweep.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape  # noqa: E402
 from psr_ros.errors import AnalysisError, InputError  # noqa: E402
 
 
@@ -209,7 +209,7 @@ def test_no_sweep_is_an_analysis_error() -> None:
 
 
 def test_table_quasi_static_rate() -> None:
-    from psr_ros.core.limit_cycle_table import load_table
+    from psr_ros.core.limit_cycle.table import load_table
     from psr_ros.paths import config_directory
 
     table = load_table(config_directory() / 'models' / 'hawk_table1.yaml')
@@ -278,7 +278,7 @@ def test_an_onset_of_either_shape_lies_inside_its_interval(shape: str) -> None:
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:
     # A live record: the small cycle's own fit strayed to -3.97 deg, within onset_window of
     # the large cycle's -6.39, though their cycles appeared 7 deg apart (-1.76, -8.76).
-    import psr_ros.core.sweep_analysis as sa
+    import psr_ros.core.sweep.analysis as sa
 
     kinds = ['cycle'] * 8 + ['fixed_point'] * 28 + ['cycle'] * 8  # 0 .. -10.75 deg, sweep down
     trace = BinTrace(*(np.zeros(2) for _ in range(4)))

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from psr_ros.core.rig_config import DampingDwellsConfig, load_rig_config
-from psr_ros.core.sweep_plan import SweepPlan, SweepRequest, SweepState
-from psr_ros.core.sweep_simulation import SweepProfile
+from psr_ros.core.emulation.sweep_simulation import SweepProfile
+from psr_ros.core.rig.config import DampingDwellsConfig, load_rig_config
+from psr_ros.core.sweep.plan import SweepPlan, SweepRequest, SweepState
 
 DEG = math.pi / 180.0
 HAWK = load_rig_config(Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'hawk_1dof.yaml')

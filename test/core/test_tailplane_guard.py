@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from psr_ros.core.tailplane_guard import GuardFlag, RigOrder, ServoEnvelope, TailplaneGuard
+from psr_ros.core.rig.guard import GuardFlag, RigOrder, ServoEnvelope, TailplaneGuard
 
 ENVELOPE = ServoEnvelope(minimum=-0.5, maximum=0.2, rate_limit=1.0, safe=0.0,
                          watchdog_timeout=0.5, theta_limit=0.7, gamma_limit=0.6)

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from psr_ros.core.limit_cycle_table import load_table
-from psr_ros.core.rig_config import load_rig_config
+from psr_ros.core.limit_cycle.table import load_table
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.core.yaml_strict import DuplicateKeyError, load_yaml
 from psr_ros.errors import PsrError
 from psr_ros.graph import load_graph

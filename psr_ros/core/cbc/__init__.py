@@ -1,4 +1,3 @@
-"""Control-based continuation (CBC) of the 1-DOF pitch rig: feedback design, solvers, branches.
-Owns the stabilising feedback, the Fourier measurement, the noninvasiveness solvers, continuation
-and special points; imports numpy, scipy and other psr_ros.core modules only (no rclpy, nodes, cli).
-"""
+"""Control-based continuation (CBC) of the 1-DOF pitch rig: the stabilising feedback, the Fourier
+measurement, the noninvasiveness solvers, continuation and special points.
+May import: numpy, scipy; core.rig, core.emulation."""

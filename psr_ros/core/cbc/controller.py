@@ -32,14 +32,14 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from scipy.linalg import expm
 
-from psr_ros.core.servo import ServoDynamics
+from psr_ros.core.emulation.servo import ServoDynamics
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-    from psr_ros.core.plant_1dof import Gust
-    from psr_ros.core.rig_config import CbcConfig, RigConfig
+    from psr_ros.core.emulation.plant_energy_radius import Gust
+    from psr_ros.core.rig.config import CbcConfig, RigConfig
 
 __all__ = [
     'ControllerDesign',
@@ -552,7 +552,7 @@ def verify_on_plant(design: ControllerDesign, plant: SteppablePlant, rig: RigCon
 
 
 def _state_size(plant: SteppablePlant) -> int:
-    from psr_ros.core.plant_oscillator import OscillatorPlant
+    from psr_ros.core.emulation.plant_oscillator import OscillatorPlant
 
     return 3 if isinstance(plant, OscillatorPlant) else 2
 

@@ -18,16 +18,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psr_ros.core.cbc.rig_interface import RigReading
-from psr_ros.core.plant_1dof import Plant1Dof, TunnelTurbulence
-from psr_ros.core.plant_family import plant_from_config
-from psr_ros.core.plant_oscillator import OscillatorPlant
-from psr_ros.core.servo import Servo, ServoDynamics
+from psr_ros.core.emulation.plant_energy_radius import Plant1Dof, TunnelTurbulence
+from psr_ros.core.emulation.plant_family import plant_from_config
+from psr_ros.core.emulation.plant_oscillator import OscillatorPlant
+from psr_ros.core.emulation.servo import Servo, ServoDynamics
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from psr_ros.core.plant_family import PitchPlant
-    from psr_ros.core.rig_config import RigConfig
+    from psr_ros.core.emulation.plant_family import PitchPlant
+    from psr_ros.core.rig.config import RigConfig
 
 __all__ = ['SimulatedRig']
 

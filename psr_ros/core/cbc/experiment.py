@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
     from psr_ros.core.cbc.controller import ControllerDesign
     from psr_ros.core.cbc.rig_interface import RigInterface
-    from psr_ros.core.rig_config import RigConfig
+    from psr_ros.core.rig.config import RigConfig
 
 __all__ = ['CbcAbortError', 'ControlledRig', 'Record', 'Reference']
 

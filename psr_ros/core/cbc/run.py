@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from psr_ros.core.cbc.controller import ControllerDesign
     from psr_ros.core.cbc.result import Branch, SpecialPoint
     from psr_ros.core.cbc.rig_interface import RigInterface
-    from psr_ros.core.rig_config import RigConfig
+    from psr_ros.core.rig.config import RigConfig
 
 __all__ = ['CbcPlan', 'run_cbc', 'simulate_cbc']
 
