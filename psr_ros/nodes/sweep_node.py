@@ -40,6 +40,7 @@ from psr_ros.core.sweep.analysis import (
     max_quasi_static_rate,
 )
 from psr_ros.core.sweep.plan import SweepPlan, SweepRequest, SweepState
+from psr_ros.core.sweep.run import SweepRun
 from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
@@ -65,8 +66,6 @@ POINT_KINDS = {'fixed_point': BifurcationPoint.FIXED_POINT,
                'cycle_max': BifurcationPoint.CYCLE_MAX, 'cycle_min': BifurcationPoint.CYCLE_MIN}
 RESTART_POLICIES = ('resume', 'abort')
 ARM_SERVICE_WAIT = 10.0  # wall s a sweep start waits for the driver's rig/arm service
-ARMED_WAIT = 10.0        # wall s after the start within which a sample must show the rig armed
-# (long enough for a busy executor to work off the samples queued from before the arm)
 
 
 class SweepNode(ParameterizedNode):
@@ -108,19 +107,10 @@ class SweepNode(ParameterizedNode):
         self.rig = load_rig_config(self.param('rig_config'))
         self.table = load_table(self.param('table'))
         self._lock = threading.Lock()
-        self.state: SweepState = SweepState.IDLE
-        self.plan: SweepPlan | None = None
-        self.run_id = ''
-        self._plan_time = 0.0           # rig s into the plan
-        self._last_stamp: float | None = None
+        self.run: SweepRun | None = None
         self._last_sample_wall = 0.0
-        self._command = self.rig.servo.safe
-        self._point = None
-        self._started_wall = 0.0
-        self._armed_seen = False
         self._last_command_stamp = -math.inf
         self._last_command_wall = -math.inf
-        self._end_reason = ''
         self.points_published = 0
         self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz)
         self._window_samples = 0
@@ -147,6 +137,19 @@ class SweepNode(ParameterizedNode):
                                                     self.publish_diagnostics,
                                                     callback_group=self._timer_group)
 
+    @property
+    def state(self) -> SweepState:
+        """The current run's state (idle before the first)."""
+        return self.run.state if self.run is not None else SweepState.IDLE
+
+    @property
+    def run_id(self) -> str:
+        return self.run.run_id if self.run is not None else ''
+
+    @property
+    def _command(self) -> float:
+        return self.run.command if self.run is not None else self.rig.servo.safe
+
     # ---- parameters ---------------------------------------------------------------------
 
     def _make_command_timer(self, command_rate: float) -> Timer:
@@ -160,7 +163,11 @@ class SweepNode(ParameterizedNode):
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         # A timer keeps the period it was made with: a new rate needs a new timer. Every other
-        # parameter is read where it is used.
+        # parameter is read where it is used (the hold policy also by the run under way).
+        if 'on_driver_restart' in changed:
+            with self._lock:
+                if self.run is not None:
+                    self.run.resume_after_hold = changed['on_driver_restart'] == 'resume'
         if 'command_rate' in changed:
             self.destroy_timer(self._command_timer)
             self._command_timer = self._make_command_timer(changed['command_rate'])
@@ -249,17 +256,13 @@ class SweepNode(ParameterizedNode):
                 response.accepted, response.message = False, f'refused: cannot arm: {message}'
                 return response
         with self._lock:
-            self.plan = SweepPlan(sweep)
-            self.run_id = f'sweep-{time.strftime("%Y%m%d-%H%M%S")}-{uuid.uuid4().hex[:6]}'
-            self._plan_time = 0.0
-            self._last_stamp = None
-            self._point = self.plan.at(0.0)
-            self._command = self._point.delta_e
-            self._started_wall = time.monotonic()
-            self._armed_seen = False
+            plan = SweepPlan(sweep)
+            self.run = SweepRun(
+                plan, f'sweep-{time.strftime("%Y%m%d-%H%M%S")}-{uuid.uuid4().hex[:6]}',
+                self.rig.servo.safe, started_wall=time.monotonic(),
+                resume_after_hold=self.param('on_driver_restart') == 'resume')
             self.diagram = OnlineOrbitDiagram(SweepAnalysisOptions(
                 q_tol=self.param('q_tolerance'), bin_width=self.param('bin_width')))
-            self.state = self._point.state
         response.accepted, response.run_id = True, self.run_id
         if sweep.doublets is not None:
             spec = sweep.doublets
@@ -267,12 +270,12 @@ class SweepNode(ParameterizedNode):
                 f'dwell plan {self.run_id}: {len(levels)} levels '
                 f'({", ".join(f"{math.degrees(x):.2f}" for x in levels)} deg) x '
                 f'{spec.doublets_per_dwell} doublets of {math.degrees(spec.amplitude):g} deg, '
-                f'{self.plan.duration:.0f} rig s')
+                f'{plan.duration:.0f} rig s')
         else:
             response.message = (f'sweep {self.run_id}: {math.degrees(sweep.delta_e_start):.2f} '
                                 f'-> {math.degrees(sweep.delta_e_end):.2f} deg at '
                                 f'{math.degrees(sweep.rate):.4f} deg/s, '
-                                f'{self.plan.duration:.0f} rig s')
+                                f'{plan.duration:.0f} rig s')
         self.get_logger().info(response.message)
         return response
 
@@ -337,7 +340,8 @@ class SweepNode(ParameterizedNode):
                 if goal_handle.is_cancel_requested and mine and self.state.running:
                     self._finish(SweepState.ABORTED, 'canceled by the sweep/run client')
                     self.get_logger().warning(f'sweep {run_id} canceled; the rig is disarmed')
-                state, reason = self.state, self._end_reason
+                state = self.state
+                reason = self.run.end_reason if self.run is not None else ''
                 feedback = self._feedback()
             if state in (SweepState.ABORTED, SweepState.DONE) or not mine:
                 break
@@ -356,7 +360,7 @@ class SweepNode(ParameterizedNode):
 
     def _feedback(self) -> RunSweep.Feedback:
         """The run's state now (lock held)."""
-        point = self._point
+        point = self.run.point if self.run is not None else None
         feedback = RunSweep.Feedback(state=self.state, delta_e=self._command, dwell_index=-1,
                                      doublet_index=-1)
         if point is not None:
@@ -368,72 +372,42 @@ class SweepNode(ParameterizedNode):
 
     def _finish(self, state: str, reason: str) -> None:
         """End the sweep (lock held): commands stop and the rig is disarmed."""
-        self.state = state
-        self._end_reason = reason
-        self._command = self.rig.servo.safe
-        self.executor.create_task(self._disarm(f'sweep {self.run_id} {state}: {reason}'))
+        if self.run is not None:
+            self.run.finish(state, reason)
+        self._disarm_after(state, reason)
 
-    def _abort_reason(self, status: int) -> str:
-        """Why the rig's status ends a running sweep ('' if it does not; lock held)."""
-        if status & RigSample.STATUS_ESTOP:
-            return 'emergency stop'
-        if status & RigSample.STATUS_ARMED:
-            self._armed_seen = True
-            return ''
-        if self._armed_seen:
-            return (f'the rig was disarmed (status {status:#x}) and a sweep never re-arms it; '
-                    'start a new sweep when safe')
-        if time.monotonic() - self._started_wall > ARMED_WAIT:
-            return f'the rig did not show armed within {ARMED_WAIT:g} s of the start'
-        return ''
+    def _disarm_after(self, state: SweepState, reason: str) -> None:
+        self.executor.create_task(self._disarm(f'sweep {self.run_id} {state}: {reason}'))
 
     # ---- rig time -----------------------------------------------------------------------
 
     def _on_sample(self, sample: RigSample) -> None:
         stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
+        now = time.monotonic()
         with self._lock:
-            self._last_sample_wall = time.monotonic()
+            self._last_sample_wall = now
             self._window_samples += 1
             self._rate_monitor.tick(stamp)
-            if self.plan is None or not self.state.running:
+            run = self.run
+            if run is None or not run.running:
                 return
-            reason = self._abort_reason(sample.status)
-            if reason:
-                self._finish(SweepState.ABORTED, reason)
-                self.get_logger().error(f'sweep {self.run_id} aborted: {reason}')
-                return
-            if self.state == SweepState.HOLDING:
-                if self.param('on_driver_restart') == 'abort':
-                    self._finish(SweepState.ABORTED, 'the rig link came back after a hold')
-                    self.get_logger().error(f'sweep {self.run_id} aborted: the rig link came '
-                                            'back after a hold (on_driver_restart = abort)')
-                    return
-                self.state = self._point.state if self._point else SweepState.IDLE
-                self._last_stamp = None
-                self.get_logger().warning(f'sweep {self.run_id} resumes after a hold; the rig '
+            step = run.on_sample(stamp, sample.status, now)
+            stepped, points = step.command_stepped, []
+            if step.resumed:
+                self.get_logger().warning(f'sweep {run.run_id} resumes after a hold; the rig '
                                           'stayed armed')
-            if self._last_stamp is not None and stamp > self._last_stamp:
-                # A jump in rig time (lost link, rebooted rig) does not advance the plan.
-                self._plan_time += min(stamp - self._last_stamp, 0.1)
-            self._last_stamp = stamp
-            self._point = self.plan.at(self._plan_time)
-            # A doublet's edges are steps (a ramp moves a little every sample): each goes out
-            # on the sample it falls on, not at the next command_rate tick.
-            stepped = (self._point.delta_e != self._command
-                       and SweepState.DOUBLET in (self._point.state, self.state))
-            self._command = self._point.delta_e
-            points = []
-            if self._point.state == SweepState.DONE:
-                self._finish(SweepState.DONE, 'the plan is complete')
-                self.get_logger().info(f'sweep {self.run_id} done')
-                if self.diagram is not None:
-                    points = self.diagram.flush()
-            else:
-                self.state = self._point.state
-                direction = self._point.direction
-                if self.diagram is not None and direction:
-                    points = self.diagram.update(stamp, sample.theta, sample.q, sample.delta_e,
-                                                 direction)
+            if step.ended:
+                self._disarm_after(step.state, step.ended)
+                if step.state == SweepState.DONE:
+                    self.get_logger().info(f'sweep {run.run_id} done')
+                    if self.diagram is not None:
+                        points = self.diagram.flush()
+                else:
+                    self.get_logger().error(f'sweep {run.run_id} aborted: {step.ended}')
+                    return
+            elif self.diagram is not None and run.point.direction:
+                points = self.diagram.update(stamp, sample.theta, sample.q, sample.delta_e,
+                                             run.point.direction)
         if stepped or stamp - self._last_command_stamp >= 1.0 / self.param('command_rate'):
             self._last_command_stamp = stamp
             self._publish_command()
@@ -453,8 +427,9 @@ class SweepNode(ParameterizedNode):
         now = time.monotonic()
         with self._lock:
             running = self.state.running and self.state != SweepState.HOLDING
-            if running and now - self._last_sample_wall > self.param('link_timeout'):
-                self.state = SweepState.HOLDING
+            if (running and self.run is not None
+                    and now - self._last_sample_wall > self.param('link_timeout')):
+                self.run.hold()
                 self.get_logger().warning(f'sweep {self.run_id} holds: no rig samples for '
                                           f'{self.param("link_timeout"):g} s')
             if not running:
@@ -469,12 +444,13 @@ class SweepNode(ParameterizedNode):
         """The sweep's state and the rig samples it runs on, since the last report."""
         report = StatusBuilder(f'{self.get_name()}: sweep', self.rig.name)
         with self._lock:
-            state, run_id, point = self.state, self.run_id, self._point
+            state, run_id = self.state, self.run_id
+            point = self.run.point if self.run is not None else None
             samples, self._window_samples = self._window_samples, 0
             running = state.running
             if samples:
                 self._rate_monitor.check(report)
-            reason = self._end_reason
+            reason = self.run.end_reason if self.run is not None else ''
         progress = float(point.progress) if point is not None and running else math.nan
         if state == SweepState.HOLDING:
             report.summary(WARN, f'sweep {run_id} holds: no rig samples')
@@ -495,7 +471,8 @@ class SweepNode(ParameterizedNode):
 
     def _publish_status(self) -> None:
         with self._lock:
-            point, state = self._point, self.state
+            point = self.run.point if self.run is not None else None
+            state = self.state
             message = SweepStatus(state=state, delta_e=self._command, run_id=self.run_id,
                                   dwell_index=-1, doublet_index=-1)
             if point is not None:
