@@ -161,9 +161,7 @@ def _rig(args: argparse.Namespace) -> RigConstants:
         rig = load_rig_config(args.rig)
     except RigConfigError as error:
         raise InputError(f'--rig: {error}') from error
-    return RigConstants(pitch_inertia=rig.model.pitch_inertia, density=rig.air.density,
-                        speed=rig.air.speed, wing_area=rig.model.wing_area,
-                        chord=rig.model.chord)
+    return RigConstants.from_config(rig)
 
 
 def _positive(value: float, option: str, unit: str) -> None:

@@ -30,6 +30,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from psr_interfaces.msg import ModelEstimate, RigSample
 from std_srvs.srv import Trigger
 
+from psr_ros.core.limit_cycle.model import RigConstants
 from psr_ros.core.limit_cycle.online import (
     MODES,
     EstimatorCounters,
@@ -100,7 +101,8 @@ class EstimatorNode(ParameterizedNode):
         self.table: LimitCycleTable = load_table(self.param('table'))
         self.rig: RigConfig = load_rig_config(self.param('rig_config'))
         self._pending: dict[str, tuple[str, Any]] = {}
-        self.estimator = OnlineEstimator(self.table, _cm_factor(self.rig), self.rig.sample_period,
+        self.estimator = OnlineEstimator(self.table, _cm_per_theta_ddot(self.rig),
+                                         self.rig.sample_period,
                                          self.param('mode'), float(self.param('dt')))
         self._window_start = time.monotonic()
         # Host-side sums of the period: acquisition-to-estimate age and processing time, s.
@@ -142,7 +144,7 @@ class EstimatorNode(ParameterizedNode):
             self.get_logger().info(f'table {self.table.source} applied; prediction restarted')
         if 'rig_config' in changed:
             self.rig = self._take_pending('rig_config', changed['rig_config'], load_rig_config)
-            self.estimator.cm_per_theta_ddot = _cm_factor(self.rig)
+            self.estimator.cm_per_theta_ddot = _cm_per_theta_ddot(self.rig)
             self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz)
             self.get_logger().info(f'rig configuration {self.rig.source} applied')
         if 'mode' in changed and changed['mode'] != self.mode:
@@ -293,10 +295,8 @@ class EstimatorNode(ParameterizedNode):
         self.diagnostics_pub.publish(self.diagnostics())
 
 
-def _cm_factor(rig: RigConfig) -> float:
-    """I / (1/2 rho V^2 S c): C_m per unit theta_ddot (s^2/rad)."""
-    model = rig.model
-    return model.pitch_inertia / (rig.air.dynamic_pressure * model.wing_area * model.chord)
+def _cm_per_theta_ddot(rig: RigConfig) -> float:
+    return RigConstants.from_config(rig).cm_per_theta_ddot
 
 
 def main(args: Sequence[str] | None = None) -> int:

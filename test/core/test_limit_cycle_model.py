@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from psr_ros.core.limit_cycle.model import (
-    HAWK_RIG,
     EnvelopeParameters,
     FixedSetsModel,
+    RigConstants,
     attractors,
     estimate,
     pitching_moment_coefficient,
@@ -28,6 +28,7 @@ from psr_ros.core.limit_cycle.table import (
     TableWarning,
     load_table,
 )
+from psr_ros.core.rig.config import load_rig_config
 
 HAWK = Path(__file__).resolve().parents[2] / 'config' / 'models' / 'hawk_table1.yaml'
 d = math.radians
@@ -320,10 +321,13 @@ def test_vector_field_equals_estimator(hawk: LimitCycleTable) -> None:
 
 
 def test_pitching_moment_coefficient_hawk() -> None:
-    # q_bar S c = 0.5 * 1.225 * 20^2 * 0.078 * 0.135 = 2.579850 N m.
-    cm = pitching_moment_coefficient(10.0, HAWK_RIG.pitch_inertia, HAWK_RIG.density,
-                                     HAWK_RIG.speed, HAWK_RIG.wing_area, HAWK_RIG.chord)
+    # The Hawk rig (Sec. III): q_bar S c = 0.5 * 1.225 * 20^2 * 0.078 * 0.135 = 2.579850 N m.
+    hawk = RigConstants.from_config(load_rig_config(
+        Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'hawk_1dof.yaml'))
+    cm = pitching_moment_coefficient(10.0, hawk.pitch_inertia, hawk.density, hawk.speed,
+                                     hawk.wing_area, hawk.chord)
     assert float(cm) == pytest.approx(0.0343 * 10.0 / 2.579850, rel=1e-6)
+    assert hawk.cm_per_theta_ddot == pytest.approx(0.0343 / 2.579850, rel=1e-6)
     doubled = pitching_moment_coefficient(10.0, 0.0343, 1.225, 40.0, 0.078, 0.135)
     assert float(doubled) == pytest.approx(float(cm) / 4.0)
 

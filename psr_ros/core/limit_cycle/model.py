@@ -37,8 +37,9 @@ from psr_ros.core.limit_cycle.table import InvariantSets, ModelParameters
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
+    from psr_ros.core.rig.config import RigConfig
+
 __all__ = [
-    'HAWK_RIG',
     'Attractor',
     'EnvelopeModel',
     'EnvelopeParameters',
@@ -262,10 +263,17 @@ class RigConstants:
     wing_area: float
     chord: float
 
+    @classmethod
+    def from_config(cls, rig: RigConfig) -> RigConstants:
+        """The constants of a rig configuration (its model geometry and tunnel air)."""
+        return cls(pitch_inertia=rig.model.pitch_inertia, density=rig.air.density,
+                   speed=rig.air.speed, wing_area=rig.model.wing_area, chord=rig.model.chord)
 
-#: The Hawk rig of the paper (Sec. III); the density is assumed (sea-level ISA).
-HAWK_RIG = RigConstants(pitch_inertia=0.0343, density=1.225, speed=20.0, wing_area=0.078,
-                        chord=0.135)
+    @property
+    def cm_per_theta_ddot(self) -> float:
+        """I / (½ ρ V² S c): C_m per unit θ̈, s²/rad."""
+        return self.pitch_inertia / (0.5 * self.density * self.speed ** 2 * self.wing_area
+                                     * self.chord)
 
 ParametersOfTime = Callable[[float], EnvelopeParameters]
 
