@@ -18,6 +18,7 @@ EXECUTABLES = {
     'fit_node': 'psr_ros.nodes.fit_node:main',
     'estimator_node': 'psr_ros.nodes.estimator_node:main',
     'sweep_node': 'psr_ros.nodes.sweep_node:main',
+    'cbc_node': 'psr_ros.nodes.cbc_node:main',
 }
 
 

@@ -37,6 +37,7 @@ STARTUPS: dict[str, tuple[list[str], str]] = {
     'fit_node': (['--ros-args', '-p', 'report_dir:={tmp}/reports'], 'node'),
     'estimator_node': ([], 'node'),
     'sweep_node': ([], 'node'),
+    'cbc_node': ([], 'node'),
 }
 
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from psr_ros.nodes.cbc_node import CbcNode
 from psr_ros.nodes.daq_node import DaqNode
 from psr_ros.nodes.estimator_node import EstimatorNode
 from psr_ros.nodes.fit_node import FitNode
@@ -40,6 +41,7 @@ NODES: dict[str, type[ParameterizedNode]] = {
     'sweep_node': SweepNode,
     'recorder_node': RecorderNode,
     'fit_node': FitNode,
+    'cbc_node': CbcNode,
 }
 # Nodes whose defaults ship as a ROS parameter file that graphs list (and override).
 PARAMETER_FILES = ('daq_node',)

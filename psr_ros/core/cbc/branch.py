@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from psr_ros.core.cbc.experiment import CbcAbortError
+from psr_ros.core.cbc.experiment import CbcAbortError, Reference
 from psr_ros.core.cbc.result import Branch, BranchPoint
 from psr_ros.core.cbc.solver import (
     CycleState,
@@ -31,10 +31,13 @@ from psr_ros.core.cbc.solver import (
 )
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from psr_ros.core.cbc.experiment import ControlledRig
     from psr_ros.core.cbc.solver import CycleSolution, EquilibriumSolution
 
-__all__ = ['ContinuationOptions', 'continue_cycles', 'continue_equilibria']
+__all__ = ['ContinuationOptions', 'continue_cycles', 'continue_equilibria',
+           'move_to_equilibrium']
 
 _DEG = math.pi / 180.0
 
@@ -85,12 +88,54 @@ def _equilibrium_point(sol: EquilibriumSolution) -> BranchPoint:
                        amplitude_stderr=0.0, growth_rate=-lead.real, rig_time=sol.rig_time)
 
 
+def move_to_equilibrium(ctl: ControlledRig, delta_e: float, opts: ContinuationOptions,
+                        meas: MeasurementOptions, tolerance: float | None = None) -> None:
+    """Walk the controlled rig along its equilibria to the one at ``delta_e``, unrecorded.
+
+    θ* steps by at most ``theta_step`` (predicted from the model's trim slope, corrected by the
+    mean deflection measured after each settle), so the rig never leaves its branch on the way.
+
+    Args:
+        tolerance: Stop when the mean deflection is this close, rad (default a quarter of
+            ``max_delta_e_step``).
+
+    Raises:
+        CbcAbortError: On divergence (the rig is then safe), or if the target is not reached.
+    """
+    tol = 0.25 * opts.max_delta_e_step if tolerance is None else tolerance
+    ref = ctl.reference
+    assert ref is not None, 'engage the rig first'
+    theta, de0 = ref.series.mean, ref.delta_e0
+    slope = _trim_slope(ctl)
+    reach = abs(delta_e - de0) / max(opts.theta_step * abs(slope), 1e-9)
+    for _ in range(int(reach) + 12):
+        hold = Reference.constant(theta, de0)
+        ctl.run(hold, meas.settle, ramp=meas.ramp)
+        rec = ctl.run(hold, 1.0, record=True)
+        assert rec is not None
+        de_mean = float(np.mean(rec.delta_e))
+        error = delta_e - de_mean
+        if abs(error) <= tol:
+            return
+        step = float(np.clip(error / slope, -opts.theta_step, opts.theta_step))
+        theta += step
+        de0 = de_mean + step * slope
+    raise CbcAbortError(f'the equilibrium at δe = {math.degrees(delta_e):.2f} deg was not '
+                        f'reached (mean deflection {math.degrees(de_mean):.2f} deg)')
+
+
 def continue_equilibria(ctl: ControlledRig, opts: ContinuationOptions,
-                        meas: MeasurementOptions) -> Branch:
+                        meas: MeasurementOptions, *, direction: float | None = None,
+                        on_point: Callable[[BranchPoint], None] | None = None) -> Branch:
     """Trace the equilibrium branch across ``delta_e_range`` from where the rig is.
 
     Starting at the engaged state, θ* steps one way until the mean deflection leaves the
     range, then the loop moves (unrecorded) back to the start and steps the other way.
+
+    Args:
+        direction: Step θ* this way only (+1 or −1), from one end of the range to the other;
+            None: both ways from where the rig is.
+        on_point: Called with every point as it is measured.
 
     Returns:
         The branch, ordered by δe; its message says how each side ended.
@@ -100,9 +145,11 @@ def continue_equilibria(ctl: ControlledRig, opts: ContinuationOptions,
     assert start_ref is not None, 'engage the rig first'
     theta0, de0 = start_ref.series.mean, start_ref.delta_e0
     first = measure_equilibrium(ctl, theta0, de0, meas)
+    if on_point is not None:
+        on_point(_equilibrium_point(first))
     sides: list[list[EquilibriumSolution]] = []
     notes = []
-    for direction in (1.0, -1.0):
+    for sign in ((1.0, -1.0) if direction is None else (float(np.sign(direction)),)):
         sols = [first]
         while True:
             if ctl.rig_time > opts.max_rig_time:
@@ -115,27 +162,30 @@ def continue_equilibria(ctl: ControlledRig, opts: ContinuationOptions,
                 slope = (b.delta_e[0] - a.delta_e[0]) / (b.theta[0] - a.theta[0])
                 # Where the trim is flat in δe, smaller θ* steps keep the δe spacing.
                 step = min(step, opts.max_delta_e_step / max(abs(slope), 1e-6))
-                theta_ref = last.theta_ref + direction * step
+                theta_ref = last.theta_ref + sign * step
                 guess = b.delta_e[0] + slope * (theta_ref - b.theta[0])
             else:
-                theta_ref = last.theta_ref + direction * step
-                guess = last.delta_e[0] + direction * step * _trim_slope(ctl)
+                theta_ref = last.theta_ref + sign * step
+                guess = last.delta_e[0] + sign * step * _trim_slope(ctl)
             try:
                 sol = measure_equilibrium(ctl, theta_ref, guess, meas)
             except CbcAbortError as error:
+                if not ctl.recover_from_aborts:
+                    raise
                 notes.append(str(error))
                 ctl.engage()
                 break
             sols.append(sol)
+            if on_point is not None:
+                on_point(_equilibrium_point(sol))
             if not lo <= sol.delta_e[0] <= hi:
                 break
         sides.append(sols)
-        if direction > 0:
+        if sign > 0 and direction is None:
             # Back to the start, unrecorded, before the other side.
-            from psr_ros.core.cbc.experiment import Reference
-
             ctl.run(Reference.constant(theta0, de0), meas.settle + 2.0, ramp=2.0)
-    points = [_equilibrium_point(s) for s in sides[1][:0:-1] + sides[0]]
+    ordered = sides[1][:0:-1] + sides[0] if len(sides) == 2 else sides[0]
+    points = [_equilibrium_point(s) for s in ordered]
     points.sort(key=lambda p: p.delta_e)
     return Branch('equilibrium', tuple(points), '; '.join(notes) or 'range covered')
 
@@ -161,7 +211,8 @@ def _cycle_point(sol: CycleSolution) -> BranchPoint:
 
 
 def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centre: float,
-                    opts: ContinuationOptions, meas: MeasurementOptions) -> Branch:
+                    opts: ContinuationOptions, meas: MeasurementOptions, *,
+                    on_point: Callable[[BranchPoint], None] | None = None) -> Branch:
     """Continue a cycle branch from (A, δe₀, ω) near a Hopf point, A increasing first.
 
     Args:
@@ -170,6 +221,7 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
         centre: Initial cycle centre (the equilibrium θ there), rad.
         opts: Extents and step control.
         meas: Measurement options.
+        on_point: Called with every converged point as it is measured.
 
     Returns:
         The branch; its message says how it ended (Hopf reached, range left, budget, abort).
@@ -192,6 +244,8 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
             sol = solve_cycle(ctl, tuple(guess), state, meas, tangent=tangent,
                               scale=scale if tangent is not None else None)
         except CbcAbortError as error:
+            if not ctl.recover_from_aborts:
+                raise
             message = str(error)
             ctl.engage()
             break
@@ -207,6 +261,8 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
         failures = 0
         sols.append(sol)
         points.append(_cycle_point(sol))
+        if on_point is not None:
+            on_point(points[-1])
         amp, de0, _ = sol.x
         if amp < opts.amplitude_min and len(sols) > 2:
             message = 'amplitude fell to the Hopf point'

@@ -12,6 +12,7 @@ non-finite reading.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
     from psr_ros.core.cbc.rig_interface import RigInterface
     from psr_ros.core.rig_config import RigConfig
 
-__all__ = ['CbcAbortError', 'ControlledRig', 'Record', 'Reference']
+__all__ = ['CbcAbortError', 'CbcStoppedError', 'ControlledRig', 'Record', 'Reference']
 
 _TWO_PI = 2.0 * math.pi
 _STOP_FRACTION = 0.9  # abort before the gimbal stop: at this fraction of rig.limits.theta
@@ -36,6 +37,10 @@ _STOP_FRACTION = 0.9  # abort before the gimbal stop: at this fraction of rig.li
 
 class CbcAbortError(AnalysisError):
     """A controlled run diverged and was stopped; the rig was returned to its safe deflection."""
+
+
+class CbcStoppedError(AnalysisError):
+    """A controlled run was stopped on request (a cancel); the rig was returned to safe."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,13 @@ class ControlledRig:
         rig: The rig interface.
         design: The accepted controller.
         config: Rig configuration (servo envelope, gimbal stop, ``cbc`` abort limits).
+
+    Attributes:
+        should_stop: Asked before every sample; True stops the run (``CbcStoppedError``)
+            with the rig made safe. None: never.
+        recover_from_aborts: After an abort the continuation re-engages and goes on with the
+            next stage (an emulated rig); False: an abort ends the whole run (a real rig, whose
+            safe state is disarmed and never re-armed by the run).
     """
 
     def __init__(self, rig: RigInterface, design: ControllerDesign, config: RigConfig) -> None:
@@ -107,6 +119,8 @@ class ControlledRig:
         self.phase = 0.0
         self.samples = 0
         self.reference: Reference | None = None
+        self.should_stop: Callable[[], bool] | None = None
+        self.recover_from_aborts = True
 
     @property
     def rig_time(self) -> float:
@@ -162,7 +176,12 @@ class ControlledRig:
         law = self.law
         sat0 = law.saturated
         rig = self.rig
+        stop = self.should_stop
         for i in range(n):
+            if stop is not None and stop():
+                rig.make_safe()
+                raise CbcStoppedError(f'controlled run stopped on request at rig time '
+                                      f'{self.rig_time:.1f} s; the rig was returned to safe')
             w = 1.0 if i >= ramp_n else (i + 1) / ramp_n
             mean = (1 - w) * previous.series.mean + w * reference.series.mean
             d0 = (1 - w) * previous.delta_e0 + w * reference.delta_e0
