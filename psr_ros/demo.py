@@ -28,8 +28,12 @@ from psr_ros.errors import AnalysisError
 from psr_ros.launcher import GraphLauncher, LaunchResult
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+
+    from psr_ros.graph import GraphSpec
 
 # The verdict: every estimate must hold the emulator's value within VERDICT_Z of its own
 # standard errors. For calibrated Gaussian errors a sound analysis fails that one time in a
@@ -85,10 +89,13 @@ class _BackgroundGraph:
     Leaving the block without an error also checks that the graph stopped cleanly.
     """
 
-    def __init__(self, name: str, log_dir: Path, variables: dict[str, str], label: str) -> None:
+    def __init__(self, name: str, log_dir: Path, variables: dict[str, str], label: str,
+                 adjust: Callable[[GraphSpec], GraphSpec] | None = None) -> None:
         from psr_ros.cli.launch import prepare_graph
 
         graph, self.log_dir = prepare_graph(name, log_dir, variables)
+        if adjust is not None:
+            graph = adjust(graph)
         self.label = label
         self._launcher = GraphLauncher(graph, self.log_dir, echo=None)
         self._result: LaunchResult | None = None

@@ -201,3 +201,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help='levels further apart belong to different onsets (default 0.75)')
     dwells.add_argument('--topic', help='RigSample topic (default /psr/rig/sample)')
     dwells.set_defaults(handler=handle_dwells)
+    from psr_ros.cli.cbc import register_analyze
+
+    register_analyze(group)

@@ -26,6 +26,7 @@ def _command_modules() -> list[ModuleType]:
     from psr_ros.cli import (
         analyze,
         bag,
+        cbc,
         continuation,
         demo,
         identify,
@@ -36,7 +37,8 @@ def _command_modules() -> list[ModuleType]:
         rig,
     )
 
-    return [launch, rig, record, bag, analyze, model, model_build, identify, continuation, demo]
+    return [launch, rig, record, bag, analyze, model, model_build, identify, continuation, cbc,
+            demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -54,6 +55,7 @@ from psr_ros.nodes.common import (
     ParameterSpec,
     run_node,
     sleep_async,
+    wait_until_async,
 )
 from psr_ros.nodes.diagnostics import OK, STALE, WARN, RigRateMonitor, StatusBuilder
 from psr_ros.paths import config_directory
@@ -63,8 +65,10 @@ CBC_POINTS = 'cbc/points'
 IDLE, RUNNING, DONE, ABORTED = 'idle', 'running', 'done', 'aborted'
 BRANCHES = (RunCbc.Goal.BRANCH_EQUILIBRIA, RunCbc.Goal.BRANCH_CYCLES)
 ARM_SERVICE_WAIT = 10.0  # wall s a run waits for the driver's rig/arm service
+LINK_WAIT = 20.0         # wall s a run waits for rig samples (a driver still connecting)
 ARMED_WAIT = 10.0        # wall s after arming within which a sample must show the rig armed
 POLL_PERIOD = 0.05       # wall s between the action's checks of the worker
+GIL_SWITCH_INTERVAL = 2e-4  # s
 _DEG = math.pi / 180.0
 
 
@@ -204,7 +208,7 @@ class CbcNode(ParameterizedNode):
         self.points_published = 0
         self._rate_monitor = RigRateMonitor(self.rig.sample_rate_hz)
         self._window_samples = 0
-        self._last_rig_time = math.nan
+        self._last_sample_wall = -math.inf
 
         group = ReentrantCallbackGroup()
         self.command_pub = self.create_publisher(TailplaneCommand, TAILPLANE_COMMAND, COMMAND_QOS)
@@ -234,6 +238,7 @@ class CbcNode(ParameterizedNode):
     def _on_sample(self, sample: RigSample) -> None:
         stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
         with self._lock:
+            self._last_sample_wall = time.monotonic()
             self._window_samples += 1
             self._rate_monitor.tick(stamp)
             rig = self._rig
@@ -310,6 +315,11 @@ class CbcNode(ParameterizedNode):
             self._end_reason = ''
             self._progress = RunProgress(stage=goal.branch if goal.branch ==
                                          RunCbc.Goal.BRANCH_EQUILIBRIA else 'equilibria')
+        if not await wait_until_async(self, self._streaming, LINK_WAIT):
+            with self._lock:
+                self.state = IDLE
+            return self._refuse(goal_handle, result, f'refused: no rig samples within '
+                                f'{LINK_WAIT:g} s (is daq_node running and the rig streaming?)')
         if self.param('arm_rig'):
             armed, message = await self._arm()
             if not armed:
@@ -346,6 +356,10 @@ class CbcNode(ParameterizedNode):
         if not disarmed:
             await self._disarm('the end of the run')
         return self._finish(goal_handle, result, rig, outcome)
+
+    def _streaming(self) -> bool:
+        with self._lock:
+            return time.monotonic() - self._last_sample_wall < 0.5
 
     def _refuse(self, goal_handle: ServerGoalHandle, result: RunCbc.Result,
                 message: str) -> RunCbc.Result:
@@ -506,6 +520,10 @@ class CbcNode(ParameterizedNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    # The loop's latency is the executor thread's hand-over of each sample to the worker; at
+    # the default 5 ms switch interval a busy executor would hold the worker back for up to
+    # that long, several samples of a rig run faster than real time.
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
     return run_node(CbcNode, args)
 
 

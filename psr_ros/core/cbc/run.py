@@ -30,20 +30,16 @@ from psr_ros.core.cbc.experiment import (
     ControlledRig,
     Reference,
 )
+from psr_ros.core.cbc.report import special_points_of
 from psr_ros.core.cbc.result import Branch, CbcResult
 from psr_ros.core.cbc.solver import MeasurementOptions
-from psr_ros.core.cbc.special import (
-    cyclic_folds,
-    eigenvalue_crossings,
-    equilibrium_folds,
-    hopf_points,
-)
+from psr_ros.core.cbc.special import eigenvalue_crossings
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
     from psr_ros.core.cbc.controller import ControllerDesign
-    from psr_ros.core.cbc.result import BranchKind, BranchPoint, SpecialPoint
+    from psr_ros.core.cbc.result import BranchKind, BranchPoint
     from psr_ros.core.cbc.rig_interface import RigInterface
     from psr_ros.core.rig_config import RigConfig
 
@@ -168,23 +164,9 @@ def run_cbc(rig: RigInterface, config: RigConfig, design: ControllerDesign, plan
             branches.append(Branch(current[0], tuple(points), str(error)))
     finally:
         ctl.make_safe()
-    specials = _special_points(branches, plan)
+    specials = special_points_of(branches, plan.hopf_fit)
     return CbcResult(tuple(branches), tuple(specials), ctl.rig_time, design.summary(), success,
                      '; '.join(notes) or 'done', tuple(b.message for b in branches))
-
-
-def _special_points(branches: list[Branch], plan: CbcPlan) -> list[SpecialPoint]:
-    out: list[SpecialPoint] = []
-    crossings = []
-    for i, b in enumerate(branches):
-        if b.kind == 'equilibrium':
-            crossings = eigenvalue_crossings(b)
-            out.extend(equilibrium_folds(b, i))
-    for i, b in enumerate(branches):
-        if b.kind == 'cycle':
-            out.extend(hopf_points(b, i, plan.hopf_fit, crossings))
-            out.extend(cyclic_folds(b, i))
-    return out
 
 
 def simulate_cbc(config: RigConfig, plan: CbcPlan, *, seed: int = 0, turbulence: bool = True,
