@@ -7,6 +7,9 @@
    0 -> -25 -> 0 deg (the paper's two runs, at twice their rate); then `psr analyze sweep`,
    `psr model build`, `psr model validate` and `psr continue` run on the recording, and the
    recovered bifurcation points are compared with the emulator's documented ground truth.
+   Then `psr cbc run` traces the equilibrium branch under control-based continuation across
+   the supercritical Hopf point (-6.5 -> -9 deg, into the open-loop unstable trims), and its
+   points are compared with the emulator's trim.
 2. M2370 2-DOF rig (Gatto): the `rig_m2370` graph at 1 kHz, a +10 deg x 0.2 s tailplane
    impulse from trim (`psr rig impulse`), then `psr identify` on the recording, compared with
    the emulator's derivatives.
@@ -50,6 +53,14 @@ DERIVATIVE_TOLERANCE = 0.02
 RESOLVED_FRACTION = 1.0 / 3.0
 DELAY_TOLERANCE = 0.002  # s
 # Ground-truth kinds of the plant and the bifurcation types of bifurcation.json.
+# The control-based continuation stage: a short equilibrium branch that crosses the Hopf point
+# at -7.5 deg into the unstable trims, at a time scale the 2-core loop still closes at.
+CBC_RANGE_DEG = (-6.5, -9.0)
+CBC_TIME_SCALE = 8.0
+CBC_SETTLE = 3.0              # rig s before each measurement
+CBC_EQUILIBRIUM_RECORD = 12.0  # rig s per point
+CBC_THETA_TOLERANCE_DEG = 0.1  # the equilibria's accuracy target
+CBC_UNSTABLE_POINTS = 2       # at least this many points on the open-loop unstable trims
 JSON_TYPE = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
              'cyclic_fold': 'cyclic_fold', 'fold': 'fold'}
 
@@ -276,6 +287,67 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
     return ok, lines
 
 
+def compare_cbc_with_ground_truth(cbc_json: Path) -> tuple[bool, list[str]]:
+    """CBC equilibria against the emulator's trim; returns (consistent, report).
+
+    Every point must hold the true trim within CBC_THETA_TOLERANCE_DEG, the branch must span
+    the range, and at least CBC_UNSTABLE_POINTS points must lie where the open-loop trim is
+    unstable (the part a sweep cannot reach). The stability estimates are reported beside.
+    """
+    from psr_ros.core.plant_1dof import Plant1Dof
+    from psr_ros.core.rig_config import load_rig_config
+    from psr_ros.paths import config_directory
+
+    plant = Plant1Dof.from_config(load_rig_config(config_directory() / 'rigs' /
+                                                  'hawk_1dof.yaml'))
+    truth = plant.ground_truth()
+    report = json.loads(cbc_json.read_text())
+    points = [p for b in report['branches'] if b['kind'] == 'equilibrium' for p in b['points']]
+    if not points:
+        return False, [f'no equilibria ({report.get("message", "")})   OUT']
+    lines, ok = [], bool(report['success'])
+    if not ok:
+        lines.append(f'run ended early: {report["message"]}   OUT')
+    errors, unstable, agree = [], 0, 0
+    for p in points:
+        delta_e = math.radians(p['delta_e_deg'])
+        errors.append(p['theta_deg'] - math.degrees(float(truth.trim(delta_e))))
+        stable = bool(truth.fixed_point_stable(delta_e))
+        unstable += not stable
+        agree += p['stable'] is stable
+    worst = max(abs(e) for e in errors)
+    within = worst <= CBC_THETA_TOLERANCE_DEG
+    ok &= within
+    lines.append(f'{"equilibria θ":<20} {len(points)} points, |θ − trim| max {worst:.3f} deg '
+                 f'(tolerance {CBC_THETA_TOLERANCE_DEG}) {"ok" if within else "OUT"}')
+    low, high = sorted(CBC_RANGE_DEG)
+    spanned = [p['delta_e_deg'] for p in points]
+    covers = min(spanned) <= low + 0.3 and max(spanned) >= high - 0.3
+    ok &= covers
+    lines.append(f'{"range":<20} [{min(spanned):.2f}, {max(spanned):.2f}] deg of '
+                 f'[{low:.2f}, {high:.2f}] {"ok" if covers else "OUT"}')
+    enough = unstable >= CBC_UNSTABLE_POINTS
+    ok &= enough
+    lines.append(f'{"unstable trims":<20} {unstable} points where the open loop is unstable '
+                 f'{"ok" if enough else "OUT"}')
+    lines.append(f'{"stability estimate":<20} agrees with the plant at {agree}/{len(points)} '
+                 'points (not judged: see the README on its bias near Hopf points)')
+    return ok, lines
+
+
+def _run_cbc(run_dir: Path, analysis: Path) -> int:
+    """The CBC stage: `psr cbc run` on the emulated Hawk rig; returns its exit code."""
+    from psr_ros.paths import config_directory
+
+    start, end = CBC_RANGE_DEG
+    return _psr('cbc', 'run', '--emulate', str(config_directory() / 'rigs' / 'hawk_1dof.yaml'),
+                '--time-scale', f'{CBC_TIME_SCALE:g}', '--branch', 'equilibria', '--from',
+                f'{start:g}', '--to', f'{end:g}', '--settle', f'{CBC_SETTLE:g}',
+                '--equilibrium-record', f'{CBC_EQUILIBRIUM_RECORD:g}', '--out',
+                str(run_dir / 'cbc'), '--sweep', str(analysis), '--model',
+                str(run_dir / 'continuation'), '--quiet', allowed=(0, 1))
+
+
 def _run_impulse(options: DemoOptions, run_dir: Path) -> Path:
     """The 2-DOF part: graph up, impulse, graph down; returns the bag path."""
     from psr_ros.nodes.impulse_client import ImpulseRequest, run_impulse
@@ -362,6 +434,8 @@ def run_demo(options: DemoOptions) -> int:
         f'{high:.4f}', '--to', f'{low:.4f}', '--out', str(run_dir / 'continuation'),
         '--overlay', str(analysis), allowed=(0, 1))
     sweep_ok, sweep_lines = compare_with_ground_truth(analysis / 'bifurcation.json')
+    _run_cbc(run_dir, analysis)
+    cbc_ok, cbc_lines = compare_cbc_with_ground_truth(run_dir / 'cbc' / 'cbc.json')
     impulse_bag = _run_impulse(options, run_dir)
     _psr('identify', str(impulse_bag), '--rig',
          str(config_directory() / 'rigs' / 'm2370_2dof.yaml'), '--out',
@@ -371,6 +445,9 @@ def run_demo(options: DemoOptions) -> int:
     _say('Hawk rig: recovered bifurcation points against the emulator ground truth:')
     for line in sweep_lines:
         print('    ' + line)
+    _say('Hawk rig: control-based continuation of the equilibria against the emulator trim:')
+    for line in cbc_lines:
+        print('    ' + line)
     if continuation_code:
         _say('continuation of the built model left a branch unfinished (see above); its '
              'diagram is in continuation/')
@@ -378,4 +455,4 @@ def run_demo(options: DemoOptions) -> int:
     for line in derivative_lines:
         print('    ' + line)
     _say(f'finished in {time.monotonic() - started:.0f} s; everything is in {run_dir}')
-    return 0 if sweep_ok and derivatives_ok and continuation_code == 0 else 1
+    return 0 if sweep_ok and cbc_ok and derivatives_ok and continuation_code == 0 else 1

@@ -131,3 +131,30 @@ def test_the_verdict_level_is_a_rare_false_alarm() -> None:
     # Two-sided tail beyond VERDICT_Z for a calibrated Gaussian error: about 1e-3.
     assert 2.0 * norm.sf(VERDICT_Z) == pytest.approx(1e-3, rel=0.05)
     assert np.isfinite(VERDICT_Z)
+
+
+def _cbc_report(tmp_path: Path, offset_deg: float, low_deg: float = -9.0) -> Path:
+    from psr_ros.core.plant_1dof import Plant1Dof
+    from psr_ros.core.rig_config import load_rig_config
+
+    plant = Plant1Dof.from_config(load_rig_config(
+        Path(__file__).resolve().parent.parent / 'config' / 'rigs' / 'hawk_1dof.yaml'))
+    truth = plant.ground_truth()
+    points = [{'delta_e_deg': de, 'theta_deg': math.degrees(float(truth.trim(de * DEG)))
+               + offset_deg, 'amplitude_deg': 0.0, 'stable': bool(de > -7.4)}
+              for de in np.linspace(-6.5, low_deg, 6).tolist()]
+    path = tmp_path / 'cbc.json'
+    path.write_text(json.dumps({'success': True, 'message': 'done', 'special_points': [],
+                                'branches': [{'kind': 'equilibrium', 'points': points}]}))
+    return path
+
+
+def test_cbc_verdict_holds_the_trim_and_needs_the_unstable_part(tmp_path: Path) -> None:
+    from psr_ros.demo import compare_cbc_with_ground_truth
+
+    ok, lines = compare_cbc_with_ground_truth(_cbc_report(tmp_path, 0.03))
+    assert ok, lines
+    assert any('agrees with the plant at 6/6' in line for line in lines)
+    assert not compare_cbc_with_ground_truth(_cbc_report(tmp_path, 0.2))[0], 'θ off the trim'
+    short, lines = compare_cbc_with_ground_truth(_cbc_report(tmp_path, 0.0, low_deg=-7.6))
+    assert not short and any('range' in line and 'OUT' in line for line in lines)
