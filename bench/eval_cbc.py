@@ -6,11 +6,17 @@ the plant's exact bifurcation diagram, with the rig time used. Nothing is tuned 
 the run sees the plant only through the rig interface.
 
     PYTHONPATH=. python bench/eval_cbc.py [--seeds 0 1] [--rigs hawk_1dof stuart_landau_sub]
+        [--starts -2 -8 -19] [--tracking-error 6]
+
+``--starts`` gives the cycle branches' starting deflections (deg; e.g. a prior sweep's Hopf
+points or the model table's), instead of the equilibrium branch's eigenvalue crossings;
+``--tracking-error`` overrides the rig's ``cbc.max_tracking_error_deg``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -65,10 +71,17 @@ def _cycle_errors(gt, points) -> list[tuple[float, float, float, str]]:
     return out
 
 
-def evaluate(name: str, seed: int) -> dict[str, float]:
+def evaluate(name: str, seed: int, starts: list[float] | None = None,
+             tracking_error: float | None = None) -> dict[str, float]:
     rig = load_rig_config(RIGS / f'{name}.yaml')
+    if tracking_error is not None:
+        assert rig.cbc is not None
+        rig = dataclasses.replace(rig, cbc=dataclasses.replace(
+            rig.cbc, max_tracking_error=tracking_error * DEG))
     lo, hi = RANGES[name]
-    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG)))
+    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG)),
+                   cycle_starts=None if starts is None else tuple(
+                       s * DEG for s in starts if lo <= s <= hi))
     t0 = time.time()
     res = simulate_cbc(rig, plan, seed=seed)
     wall = time.time() - t0
@@ -139,11 +152,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--rigs', nargs='+', default=['hawk_1dof', 'stuart_landau_sub'])
     ap.add_argument('--seeds', nargs='+', type=int, default=[0])
+    ap.add_argument('--starts', nargs='+', type=float, metavar='DEG',
+                    help='cycle-branch starts, deg (default: eigenvalue crossings)')
+    ap.add_argument('--tracking-error', type=float, metavar='DEG',
+                    help='loss-of-lock limit, deg (default: the rig config)')
     args = ap.parse_args()
     rows = {}
     for name in args.rigs:
         for seed in args.seeds:
-            rows[(name, seed)] = evaluate(name, seed)
+            rows[(name, seed)] = evaluate(name, seed, args.starts, args.tracking_error)
     print('\nsummary (errors in deg of δe; rig time in min, budget 120):')
     for (name, seed), row in rows.items():
         print(f'  {name} seed {seed}: ' + ', '.join(f'{k} {v:+.2f}' if 'hopf' in k or 'fold'
