@@ -43,7 +43,7 @@ from psr_ros.core.cbc.rig_interface import RigReading
 from psr_ros.core.cbc.run import CbcPlan, run_cbc
 from psr_ros.core.cbc.solver import MeasurementOptions
 from psr_ros.core.rig_config import load_rig_config
-from psr_ros.errors import PsrError
+from psr_ros.errors import InputError, PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
     DIAGNOSTICS,
@@ -251,28 +251,28 @@ class CbcNode(ParameterizedNode):
         """The continuation plan of a goal.
 
         Raises:
-            PsrError: The goal is unusable; the message names the field and the fix.
+            InputError: The goal is unusable; the message names the field and the fix.
         """
         servo = self.rig.servo
         if self.rig.cbc is None:
-            raise PsrError(f'refused: the rig config {self.rig.source} has no cbc: section (the '
+            raise InputError(f'refused: the rig config {self.rig.source} has no cbc: section (the '
                            'feedback design and abort limits); add one to run CBC')
         if goal.branch not in BRANCHES:
-            raise PsrError(f'refused: branch {goal.branch!r} is not one of {", ".join(BRANCHES)}')
+            raise InputError(f'refused: branch {goal.branch!r} is not one of {", ".join(BRANCHES)}')
         for name in ('delta_e_from', 'delta_e_to', 'step', 'rig_time_budget'):
             if not math.isfinite(getattr(goal, name)):
-                raise PsrError(f'refused: {name} is not finite')
+                raise InputError(f'refused: {name} is not finite')
         for name in ('delta_e_from', 'delta_e_to'):
             value = getattr(goal, name)
             if not servo.min <= value <= servo.max:
-                raise PsrError(f'refused: {name} = {math.degrees(value):.2f} deg is outside the '
+                raise InputError(f'refused: {name} = {math.degrees(value):.2f} deg is outside the '
                                f'servo travel [{math.degrees(servo.min):.2f}, '
                                f'{math.degrees(servo.max):.2f}] deg')
         if abs(goal.delta_e_to - goal.delta_e_from) < 0.1 * _DEG:
-            raise PsrError('refused: delta_e_from and delta_e_to are less than 0.1 deg apart; '
+            raise InputError('refused: delta_e_from and delta_e_to are less than 0.1 deg apart; '
                            'give a range to trace')
         if goal.step < 0 or goal.rig_time_budget < 0:
-            raise PsrError('refused: step and rig_time_budget must be >= 0 (0: the default)')
+            raise InputError('refused: step and rig_time_budget must be >= 0 (0: the default)')
         lo, hi = sorted((goal.delta_e_from, goal.delta_e_to))
         options = ContinuationOptions((lo, hi), theta_step=self.param('theta_step'))
         if goal.step > 0:
@@ -295,7 +295,7 @@ class CbcNode(ParameterizedNode):
             starts = sorted({round(math.radians(b['delta_e_deg']), 6) for b in found
                              if b['type'] in ('hopf_supercritical', 'hopf_subcritical')})
         except (OSError, ValueError, KeyError, TypeError) as error:
-            raise PsrError(f'refused: parameter bifurcations = {path}: not a readable '
+            raise InputError(f'refused: parameter bifurcations = {path}: not a readable '
                            f'bifurcation.json ({error}); fix the path or set it to ""') from None
         return tuple(s for s in starts if low <= s <= high)
 
@@ -313,8 +313,7 @@ class CbcNode(ParameterizedNode):
                                     'cancel it first')
             self.state = RUNNING
             self._end_reason = ''
-            self._progress = RunProgress(stage=goal.branch if goal.branch ==
-                                         RunCbc.Goal.BRANCH_EQUILIBRIA else 'equilibria')
+            self._progress = RunProgress(stage='equilibria')
         if not await wait_until_async(self, self._streaming, LINK_WAIT):
             with self._lock:
                 self.state = IDLE
