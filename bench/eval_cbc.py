@@ -6,11 +6,17 @@ the plant's exact bifurcation diagram, with the rig time used. Nothing is tuned 
 the run sees the plant only through the rig interface.
 
     PYTHONPATH=. python bench/eval_cbc.py [--seeds 0 1] [--rigs hawk_1dof stuart_landau_sub]
+        [--starts -2 -8 -19] [--tracking-error 6]
+
+``--starts`` gives the cycle branches' starting deflections (deg; e.g. a prior sweep's Hopf
+points or the model table's), instead of the equilibrium branch's eigenvalue crossings;
+``--tracking-error`` overrides the rig's ``cbc.max_tracking_error_deg``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -26,8 +32,6 @@ DEG = math.pi / 180.0
 RIGS = Path(__file__).resolve().parents[1] / 'config' / 'rigs'
 RANGES = {'hawk_1dof': (-25.0, 0.0), 'stuart_landau_sub': (-20.0, -11.0),
           'stuart_landau_super': (-10.5, -4.0)}
-KIND = {'supercritical_hopf': 'hopf_supercritical', 'subcritical_hopf': 'hopf_subcritical',
-        'cyclic_fold': 'cyclic_fold'}
 TARGETS = {'hopf_supercritical': 0.15, 'hopf_subcritical': 0.1, 'cyclic_fold': 0.1}
 OPEN_LOOP_BUDGET_MIN = 120.0  # two 60-minute open-loop sweeps
 
@@ -65,10 +69,17 @@ def _cycle_errors(gt, points) -> list[tuple[float, float, float, str]]:
     return out
 
 
-def evaluate(name: str, seed: int) -> dict[str, float]:
+def evaluate(name: str, seed: int, starts: list[float] | None = None,
+             tracking_error: float | None = None) -> dict[str, float]:
     rig = load_rig_config(RIGS / f'{name}.yaml')
+    if tracking_error is not None:
+        assert rig.cbc is not None
+        rig = dataclasses.replace(rig, cbc=dataclasses.replace(
+            rig.cbc, max_tracking_error=tracking_error * DEG))
     lo, hi = RANGES[name]
-    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG)))
+    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG)),
+                   cycle_starts=None if starts is None else tuple(
+                       s * DEG for s in starts if lo <= s <= hi))
     t0 = time.time()
     res = simulate_cbc(rig, plan, seed=seed)
     wall = time.time() - t0
@@ -112,7 +123,7 @@ def evaluate(name: str, seed: int) -> dict[str, float]:
         lo_b, hi_b = lo * DEG, hi * DEG
         if not lo_b <= gp.delta_e <= hi_b:
             continue
-        kind = KIND[gp.kind]
+        kind = gp.kind
         found = [s for s in res.special_points if s.kind == kind]
         if not found:
             print(f'    {kind:19s} truth {gp.delta_e / DEG:7.2f}: NOT FOUND')
@@ -129,7 +140,7 @@ def evaluate(name: str, seed: int) -> dict[str, float]:
               f'{s.amplitude / DEG:.2f} (truth {gp.amplitude / DEG:.2f}); {s.points_used} pts')
         row[f'{kind}@{gp.delta_e / DEG:g}'] = e
     extra = [s for s in res.special_points if all(
-        abs(s.delta_e - g.delta_e) > 0.5 * DEG or KIND[g.kind] != s.kind for g in gt.points)]
+        abs(s.delta_e - g.delta_e) > 0.5 * DEG or g.kind != s.kind for g in gt.points)]
     for s in extra:
         print(f'    spurious {s.kind} at {s.delta_e / DEG:.2f} ± {s.delta_e_stderr / DEG:.2f}')
     return row
@@ -139,11 +150,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--rigs', nargs='+', default=['hawk_1dof', 'stuart_landau_sub'])
     ap.add_argument('--seeds', nargs='+', type=int, default=[0])
+    ap.add_argument('--starts', nargs='+', type=float, metavar='DEG',
+                    help='cycle-branch starts, deg (default: eigenvalue crossings)')
+    ap.add_argument('--tracking-error', type=float, metavar='DEG',
+                    help='loss-of-lock limit, deg (default: the rig config)')
     args = ap.parse_args()
     rows = {}
     for name in args.rigs:
         for seed in args.seeds:
-            rows[(name, seed)] = evaluate(name, seed)
+            rows[(name, seed)] = evaluate(name, seed, args.starts, args.tracking_error)
     print('\nsummary (errors in deg of δe; rig time in min, budget 120):')
     for (name, seed), row in rows.items():
         print(f'  {name} seed {seed}: ' + ', '.join(f'{k} {v:+.2f}' if 'hopf' in k or 'fold'

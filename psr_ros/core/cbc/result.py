@@ -11,10 +11,11 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-__all__ = ['Branch', 'BranchKind', 'BranchPoint', 'CbcResult', 'SpecialKind', 'SpecialPoint']
+from psr_ros.core.bifurcation_kind import BifurcationKind
+
+__all__ = ['Branch', 'BranchKind', 'BranchPoint', 'CbcResult', 'SpecialPoint']
 
 BranchKind = Literal['equilibrium', 'cycle']
-SpecialKind = Literal['hopf_supercritical', 'hopf_subcritical', 'cyclic_fold', 'fold']
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ class SpecialPoint:
         points_used: Branch points in the fit.
     """
 
-    kind: SpecialKind
+    kind: BifurcationKind
     delta_e: float
     delta_e_stderr: float
     theta: float
@@ -130,6 +131,7 @@ class CbcResult:
             Branch(b['kind'], tuple(BranchPoint(**{**p, 'harmonics': tuple(
                 tuple(h) for h in p['harmonics'])}) for p in b['points']), b.get('message', ''))
             for b in data['branches'])
-        specials = tuple(SpecialPoint(**s) for s in data['special_points'])
+        specials = tuple(SpecialPoint(**{**s, 'kind': BifurcationKind(s['kind'])})
+                         for s in data['special_points'])
         return cls(branches, specials, float(data['rig_time']), data['controller'],
                    bool(data['success']), data.get('message', ''), tuple(data.get('notes', ())))

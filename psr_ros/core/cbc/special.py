@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.cbc.result import SpecialPoint
 
 if TYPE_CHECKING:
@@ -102,7 +103,8 @@ def hopf_points(branch: Branch, index: int, fit_range: tuple[float, float],
         coef, cov = _lstsq(np.column_stack(cols), de, sig)
         stab = [p.stable for p in sel if p.stable is not None]
         stable = sum(stab) >= 0.5 * len(stab) if stab else None
-        kind = 'hopf_supercritical' if stable else 'hopf_subcritical'
+        kind = (BifurcationKind.HOPF_SUPERCRITICAL if stable
+                else BifurcationKind.HOPF_SUBCRITICAL)
         delta_h = float(coef[0])
         check = math.nan
         if crossings:
@@ -156,8 +158,8 @@ def cyclic_folds(branch: Branch, index: int, half_width: int = 3) -> list[Specia
     out = []
     for yv, se, xf, n in _turning_points(amp, de, sig, half_width):
         near = min(pts, key=lambda p: abs(p.amplitude - xf))
-        out.append(SpecialPoint('cyclic_fold', yv, se, near.theta, xf, near.omega, index,
-                                math.nan, n))
+        out.append(SpecialPoint(BifurcationKind.CYCLIC_FOLD, yv, se, near.theta, xf, near.omega,
+                                index, math.nan, n))
     return out
 
 
@@ -171,5 +173,6 @@ def equilibrium_folds(branch: Branch, index: int, half_width: int = 3) -> list[S
     sig = np.array([max(p.delta_e_stderr, 1e-6) for p in pts])
     out = []
     for yv, se, xf, n in _turning_points(th, de, sig, half_width):
-        out.append(SpecialPoint('fold', yv, se, xf, 0.0, math.nan, index, math.nan, n))
+        out.append(SpecialPoint(BifurcationKind.FOLD, yv, se, xf, 0.0, math.nan, index,
+                                math.nan, n))
     return out
