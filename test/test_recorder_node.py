@@ -14,6 +14,8 @@ import full_disk
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.parameter import Parameter
 
@@ -55,6 +57,42 @@ def test_records_every_message_in_process(ros, tmp_path: Path) -> None:
     with AnyReader([out]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
     assert topics['/psr/tailplane/command'] == 10
+
+
+def test_lifecycle_creates_records_pauses_resumes_and_closes_the_bag(ros, tmp_path: Path) -> None:
+    out = tmp_path / 'bag'
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('discovery_period', value=0.1),
+        Parameter('autostart', value=False)]))
+    samples = ros.probe.create_publisher(RigSample, '/psr/rig/sample', SAMPLE_QOS)
+
+    def change(transition: int) -> bool:
+        return ros.call(ChangeState, 'recorder_node/change_state',
+                        ChangeState.Request(transition=Transition(id=transition))).success
+
+    def publish(first: int, count: int) -> None:
+        for i in range(first, first + count):
+            message = RigSample(seq=i, theta=0.001 * i)
+            message.rig_stamp.sec, message.rig_stamp.nanosec = i // 100, (i % 100) * 10_000_000
+            samples.publish(message)
+            ros.executor.spin_once(timeout_sec=0)
+        ros.spin_for(0.5)
+
+    ros.spin_for(0.3)
+    assert not out.exists(), 'unconfigured: no bag yet'
+    assert change(Transition.TRANSITION_CONFIGURE) and out.is_dir()
+    assert change(Transition.TRANSITION_ACTIVATE)
+    assert ros.spin_until(lambda: '/psr/rig/sample' in recorder._recorded, 10.0)
+    ros.spin_for(0.3)
+    publish(0, 100)
+    assert change(Transition.TRANSITION_DEACTIVATE)
+    publish(100, 50)   # paused: not stored
+    assert change(Transition.TRANSITION_ACTIVATE)
+    publish(150, 100)
+    assert change(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    columns = read_columns(out)
+    np.testing.assert_array_equal(columns.seq, np.r_[np.arange(100), np.arange(150, 250)])
+    assert recorder.paused_messages >= 50   # and any /diagnostics report meanwhile
 
 
 def test_killed_recorder_loses_at_most_a_second(ros_env: dict[str, str], tmp_path: Path) -> None:

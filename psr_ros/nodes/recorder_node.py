@@ -8,6 +8,11 @@ A failing disk (ENOSPC, EIO) does not take the node down: the recording stops at
 the node reports ERROR on /diagnostics naming the errno and file, and keeps counting the
 messages it can no longer store (`dropped_messages`). Everything up to the last checkpoint
 stays on disk; `psr bag recover` makes it a readable bag.
+
+A managed (lifecycle) node: configure creates the bag; activate records; deactivate pauses the
+recording (messages that arrive meanwhile are not stored; what was recorded is checkpointed);
+activate again resumes into the same bag; cleanup and shutdown close it. With `autostart` (the
+default) it configures and activates at start-up.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from psr_ros.core.bag.types import psr_typestore
@@ -38,7 +44,7 @@ def _default_output() -> str:
     return str(Path('bags') / f'psr_{time.strftime("%Y%m%d-%H%M%S")}')
 
 
-class RecorderNode(ParameterizedNode):
+class RecorderNode(ParameterizedNode, LifecycleNode):
     """Writes topics to a bag. See the README for parameters."""
 
     PARAMETERS = (
@@ -60,30 +66,80 @@ class RecorderNode(ParameterizedNode):
                       'of messages (0: off)', minimum=0.0, read_only=True),
         ParameterSpec('diagnostics_period', 1.0, 'wall s between /diagnostics reports',
                       minimum=0.05, read_only=True),
+        ParameterSpec('autostart', True, 'configure (create the bag) and activate (record) at '
+                      'start-up; false: wait for the lifecycle transitions', read_only=True),
     )
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder_node', **kwargs)
-        output = self.param('output') or _default_output()
         self._wanted = [t for t in self.param('topics') if t]
         self._typestore = psr_typestore()
-        split_s = self.param('split_seconds') or None
-        split_mb = self.param('split_megabytes')
-        self.recorder = BagRecorder(
-            output, storage=self.param('storage'),
-            checkpoint_messages=self.param('checkpoint_messages'),
-            checkpoint_seconds=self.param('checkpoint_seconds'), split_seconds=split_s,
-            split_bytes=int(split_mb * 1e6) if split_mb else None, typestore=self._typestore)
-        self.recorder.open()
+        self.recorder: BagRecorder | None = None
+        self._active = False
+        self._closed = False
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._failure_reported = False
+        self.paused_messages = 0
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, COMMAND_QOS)
         self._discovery_timer = self.create_timer(self.param('discovery_period'), self._discover)
         self.create_timer(0.1, self._poll)
         self.create_timer(self.param('diagnostics_period'), self.publish_diagnostics)
-        self.get_logger().info(f'recording to {self.recorder.path} ({self.param("storage")}); '
-                               f'topics: {", ".join(self._wanted) or "all under namespace"}')
+        if self.param('autostart'):
+            self.trigger_configure()
+            if self.recorder is not None:
+                self.trigger_activate()
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Create the bag."""
+        split_s = self.param('split_seconds') or None
+        split_mb = self.param('split_megabytes')
+        recorder = BagRecorder(
+            self.param('output') or _default_output(), storage=self.param('storage'),
+            checkpoint_messages=self.param('checkpoint_messages'),
+            checkpoint_seconds=self.param('checkpoint_seconds'), split_seconds=split_s,
+            split_bytes=int(split_mb * 1e6) if split_mb else None, typestore=self._typestore)
+        try:
+            recorder.open()
+        except (BagStorageError, ValueError, OSError) as error:
+            self.get_logger().error(f'configure failed: {error}')
+            return TransitionCallbackReturn.FAILURE
+        self.recorder, self._closed = recorder, False
+        self.get_logger().info(f'bag {recorder.path} ({self.param("storage")}); topics: '
+                               f'{", ".join(self._wanted) or "all under namespace"}')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Record (or resume recording)."""
+        self._active = True
+        self._discover()
+        self.get_logger().info('recording')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Pause: stop storing messages and checkpoint what was recorded."""
+        self._active = False
+        if self.recorder is not None:
+            try:
+                self.recorder.checkpoint()
+            except BagStorageError as error:
+                self._storage_failed(error)
+        self.get_logger().info('paused: messages are not stored until activated again')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         # The only writable parameter; a timer keeps its period, so a new one needs a new timer.
@@ -107,6 +163,8 @@ class RecorderNode(ParameterizedNode):
             self.publish_diagnostics()
 
     def _poll(self) -> None:
+        if self.recorder is None:
+            return
         try:
             self.recorder.poll()
         except BagStorageError as error:
@@ -114,6 +172,11 @@ class RecorderNode(ParameterizedNode):
 
     def diagnostics(self) -> DiagnosticArray:
         """The recorder's state: ERROR naming errno and file once the storage has failed."""
+        if self.recorder is None:
+            status = DiagnosticStatus(name=f'{self.get_name()}: bag', hardware_id='',
+                                      level=DiagnosticStatus.OK,
+                                      message='unconfigured: no bag open')
+            return diagnostic_array(self, status, [('lifecycle', 'unconfigured')])
         st = self.recorder.stats
         status = DiagnosticStatus(name=f'{self.get_name()}: bag',
                                   hardware_id=str(self.recorder.path))
@@ -126,10 +189,13 @@ class RecorderNode(ParameterizedNode):
             ('dropped_messages', st.dropped_messages),
             ('checkpoints', st.checkpoints),
             ('topics', len(self._recorded)),
+            ('lifecycle', 'active' if self._active else 'inactive'),
+            ('paused_messages', self.paused_messages),
         ]
         error = st.error
         if error is None:
-            status.level, status.message = DiagnosticStatus.OK, 'recording'
+            status.level = DiagnosticStatus.OK
+            status.message = 'recording' if self._active else 'paused'
         else:
             status.level = DiagnosticStatus.ERROR
             status.message = (f'{error.errno_name} writing {error.filename}: recording stopped, '
@@ -143,8 +209,8 @@ class RecorderNode(ParameterizedNode):
         self.diagnostics_pub.publish(self.diagnostics())
 
     def _discover(self) -> None:
-        if self.recorder.error is not None:
-            return  # nothing more can be stored
+        if not self._active or self.recorder is None or self.recorder.error is not None:
+            return  # paused, or nothing more can be stored
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self._skipped or not self._wants(topic):
                 continue
@@ -166,8 +232,10 @@ class RecorderNode(ParameterizedNode):
         offered = [TopicQos(depth=info.qos_profile.depth, reliability='reliable'
                             if info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                             else 'best_effort') for info in publishers]
+        recorder = self.recorder
+        assert recorder is not None
         try:
-            handle = self.recorder.add_topic(topic, msgtype, offered or None)
+            handle = recorder.add_topic(topic, msgtype, offered or None)
         except BagStorageError as error:
             self._storage_failed(error)
             return
@@ -176,8 +244,11 @@ class RecorderNode(ParameterizedNode):
         clock = self.get_clock()
 
         def write(data: bytes) -> None:
+            if not self._active:
+                self.paused_messages += 1
+                return
             try:
-                self.recorder.write(handle, clock.now().nanoseconds, data)
+                recorder.write(handle, clock.now().nanoseconds, data)
             except BagStorageError as error:  # the node stays up and counts what is lost
                 self._storage_failed(error)
 
@@ -186,6 +257,14 @@ class RecorderNode(ParameterizedNode):
         self.get_logger().info(f'recording {topic} [{msgtype}]')
 
     def close(self) -> None:
+        """Close the bag (idempotent); the node stays up, unconfigured."""
+        self._active = False
+        if self.recorder is None or self._closed:
+            return
+        self._closed = True
+        for subscription in self._recorded.values():
+            self.destroy_subscription(subscription)
+        self._recorded.clear()
         try:
             self.recorder.close()
         except BagStorageError as error:
