@@ -37,8 +37,10 @@ demo: setup
 test: setup
 	$(VPY) -m pytest $(PYTEST_ARGS)
 
+# ruff on every Python tree; mypy as mypy.ini sets it (strict on psr_ros/core).
 lint: setup
 	$(VENV)/bin/ruff check psr_ros test bench tools launch
+	$(VENV)/bin/mypy
 
 bench: setup
 	@for b in bench/bench_*.py; do echo "== $$b"; $(VPY) $$b || exit 1; done

@@ -186,7 +186,7 @@ def parse_graph(document: Any, variables: dict[str, str], source: str = '<graph>
                     for k, v in defaults.items() if str(k) not in variables}, **variables}
     graph = substitute(document['graph'], variables, source)
     nodes_raw = graph.get('nodes')
-    _expect(isinstance(nodes_raw, list) and nodes_raw, f'{source}: graph.nodes',
+    _expect(isinstance(nodes_raw, list) and bool(nodes_raw), f'{source}: graph.nodes',
             'expected a non-empty list of nodes')
     namespace = str(graph.get('namespace', 'psr'))
     nodes = tuple(_parse_node(raw, i, namespace, source) for i, raw in enumerate(nodes_raw))

@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,12 +38,12 @@ __all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'phase_file_name', '
 def _options(args: argparse.Namespace) -> SweepAnalysisOptions:
     from psr_ros.core.sweep.analysis import SweepAnalysisOptions
 
-    kw = {}
+    options = SweepAnalysisOptions()
     if args.q_tol is not None:
-        kw['q_tol'] = math.radians(args.q_tol)
+        options = replace(options, q_tol=math.radians(args.q_tol))
     if args.bin is not None:
-        kw['bin_width'] = math.radians(args.bin)
-    return SweepAnalysisOptions(**kw)
+        options = replace(options, bin_width=math.radians(args.bin))
+    return options
 
 
 def _write(out: Path, stem: str, analysis: Any, figure: Callable[[Any], Any]) -> None:
@@ -88,16 +89,13 @@ def handle_dwells(args: argparse.Namespace) -> int:
     from psr_ros.core.sweep.damping_dwells import DwellOptions, analyze_dwells
     from psr_ros.figures.damping import damping_figure
 
-    kw: dict[str, object] = {'model': args.model, 'hopf_model': args.hopf_model}
-    if args.window is not None:
-        if not args.window > 0:
-            raise InputError(f'--window must be > 0 s, got {args.window:g}')
-        kw['window'] = args.window
+    if args.window is not None and not args.window > 0:
+        raise InputError(f'--window must be > 0 s, got {args.window:g}')
+    if args.max_gap is not None and not args.max_gap > 0:
+        raise InputError(f'--max-gap must be > 0 deg, got {args.max_gap:g}')
+    opts = DwellOptions(model=args.model, hopf_model=args.hopf_model, window=args.window)
     if args.max_gap is not None:
-        if not args.max_gap > 0:
-            raise InputError(f'--max-gap must be > 0 deg, got {args.max_gap:g}')
-        kw['max_gap'] = math.radians(args.max_gap)
-    opts = DwellOptions(**kw)  # type: ignore[arg-type]
+        opts = replace(opts, max_gap=math.radians(args.max_gap))
     out: Path = args.out
     records = [read_columns(b, args.topic) for b in args.bags]
     analysis = analyze_dwells(records, opts, sources=[str(b) for b in args.bags])

@@ -39,9 +39,15 @@ def _command_modules() -> list[ModuleType]:
     return [launch, rig, record, bag, analyze, model, model_build, identify, continuation, demo]
 
 
-def build_parser() -> argparse.ArgumentParser:
+class PsrParser(argparse.ArgumentParser):
+    """The `psr` parser, holding its subcommands for the default-subcommand rewrite."""
+
+    commands: argparse._SubParsersAction[PsrParser]
+
+
+def build_parser() -> PsrParser:
     """The `psr` parser; its subcommands are in ``parser.commands``."""
-    parser = argparse.ArgumentParser(
+    parser = PsrParser(
         prog='psr',
         description='Operate a pendulum support rig and analyse its records.',
     )
@@ -49,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for module in _command_modules():
         module.register(subparsers)
-    parser.commands = subparsers  # type: ignore[attr-defined]
+    parser.commands = subparsers
     return parser
 
 

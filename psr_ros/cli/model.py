@@ -22,7 +22,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
@@ -59,7 +59,23 @@ MAX_STEPS = 10_000_000
 _GROUP_ATTRIBUTE = '_psr_model_subparsers'
 
 
-def attractors_document(table: LimitCycleTable, delta_e: float) -> dict[str, object]:
+class AttractorEntry(TypedDict):
+    """One attractor of ``attractors_document``, in degrees."""
+
+    kind: str
+    centre_deg: float
+    amplitude_deg: float
+
+
+class AttractorsDocument(TypedDict):
+    """What ``psr model attractors --json`` prints."""
+
+    table: str
+    delta_e_deg: float
+    attractors: list[AttractorEntry]
+
+
+def attractors_document(table: LimitCycleTable, delta_e: float) -> AttractorsDocument:
     """The attractors at delta_e as a JSON-ready mapping, in degrees.
 
     Args:
@@ -106,7 +122,7 @@ def load_schedule(path: Path) -> tuple[tuple[float, float], ...]:
             if 't' not in columns or 'delta_e' not in columns:
                 raise InputError(f'{where}: needs a header with columns t,delta_e (s, deg), '
                                  f'got {",".join(columns) or "none"}')
-            rows = []
+            rows: list[tuple[float, float]] = []
             for line, raw in enumerate(reader, start=2):
                 clean = {(k or '').strip(): (v or '').strip() for k, v in raw.items()}
                 try:
@@ -215,7 +231,7 @@ def handle_attractors(args: argparse.Namespace) -> int:
         return 0
     print(f'attractors at delta_e = {args.delta_e:g} deg ({table.source}):')
     print(f'  {"kind":<12} {"centre_deg":>10} {"amplitude_deg":>13}')
-    for item in document['attractors']:  # type: ignore[union-attr]
+    for item in document['attractors']:
         print(f'  {item["kind"]:<12} {item["centre_deg"]:>10.3f} {item["amplitude_deg"]:>13.3f}')
     return 0
 

@@ -9,7 +9,7 @@ even then.
 from __future__ import annotations
 
 import sys
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 if TYPE_CHECKING:
     from tqdm import tqdm
@@ -33,7 +33,7 @@ def progress_wanted(quiet: bool = False, forced: bool = False) -> bool:
     return forced or bool(getattr(sys.stderr, 'isatty', lambda: False)())
 
 
-def progress_bar(total: int | None, description: str, unit: str, enabled: bool) -> tqdm:
+def progress_bar(total: int | None, description: str, unit: str, enabled: bool) -> tqdm[NoReturn]:
     """A tqdm bar on stderr; a disabled one accepts every call and draws nothing.
 
     Args:

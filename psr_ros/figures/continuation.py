@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 __all__ = ['continuation_figure', 'save_continuation_figure']
 
 _DPI = 120
-_MARKERS = {
+_MARKERS: dict[str, tuple[str, str, str]] = {
     BifurcationKind.HOPF_SUPERCRITICAL: ('o', 'tab:blue', 'supercritical Hopf'),
     BifurcationKind.HOPF_SUBCRITICAL: ('o', 'tab:red', 'subcritical Hopf'),
     BifurcationKind.HOPF: ('o', 'tab:purple', 'Hopf'),

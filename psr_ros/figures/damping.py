@@ -78,7 +78,7 @@ def damping_figure(analysis: DwellAnalysis) -> Figure:
     for d in analysis.dwells:
         step = max(step, 2.2 * math.degrees(d.fit.amplitude))
     for k, d in enumerate(analysis.dwells):
-        tau = np.arange(len(d.mean_response)) * d.sample_period
+        tau = np.arange(len(d.mean_response), dtype=np.float64) * d.sample_period
         shift = k * step
         ax2.plot(tau, np.degrees(np.asarray(d.mean_response) - d.fit.offset) + shift,
                  color='0.6', lw=2.0)

@@ -41,15 +41,16 @@ def _draw_sets(ax: Axes, sets: tuple[ModelInvariantSet, ...]) -> None:
     """The invariant sets as ellipses in the (theta, q) plane: solid stable, dashed unstable."""
     chi = np.linspace(0.0, 2.0 * math.pi, 241)
     for s in sets:
-        style = {'color': 'tab:green' if s.stable else 'tab:red', 'lw': 1.0,
-                 'ls': '-' if s.stable else '--'}
+        color = 'tab:green' if s.stable else 'tab:red'
+        line_style = '-' if s.stable else '--'
         label = f'{"stable" if s.stable else "unstable"} {math.degrees(s.amplitude):.2g} deg'
         if s.amplitude == 0.0:
             ax.plot([math.degrees(s.centre)], [0.0], 'o', mfc='none' if not s.stable else None,
-                    color=style['color'], label=f'{"stable" if s.stable else "unstable"} trim')
+                    color=color, label=f'{"stable" if s.stable else "unstable"} trim')
             continue
         ax.plot(np.degrees(s.centre + s.amplitude * np.sin(chi)),
-                np.degrees(s.amplitude * s.omega * np.cos(chi)), label=label, **style)
+                np.degrees(s.amplitude * s.omega * np.cos(chi)), label=label, color=color,
+                lw=1.0, ls=line_style)
 
 
 def simulation_figure(history: SimulationHistory) -> Figure:

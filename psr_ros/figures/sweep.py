@@ -33,8 +33,9 @@ __all__ = ['bifurcation_figure', 'model_figure', 'phase_figure', 'save', 'valida
 
 _DPI = 120
 _DIR_STYLE = {-1: ('tab:blue', 'v', 'decreasing δe'), 1: ('tab:red', '^', 'increasing δe')}
-_EVENT_MARK = {BifurcationKind.HOPF_SUPERCRITICAL: 'o', BifurcationKind.HOPF_SUBCRITICAL: 's',
-               BifurcationKind.CYCLIC_FOLD: 'D', BifurcationKind.FOLD: 'X'}
+_EVENT_MARK: dict[str, str] = {
+    BifurcationKind.HOPF_SUPERCRITICAL: 'o', BifurcationKind.HOPF_SUBCRITICAL: 's',
+    BifurcationKind.CYCLIC_FOLD: 'D', BifurcationKind.FOLD: 'X'}
 
 
 def _figure(width: float, height: float) -> Figure:

@@ -267,7 +267,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     Returns:
         0 on a requested shutdown, 1 if the node could not start (the reason is logged).
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=None if args is None else list(args),
+               signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())

@@ -22,7 +22,7 @@ import math
 import threading
 import time
 import traceback
-from typing import Any
+from typing import Any, Protocol, cast
 
 import numpy as np
 import serial
@@ -106,6 +106,18 @@ def _check_rig_config(path: str) -> str | None:
     return None
 
 
+class _SerialPort(Protocol):
+    """What the driver uses of an open pyserial port."""
+
+    @property
+    def in_waiting(self) -> int: ...
+
+    def read(self, size: int = -1, /) -> bytes: ...
+
+    def write(self, b: bytes, /) -> int | None: ...
+
+    def close(self) -> None: ...
+
 class DaqNode(ParameterizedNode, LifecycleNode):
     """The rig driver. See the module docstring and the README for topics and parameters."""
 
@@ -151,7 +163,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         # table: the reader, the guard loop and the executor all touch them.
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
-        self._port: serial.SerialBase | None = None
+        self._port: _SerialPort | None = None
         self._configured = False   # rig config loaded, link threads running
         self._active = False       # samples published, arming allowed
         self._stop = threading.Event()
@@ -362,7 +374,8 @@ class DaqNode(ParameterizedNode, LifecycleNode):
             self._rig_status = 0
         # The stale clock restarts before the guard thread can see the new port.
         self._last_sample_wall = time.monotonic()
-        self._port = port
+        # Every port class serial_for_url opens has in_waiting; SerialBase does not declare it.
+        self._port = cast('_SerialPort', port)
         self._link_state = LinkState.CONNECTED
         self.get_logger().info(f'opened {url}; asking the rig to identify itself')
         # HELLO starts a new session on the rig (it disarms); DISARM says so explicitly for
@@ -542,8 +555,10 @@ class DaqNode(ParameterizedNode, LifecycleNode):
 
     def _order_frame(self, order: RigOrder) -> bytes:
         """Encode (lock held) the frame that carries a guard order to the rig."""
-        message = {RigOrder.DISARM: p.Disarm(), RigOrder.ESTOP: p.Estop(),
-                   RigOrder.RESET_ESTOP: p.ResetEstop()}[order]
+        orders: dict[RigOrder, p.Message] = {RigOrder.DISARM: p.Disarm(),
+                                             RigOrder.ESTOP: p.Estop(),
+                                             RigOrder.RESET_ESTOP: p.ResetEstop()}
+        message = orders[order]
         return self.link.encode(message)
 
     # ---- the guard loop (its own thread) -----------------------------------------------------
@@ -558,7 +573,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
                                         throttle_duration_sec=1.0)
 
     def _guard_pass(self, now: float) -> None:
-        if not self._reader.is_alive() and not self._stop.is_set():
+        if (self._reader is None or not self._reader.is_alive()) and not self._stop.is_set():
             self._supervise_reader()
             return
         if self._port is None:

@@ -21,7 +21,7 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, Protocol, cast
 
 import numpy as np
 
@@ -155,7 +155,7 @@ class _Token:
 
 def _flatten(store: Typestore, msgtype: str, prefix: str = '') -> list[_Token] | None:
     """Leaf fields in CDR order, or None if a field has no fixed layout (arrays, sequences)."""
-    from rosbags.typesys.base import Nodetype
+    from rosbags.interfaces import Nodetype
 
     out: list[_Token] = []
     for name, (nodetype, detail) in store.fielddefs[msgtype][1]:
@@ -168,7 +168,7 @@ def _flatten(store: Typestore, msgtype: str, prefix: str = '') -> list[_Token] |
                 out.append(_Token(path, np.dtype(_BASE_DTYPES[typ])))
             else:
                 return None
-        elif nodetype == Nodetype.NAME:
+        elif nodetype == Nodetype.NAME and isinstance(detail, str):
             sub = _flatten(store, detail, f'{path}.')
             if sub is None:
                 return None
@@ -473,12 +473,13 @@ def _sqlite_concat(
 ) -> tuple[str | None, bytes | None, int, int, int]:
     """Timestamps (text), payloads (one blob), min and max size and count of ids a..b."""
     try:
-        return con.execute(
+        row: tuple[str | None, bytes | None, int, int, int] = con.execute(
             "SELECT group_concat(timestamp), CAST(group_concat(data, '') AS BLOB), "
             'min(size), max(size), count(*) FROM (SELECT timestamp, data, length(data) '
             'AS size FROM messages WHERE topic_id=? AND id BETWEEN ? AND ? ORDER BY id)',
             (tid, a, b),
         ).fetchone()
+        return row
     except sqlite3.DataError:  # string or blob too big: the caller goes row by row
         return None, None, 0, -1, -1
 
@@ -501,7 +502,7 @@ def _sqlite_topic(
         )
         if n == 0:
             continue
-        if blob is not None and smallest == largest and smallest:
+        if stamps is not None and blob is not None and smallest == largest and smallest:
             # Text-mode fromstring parses int64 exactly and ~5x faster than str.split.
             log_time = np.fromstring(stamps, dtype=np.int64, sep=',')
             if len(log_time) != n or len(blob) != n * smallest:
@@ -622,7 +623,7 @@ class _McapFile:
                 closed = False
             chunk_index = 0
             try:
-                for offset, op, body in mcap_records(f, size):  # type: ignore[arg-type]
+                for offset, op, body in mcap_records(f, size):
                     if op == _OP_CHUNK:
                         self._chunk(body, chunk_index, offset)
                         chunk_index += 1
@@ -722,7 +723,8 @@ class _McapFile:
             self._messages(a, scattered)
 
     def _run(self, a: np.ndarray, o: int, k: int, stride: int) -> None:
-        (cid,) = struct.unpack_from('<H', a, o + 9)
+        # An ndarray is a buffer; numpy declares its __buffer__ only for Python >= 3.12.
+        (cid,) = struct.unpack_from('<H', a, o + 9)  # type: ignore[arg-type]
         acc = self.targets.get(cid)
         index = np.arange(self.index, self.index + k, dtype=np.int64)
         self.index += k
@@ -738,7 +740,7 @@ class _McapFile:
         groups: dict[tuple[int, int], list[int]] = {}
         first = self.index
         for i, (o, length) in enumerate(recs):
-            (cid,) = struct.unpack_from('<H', a, o + 9)
+            (cid,) = struct.unpack_from('<H', a, o + 9)  # type: ignore[arg-type]  # as in _run
             if cid in self.targets:
                 groups.setdefault((cid, length), []).append(i)
         self.index += len(recs)
@@ -912,6 +914,12 @@ def read_columns(
                    acc.codec.rig_stamped)
 
 
+class _SweepStatus(Protocol):
+    """The field of psr_interfaces/msg/SweepStatus that the readers use."""
+
+    state: str
+
+
 def read_sweep_states(bag_path: str | Path) -> tuple[str, ...] | None:
     """The states the sweep manager reported in a bag (its SweepStatus topic), in order.
 
@@ -934,7 +942,7 @@ def read_sweep_states(bag_path: str | Path) -> tuple[str, ...] | None:
         conns = [c for c in reader.connections if c.msgtype == SWEEP_STATUS]
         if len({c.topic for c in conns}) != 1:
             return None
-        return tuple(str(reader.deserialize(raw, conn.msgtype).state)
+        return tuple(str(cast('_SweepStatus', reader.deserialize(raw, conn.msgtype)).state)
                      for conn, _, raw in reader.messages(connections=conns))
     finally:
         reader.close()

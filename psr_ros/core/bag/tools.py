@@ -56,6 +56,8 @@ from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
     from mcap.records import Channel, Schema
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys.store import Typestore
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
@@ -235,7 +237,8 @@ class BagInfo:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (paths as strings)."""
-        return _plain(self)
+        plain: dict[str, Any] = _plain(self)
+        return plain
 
 
 @dataclass
@@ -280,7 +283,8 @@ class RecoverResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (paths as strings)."""
-        return _plain(self)
+        plain: dict[str, Any] = _plain(self)
+        return plain
 
 
 @dataclass
@@ -320,7 +324,8 @@ class ExportResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (paths as strings)."""
-        return _plain(self)
+        plain: dict[str, Any] = _plain(self)
+        return plain
 
 
 # --- locating a bag -----------------------------------------------------------------------------
@@ -765,7 +770,7 @@ def _orphan_warnings(scans: Iterable[_FileScan]) -> list[str]:
 def _seq_gaps(seq: np.ndarray, log_time: np.ndarray) -> SeqGaps:
     if len(seq) < 2:
         return SeqGaps(0, 0, 0, 0)
-    step = np.diff(seq.astype(np.int64)) % (1 << 32)  # the uint32 counter wraps
+    step = np.mod(np.diff(seq.astype(np.int64)), 1 << 32)  # the uint32 counter wraps
     back = (step == 0) | (step >= 1 << 31)
     jump = (step > 1) & ~back
     where = np.flatnonzero(jump)
@@ -1290,9 +1295,10 @@ def _export_rig(path: Path, topic: str, files: dict[str, Path]) -> ExportedTopic
             'rig_stamp_ns': cols.stamp_ns,
             **{n: data[n] for n in names[3:]},
         }
+        # The keys are field names, never savez's allow_pickle, which mypy matches them against.
         np.savez(
             files['npz'],
-            **arrays,
+            **arrays,  # type: ignore[arg-type]
             _columns=np.array(names),
             _units=np.array(list(RIG_SAMPLE_UNITS.values())),
         )
@@ -1305,9 +1311,10 @@ def _export_rig(path: Path, topic: str, files: dict[str, Path]) -> ExportedTopic
     )
 
 
-def _leaves(store: Any, msgtype: str, prefix: str = '') -> tuple[list[tuple[str, str]], list[str]]:
+def _leaves(store: Typestore, msgtype: str,
+            prefix: str = '') -> tuple[list[tuple[str, str]], list[str]]:
     """(dotted path, 'scalar' | 'array') of every exportable field, and the skipped ones."""
-    from rosbags.typesys.base import Nodetype
+    from rosbags.interfaces import Nodetype
 
     leaves: list[tuple[str, str]] = []
     skipped: list[str] = []
@@ -1315,7 +1322,7 @@ def _leaves(store: Any, msgtype: str, prefix: str = '') -> tuple[list[tuple[str,
         path = f'{prefix}{name}'
         if nodetype == Nodetype.BASE:
             leaves.append((path, 'scalar'))
-        elif nodetype == Nodetype.NAME:
+        elif nodetype == Nodetype.NAME and isinstance(detail, str):
             sub, skip = _leaves(store, detail, f'{path}.')
             leaves += sub
             skipped += skip
@@ -1330,14 +1337,18 @@ def _join(value: Any) -> str:
     return ';'.join(str(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value))
 
 
-def _export_generic(reader: Any, topic: str, files: dict[str, Path]) -> ExportedTopic:
+def _joined(get: Callable[[Any], Any]) -> Callable[[Any], str]:
+    return lambda message: _join(get(message))
+
+
+def _export_generic(reader: AnyReader, topic: str, files: dict[str, Path]) -> ExportedTopic:
     conns = [c for c in reader.connections if c.topic == topic]
     msgtype = conns[0].msgtype
     leaves, skipped = _leaves(reader.typestore, msgtype)
     getters: list[Callable[[Any], Any]] = []
     for path, kind in leaves:
         get = operator.attrgetter(path)
-        getters.append((lambda m, g=get: _join(g(m))) if kind == 'array' else get)
+        getters.append(_joined(get) if kind == 'array' else get)
     names = ['log_time', *(p for p, _ in leaves)]
     log_ns: list[int] = []
     rows: list[list[Any]] = []
@@ -1356,7 +1367,7 @@ def _export_generic(reader: Any, topic: str, files: dict[str, Path]) -> Exported
         arrays: dict[str, np.ndarray] = {'log_time': log * 1e-9, 'log_time_ns': log}
         for (path, _), values in zip(leaves, columns):
             arrays[path] = np.array(values) if values else np.array([], dtype=np.float64)
-        np.savez(files['npz'], **arrays, _columns=np.array(names))
+        np.savez(files['npz'], **arrays, _columns=np.array(names))  # type: ignore[arg-type]  # as above
     return ExportedTopic(
         topic, msgtype, len(rows), ['log_time [s]', *names[1:]], list(files.values()), skipped
     )
@@ -1447,7 +1458,7 @@ def export_bag(
     return ExportResult(info.path, out, results)
 
 
-def _open_anyreader(path: Path) -> Any:
+def _open_anyreader(path: Path) -> AnyReader:
     from rosbags.highlevel import AnyReader
 
     # Embedded definitions win; the typestore only serves bags recorded without them.

@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 from importlib.metadata import version as _dist_version
 from io import BytesIO, StringIO
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO, Literal
+from typing import TYPE_CHECKING, Any, BinaryIO, Literal, NoReturn, TypeVar, cast
 
 from rosbags.interfaces import (
     Qos,
@@ -80,6 +80,7 @@ if TYPE_CHECKING:
     from types import TracebackType
 
     from rosbags.interfaces import Connection
+    from rosbags.rosbag2.storage_mcap import McapWriter
     from rosbags.typesys.store import Typestore
 
 Storage = Literal['mcap', 'sqlite3']
@@ -94,6 +95,8 @@ Jazzy wheels, so it is fixed here."""
 # rosbag2's encoding of an infinite QoS duration (RMW_DURATION_INFINITE): Jazzy writes INT64_MAX
 # ns split into sec/nsec; Humble's reader expects its own (int32 max, uint32 max) form.
 _INFINITE = {9: QosTime(9223372036, 854775807), 8: QosTime(2147483647, 4294967295)}
+
+_QosEnum = TypeVar('_QosEnum', QosHistory, QosReliability, QosDurability)
 
 _HISTORY = {
     'keep_last': QosHistory.KEEP_LAST,
@@ -199,7 +202,7 @@ class TopicQos:
             BagRecorderError: If a value is not one of the allowed names.
         """
 
-        def pick(table: Mapping[str, object], name: str, value: str) -> object:
+        def pick(table: Mapping[str, _QosEnum], name: str, value: str) -> _QosEnum:
             key = str(value).lower()
             if key not in table:
                 raise BagRecorderError(f'QoS {name} {value!r} is not one of {", ".join(table)}')
@@ -209,10 +212,10 @@ class TopicQos:
             raise BagRecorderError(f'QoS depth must be an integer >= 0, got {self.depth!r}')
         inf = _INFINITE[version]
         return Qos(
-            history=pick(_HISTORY, 'history', self.history),  # type: ignore[arg-type]
+            history=pick(_HISTORY, 'history', self.history),
             depth=self.depth,
-            reliability=pick(_RELIABILITY, 'reliability', self.reliability),  # type: ignore[arg-type]
-            durability=pick(_DURABILITY, 'durability', self.durability),  # type: ignore[arg-type]
+            reliability=pick(_RELIABILITY, 'reliability', self.reliability),
+            durability=pick(_DURABILITY, 'durability', self.durability),
             deadline=inf,
             lifespan=inf,
             liveliness=QosLiveliness.AUTOMATIC,
@@ -585,6 +588,8 @@ class _CheckpointAdapter:
         self.storage_kind = storage
         self.fsync = fsync
         backend = writer.storage
+        if backend is None:
+            self._unsupported('an open storage writer (Writer.storage)')
         self._backend = backend
         if storage == 'sqlite3':
             conn = getattr(backend, 'conn', None)
@@ -603,7 +608,8 @@ class _CheckpointAdapter:
                 and callable(getattr(bio, 'flush', None))
             ):
                 self._unsupported('McapWriter.close_chunk(), .chunk.msgs and .bio')
-            self._mcap = backend
+            # The checks above are all of McapWriter that this adapter uses.
+            self._mcap = cast('McapWriter', backend)
             self._crcs = _McapCrcs(backend, fsync)
 
     @property
@@ -612,7 +618,7 @@ class _CheckpointAdapter:
         return Path(self._backend.path)
 
     @staticmethod
-    def _unsupported(what: str) -> None:
+    def _unsupported(what: str) -> NoReturn:
         have = _rosbags_version()
         raise BagBackendError(
             f'rosbags {have} does not provide {what}, which BagRecorder uses to checkpoint '
@@ -699,7 +705,7 @@ class BagRecorder:
                 raise BagRecorderError(f'{name} must be > 0 or None, got {value!r}')
         self.path = Path(path)
         self.storage: Storage = storage
-        self.version = 8 if humble_compatible else 9
+        self.version: Literal[8, 9] = 8 if humble_compatible else 9
         self.checkpoint_messages = checkpoint_messages or 0
         self.checkpoint_seconds = checkpoint_seconds
         self.fsync = fsync

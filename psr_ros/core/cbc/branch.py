@@ -31,6 +31,8 @@ from psr_ros.core.cbc.solver import (
 )
 
 if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
     from psr_ros.core.cbc.experiment import ControlledRig
     from psr_ros.core.cbc.solver import CycleSolution, EquilibriumSolution
 
@@ -234,18 +236,21 @@ def _secant(sols: list[CycleSolution], scale: np.ndarray) -> np.ndarray:
     a = np.array(sols[-2].x[:2]) * scale
     b = np.array(sols[-1].x[:2]) * scale
     t = b - a
-    return t / float(np.linalg.norm(t))
+    unit: NDArray[np.float64] = t / float(np.linalg.norm(t))
+    return unit
 
 
 def _predict(sols: list[CycleSolution], ds: float, scale: np.ndarray,
              tangent: np.ndarray | None) -> np.ndarray:
     last = np.array(sols[-1].x)
     if tangent is None or len(sols) < 2:
-        return last + np.array([ds * _DEG, 0.0, 0.0])
+        first: NDArray[np.float64] = last + np.array([ds * _DEG, 0.0, 0.0])
+        return first
     step = tangent * ds / scale
     om_slope = 0.0
     if len(sols) >= 2:
         a, b = np.array(sols[-2].x), np.array(sols[-1].x)
         dist = float(np.linalg.norm((b[:2] - a[:2]) * scale))
         om_slope = (b[2] - a[2]) / dist if dist > 0 else 0.0
-    return last + np.array([step[0], step[1], om_slope * ds])
+    guess: NDArray[np.float64] = last + np.array([step[0], step[1], om_slope * ds])
+    return guess

@@ -268,7 +268,7 @@ def loop_margins(plant: DiscretePlant, servo: ServoDynamics, dt: float,
         z = np.exp(1j * np.asarray(w) * dt)
         m = z[:, None, None] * ident[None] - a[None]
         rhs = np.broadcast_to(b.astype(complex), (z.size, b.size))[..., None]
-        return np.linalg.solve(m, rhs)[..., 0] @ k
+        return np.asarray(np.linalg.solve(m, rhs)[..., 0] @ k, dtype=np.complex128)
 
     w = np.geomspace(0.05, math.pi / dt * 0.999, 600)
     mag = np.maximum(np.abs(response(w)), 1e-300)
@@ -513,7 +513,7 @@ def _plant_linearisation(plant: SteppablePlant, delta_e: float, dt: float,
 
 
 def verify_on_plant(design: ControllerDesign, plant: SteppablePlant, rig: RigConfig,
-                    delta_e: Sequence[float]) -> PlantCheck:
+                    delta_e: Sequence[float] | NDArray[np.float64]) -> PlantCheck:
     """Check the designed feedback on an emulator plant's own trims before a run.
 
     Args:

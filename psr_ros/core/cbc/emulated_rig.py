@@ -64,14 +64,14 @@ class SimulatedRig:
         self._command = de0
         self._rng = np.random.default_rng(seed)
         tc = rig.turbulence if turbulence else None
-        self._turb = TunnelTurbulence.from_config(tc, seed=self._rng.integers(1 << 31))
+        self._turb = TunnelTurbulence.from_config(tc, seed=int(self._rng.integers(1 << 31)))
         sc = rig.sensors
         self._sensors = sensors
         self._theta_noise, self._q_noise = sc.theta_noise, sc.q_noise
         self._theta_fs, self._q_fs = sc.theta_range, sc.q_range
         self._lsb_theta = 2.0 * sc.theta_range / 2**sc.adc_bits
         self._lsb_q = 2.0 * sc.q_range / 2**sc.adc_bits
-        self._half_codes = 2 ** (sc.adc_bits - 1)
+        self._half_codes: int = 2 ** (sc.adc_bits - 1)
         self._noise: list[float] = []
         self._noise_i = 0
         self.samples = 0
@@ -164,7 +164,7 @@ class SimulatedRig:
             xr = x - trim
             rho = xr * xr + (v / om) ** 2
             p = (rho - rs) / ns * ((rho - m) ** 2 - w) / nq
-            a = s2 * (-om2 * xr - d_max * tanh(ka * p / d_max) * v)
+            a: float = s2 * (-om2 * xr - d_max * tanh(ka * p / d_max) * v)
             if x > stop:
                 a -= sk * (x - stop) + sc * v
             elif x < -stop:

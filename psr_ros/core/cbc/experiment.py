@@ -192,7 +192,8 @@ class ControlledRig:
                 self.phase -= _TWO_PI * math.floor(self.phase / _TWO_PI)
         if out is None:
             return None
-        return Record(*out, saturated=law.saturated - sat0)
+        return Record(out[0], out[1], out[2], out[3], out[4], out[5], out[6],
+                      saturated=law.saturated - sat0)
 
     def _check(self, theta: float, q: float, theta_ref: float, feedback: float) -> None:
         problem = ''

@@ -54,7 +54,9 @@ class FourierSeries:
         ph = np.asarray(phase, float)
         k = np.arange(1, self.order + 1)
         c = np.asarray(self.harmonics, complex)
-        return self.mean + np.real(np.exp(1j * np.multiply.outer(ph, k)) @ c)
+        values: NDArray[np.float64] = \
+            self.mean + np.real(np.exp(1j * np.multiply.outer(ph, k)) @ c)
+        return values
 
     def with_harmonic(self, k: int, value: complex) -> FourierSeries:
         """The same series with c_k replaced (k >= 1)."""
@@ -89,8 +91,8 @@ def _design(phase: NDArray[np.float64], order: int) -> NDArray[np.float64]:
 
 def _fit(phase: NDArray[np.float64], x: NDArray[np.float64], order: int,
          ) -> NDArray[np.float64]:
-    coef, *_ = np.linalg.lstsq(_design(phase, order), x, rcond=None)
-    return coef
+    coef = np.linalg.lstsq(_design(phase, order), x, rcond=None)[0]
+    return coef.astype(np.float64, copy=False)
 
 
 def _series(coef: NDArray[np.float64], order: int) -> FourierSeries:

@@ -27,7 +27,7 @@ from psr_ros.core.cbc.result import SpecialPoint
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-    from psr_ros.core.cbc.result import Branch
+    from psr_ros.core.cbc.result import Branch, SpecialKind
 
 __all__ = ['cyclic_folds', 'eigenvalue_crossings', 'equilibrium_folds', 'hopf_points']
 
@@ -43,8 +43,8 @@ def _lstsq(design: NDArray[np.float64], y: NDArray[np.float64], sigma: NDArray[n
     coef, *_ = np.linalg.lstsq(a, b, rcond=None)
     dof = max(1, y.size - design.shape[1])
     chi2 = float(np.sum((a @ coef - b) ** 2)) / dof
-    cov = np.linalg.pinv(a.T @ a) * max(chi2, 1.0)
-    return coef, cov
+    cov: NDArray[np.float64] = np.linalg.pinv(a.T @ a) * max(chi2, 1.0)
+    return coef.astype(np.float64, copy=False), cov
 
 
 def eigenvalue_crossings(branch: Branch, persistence: int = 2) -> list[tuple[float, float]]:
@@ -102,7 +102,7 @@ def hopf_points(branch: Branch, index: int, fit_range: tuple[float, float],
         coef, cov = _lstsq(np.column_stack(cols), de, sig)
         stab = [p.stable for p in sel if p.stable is not None]
         stable = sum(stab) >= 0.5 * len(stab) if stab else None
-        kind = 'hopf_supercritical' if stable else 'hopf_subcritical'
+        kind: SpecialKind = 'hopf_supercritical' if stable else 'hopf_subcritical'
         delta_h = float(coef[0])
         check = math.nan
         if crossings:

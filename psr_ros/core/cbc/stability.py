@@ -61,7 +61,7 @@ def _regress(theta: NDArray[np.float64], q: NDArray[np.float64], u: NDArray[np.f
     cols = [theta[:n], q[:n]] + [u[j:j + n] for j in range(m)] + [np.ones(n)]
     x = np.column_stack(cols)
     y = np.column_stack([theta[m:m + n], q[m:m + n]])
-    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+    coef = np.linalg.lstsq(x, y, rcond=None)[0].astype(np.float64, copy=False)
     resid = y - x @ coef
     return coef, resid, x
 

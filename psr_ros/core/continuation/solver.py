@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -397,7 +397,8 @@ def _resample(u: NDArray[np.float64], m_new: int) -> NDArray[np.float64]:
     if m % 2 == 0 and keep == c.shape[0] and m_new > m:
         # The Nyquist mode of the coarse mesh splits between +-m/2 on the finer one.
         out[keep - 1] *= 0.5
-    return np.fft.irfft(out, n=m_new, axis=0) * (m_new / m)
+    fine: NDArray[np.float64] = np.fft.irfft(out, n=m_new, axis=0) * (m_new / m)
+    return fine
 
 
 class _CycleSystem:
@@ -537,10 +538,10 @@ def _tangent(system: _System, jac: NDArray[np.float64], prev: NDArray[np.float64
             t = np.linalg.solve(a, rhs)
         except np.linalg.LinAlgError:
             return _tangent(system, jac, None)
-    t = t / math.sqrt(_dot(system, t, t))
-    if prev is not None and _dot(system, t, prev) < 0.0:
-        t = -t
-    return t
+    unit: NDArray[np.float64] = t / math.sqrt(_dot(system, t, t))
+    if prev is not None and _dot(system, unit, prev) < 0.0:
+        unit = -unit
+    return unit
 
 
 def _correct(system: _System, guess: NDArray[np.float64], opts: ContinuationOptions, *,
@@ -566,7 +567,12 @@ def _correct(system: _System, guess: NDArray[np.float64], opts: ContinuationOpti
         res, jac = system.residual_jacobian(y)
         if not np.all(np.isfinite(res)) or not np.all(np.isfinite(jac)):
             return y, jac, it, False
-        extra = row @ (y - anchor) if fix_param is None else y[-1] - fix_param
+        if fix_param is None:
+            if anchor is None:
+                raise ValueError('_correct: the hyperplane needs an anchor')
+            extra = row @ (y - anchor)
+        else:
+            extra = y[-1] - fix_param
         a = np.vstack([jac, row])
         try:
             dy = np.linalg.solve(a, -np.concatenate([res, [extra]]))
@@ -651,13 +657,14 @@ def _fold_test(pt: _Point) -> float:
 @dataclass
 class _Trace:
     points: list[_Point] = field(default_factory=list)
-    events: list[tuple[str, _Point, bool]] = field(default_factory=list)
+    events: list[tuple[BifurcationKind, _Point, bool]] = field(default_factory=list)
     status: str = MAX_STEPS
     message: str = ''
 
 
 def _follow(system: _System, start: _Point, direction: float, bounds: tuple[float, float],
-            opts: ContinuationOptions, tests: dict[str, Callable[[_Point], float]],
+            opts: ContinuationOptions,
+            tests: Mapping[BifurcationKind, Callable[[_Point], float]],
             ) -> _Trace:
     """Follow a branch from ``start`` along ``direction * start.tangent``."""
     tr = _Trace()
@@ -1085,7 +1092,8 @@ def _summary(branches: Sequence[ContinuationBranch]) -> str:
 # ---- Lyapunov coefficient ---------------------------------------------------------------------
 
 
-def first_lyapunov_coefficient(problem: ContinuationProblem, x: Sequence[float] | NDArray,
+def first_lyapunov_coefficient(problem: ContinuationProblem,
+                               x: Sequence[float] | NDArray[np.float64],
                                p: float, fd_step: float = 1e-6) -> float:
     """First Lyapunov coefficient l1 at a Hopf equilibrium (Kuznetsov's formula).
 
@@ -1108,7 +1116,8 @@ def first_lyapunov_coefficient(problem: ContinuationProblem, x: Sequence[float] 
 
     def g(z: NDArray[np.float64]) -> NDArray[np.float64]:
         # Scaled field on stacks of scaled states (n, m).
-        return f(x[:, None] + z * xs[:, None], p) / xs[:, None]
+        scaled: NDArray[np.float64] = f(x[:, None] + z * xs[:, None], p) / xs[:, None]
+        return scaled
 
     n = problem.dim
     a = _jacobians(f, x[:, None], p, fd_step * xs)[0] * xs[None, :] / xs[:, None]
@@ -1125,18 +1134,20 @@ def first_lyapunov_coefficient(problem: ContinuationProblem, x: Sequence[float] 
     pv = pv / np.conj(np.vdot(pv, q))  # <p, q> = conj(p) . q = 1
     h2, h3 = 1e-4, 2e-3
 
-    def bform(u: NDArray, v: NDArray) -> NDArray:
+    def bform(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
         """Symmetric bilinear form B(u, v) for real u, v."""
         z = np.stack([h2 * (u + v), h2 * (u - v), h2 * (-u + v), -h2 * (u + v)], axis=1)
         r = g(z)
         return (r[:, 0] - r[:, 1] - r[:, 2] + r[:, 3]) / (4.0 * h2 * h2)
 
-    def bc(u: NDArray, v: NDArray) -> NDArray:
+    def bc(u: NDArray[np.complex128], v: NDArray[np.complex128]) -> NDArray[np.complex128]:
         """B for complex arguments by bilinearity."""
         ur, ui, vr_, vi = u.real, u.imag, v.real, v.imag
-        return (bform(ur, vr_) - bform(ui, vi)) + 1j * (bform(ur, vi) + bform(ui, vr_))
+        b: NDArray[np.complex128] = ((bform(ur, vr_) - bform(ui, vi))
+                                     + 1j * (bform(ur, vi) + bform(ui, vr_)))
+        return b
 
-    def cube(u: NDArray) -> NDArray:
+    def cube(u: NDArray[np.float64]) -> NDArray[np.float64]:
         """C(u, u, u) for real u."""
         z = np.stack([2 * h3 * u, h3 * u, -h3 * u, -2 * h3 * u], axis=1)
         r = g(z)
@@ -1150,11 +1161,12 @@ def first_lyapunov_coefficient(problem: ContinuationProblem, x: Sequence[float] 
     b_qq = bc(q, q)
     try:
         s1 = np.linalg.solve(a, b_qqb)
-        s2 = np.linalg.solve(2j * omega * np.eye(n) - a, b_qq)
+        shifted = np.asarray(2j * omega * np.eye(n) - a, dtype=np.complex128)
+        s2 = np.linalg.solve(shifted, b_qq).astype(np.complex128, copy=False)
     except np.linalg.LinAlgError:
         return math.nan
     val = (np.vdot(pv, c_qqqb) - 2.0 * np.vdot(pv, bc(q, s1.astype(complex)))
-           + np.vdot(pv, bc(np.conj(q), s2)))
+           + np.vdot(pv, bc(q.conj(), s2)))
     return float(val.real / (2.0 * omega))
 
 
@@ -1352,7 +1364,8 @@ def switch_at_hopf(problem: ContinuationProblem, hopf: SpecialPoint,
 # ---- the whole diagram ----------------------------------------------------------------------
 
 
-def bifurcation_diagram(problem: ContinuationProblem, x0: Sequence[float] | NDArray,
+def bifurcation_diagram(problem: ContinuationProblem,
+                        x0: Sequence[float] | NDArray[np.float64],
                         p0: float, p_span: tuple[float, float] | None = None,
                         options: ContinuationOptions | None = None,
                         max_cycle_branches: int = 8) -> ContinuationResult:

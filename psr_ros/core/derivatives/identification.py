@@ -62,6 +62,7 @@ from psr_ros.errors import AnalysisError, InputError
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
+    from psr_ros.core.bag.columns import RigSampleColumns
     from psr_ros.core.rig.config import RigConfig
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(AERO_NAMES)
@@ -174,7 +175,7 @@ class RigRecord:
                        delta_e=self.delta_e + delta_e)
 
 
-def record_from_columns(cols: Any, source: str = '') -> RigRecord:
+def record_from_columns(cols: RigSampleColumns, source: str = '') -> RigRecord:
     """Build a record from ``bag_columns.RigSampleColumns``.
 
     Samples with a non-finite θ, γ or η are dropped; a grid that is not uniform within 1 %
@@ -823,7 +824,8 @@ class _Identifier:
         start = np.array([model.aero[n] for n in self.free], dtype=float)
         # A start on or outside a bound would stall TRF; nudge it just inside.
         span = self.upper - self.lower
-        self.start = np.clip(start, self.lower + 1e-6 * span, self.upper - 1e-6 * span)
+        self.start: NDArray[np.float64] = np.clip(start, self.lower + 1e-6 * span,
+                                                  self.upper - 1e-6 * span)
         self.fits: list[InnerFit] = []
         self._solutions: dict[tuple[str, float], tuple[NDArray[np.float64], InnerFit]] = {}
 
@@ -1106,7 +1108,7 @@ def _crb_covariance(jac: NDArray[np.float64], m: int,
     _, sv, vt = np.linalg.svd(jt, full_matrices=False)
     with np.errstate(divide='ignore'):
         inv = np.where(sv > sv[0] * 1e-13, 1.0 / sv**2, np.inf)
-    cov = (vt.T * inv) @ vt
+    cov: NDArray[np.float64] = (vt.T * inv) @ vt
     if np.any(np.isinf(inv)):
         # Unidentifiable directions: give the parameters that load on them infinite errors.
         bad = np.any(np.abs(vt[np.isinf(inv)]) > 1e-8, axis=0)

@@ -543,8 +543,8 @@ def _make_rhs(c: Psr2DofConstants, aero: Mapping[str, Any], aero_off: bool, tare
     return rhs
 
 
-def _integrate(rhs: _Rhs, x0: Sequence[float], eta_start: list[float], eta_mid: list[float],
-               eta_end: list[float], h: float,
+def _integrate(rhs: _Rhs, x0: Sequence[float] | NDArray[np.float64], eta_start: list[float],
+               eta_mid: list[float], eta_end: list[float], h: float,
                n_steps: int) -> tuple[list[float], list[float], list[float], list[float], int]:
     """Fixed-step RK4 on Python floats.
 
@@ -679,7 +679,7 @@ class Psr2DofModel:
         x = np.asarray(state, dtype=float)
         if x.shape == (4,) and np.ndim(delta_e_delayed) == 0:
             g, gd, th, q = x.tolist()
-            gdd, qd = self._fast(g, gd, th, q, float(delta_e_delayed))
+            gdd, qd = self._fast(g, gd, th, q, float(np.asarray(delta_e_delayed)))
             return np.array([gd, gdd, q, qd])
         out = self._full_vec(x[0], x[1], x[2], x[3], np.asarray(delta_e_delayed, dtype=float))
         return np.stack(np.broadcast_arrays(x[1], out[0], x[3], out[1]))
@@ -775,7 +775,8 @@ class Psr2DofModel:
                                   float(delta_e_delayed))
         return sens.a, sens.b_delta_e
 
-    def step(self, state: Sequence[float], delta_e_delayed: float, dt: float,
+    def step(self, state: Sequence[float] | NDArray[np.float64], delta_e_delayed: float,
+             dt: float,
              substeps: int = 1) -> NDArray[np.float64]:
         """Advance one state by dt with RK4, the tailplane angle held over the step.
 
@@ -1212,7 +1213,9 @@ def _constant_over(t: NDArray[np.float64], a: NDArray[np.float64],
                    b: NDArray[np.float64]) -> NDArray[np.bool_]:
     """Whether no sample instant lies strictly inside each interval (a, b)."""
     tol = 1e-9 * (float(t[-1] - t[0]) / max(t.size - 1, 1))
-    return np.searchsorted(t, b - tol, side='left') == np.searchsorted(t, a + tol, side='right')
+    empty: NDArray[np.bool_] = (np.searchsorted(t, b - tol, side='left')
+                                == np.searchsorted(t, a + tol, side='right'))
+    return empty
 
 
 def _hermite(y0: NDArray[np.float64], y1: NDArray[np.float64], d0: NDArray[np.float64],

@@ -295,13 +295,15 @@ class _Reader:
 class _Table:
     """Monotone cubic (PCHIP) interpolation, held constant beyond the end knots."""
 
-    def __init__(self, x: Sequence[float], y: Sequence[float]) -> None:
+    def __init__(self, x: Sequence[float] | NDArray[np.float64],
+                 y: Sequence[float] | NDArray[np.float64]) -> None:
         self._lo, self._hi = float(x[0]), float(x[-1])
         self._f = PchipInterpolator(np.asarray(x, float), np.asarray(y, float))
         self._df = self._f.derivative()
 
     def __call__(self, x: ArrayLike) -> NDArray[np.float64]:
-        return self._f(np.clip(x, self._lo, self._hi))
+        interpolated: NDArray[np.float64] = self._f(np.clip(x, self._lo, self._hi))
+        return interpolated
 
     def derivative(self, x: ArrayLike) -> NDArray[np.float64]:
         xa = np.asarray(x, float)
@@ -466,8 +468,10 @@ class Plant1Dof:
                 alpha_gust: ArrayLike = 0.0) -> NDArray[np.float64]:
         """Nonlinear pitch-damping coefficient D(ρ; δe), 1/s (θ̈ contains -D θ̇)."""
         c = self.coefficients(delta_e)
-        th_r = np.asarray(theta, float) + alpha_gust - c.trim
-        return self._damping(th_r**2 + (np.asarray(q, float) / c.omega) ** 2, c)
+        th_r = np.asarray(theta, float) + np.asarray(alpha_gust, float) - c.trim
+        damping: NDArray[np.float64] = \
+            self._damping(th_r**2 + (np.asarray(q, float) / c.omega) ** 2, c)
+        return damping
 
     def _aero_accel(self, theta: Any, q: Any, c: PlantCoefficients, gust: Gust | None) -> Any:
         alpha_g, ratio = (0.0, 1.0) if gust is None else (gust.alpha, gust.airspeed_ratio)
@@ -500,7 +504,8 @@ class Plant1Dof:
         """
         c = self.coefficients(delta_e)
         acc = self._aero_accel(np.asarray(theta, float), np.asarray(q, float), c, gust)
-        return self.pitch_inertia * acc / self.qsc
+        moment: NDArray[np.float64] = self.pitch_inertia * acc / self.qsc
+        return moment
 
     def rhs(self, t: float, state: ArrayLike, delta_e: ArrayLike,
             gust: Gust | None = None) -> NDArray[np.float64]:
@@ -569,7 +574,7 @@ class Plant1Dof:
         """
         n = int(round(duration / dt))
         x = np.asarray(state0, float)
-        out = np.empty((n + 1, *x.shape))
+        out: NDArray[np.float64] = np.empty((n + 1, *x.shape))
         out[0] = x
         coef = None if callable(delta_e) else self.coefficients(delta_e)
         for i in range(n):
@@ -577,7 +582,7 @@ class Plant1Dof:
             gust = turbulence.advance(dt) if turbulence is not None else None
             x = self.step(x, de, dt, gust, substeps, coef)
             out[i + 1] = x
-        return np.arange(n + 1) * dt, out
+        return np.arange(n + 1, dtype=np.float64) * dt, out
 
     # ---- analysis ---------------------------------------------------------------------------
 
@@ -852,7 +857,8 @@ def quantise(x: ArrayLike, full_scale: float, bits: int) -> NDArray[np.float64]:
     """
     lsb = 2.0 * full_scale / 2**bits
     codes = np.clip(np.round(np.asarray(x, float) / lsb), -(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
-    return codes * lsb
+    quantised: NDArray[np.float64] = codes * lsb
+    return quantised
 
 
 class Measurement(NamedTuple):

@@ -187,7 +187,7 @@ class OscillatorPlant(ABC):
         ratio, alpha = (1.0, 0.0) if gust is None else (gust.airspeed_ratio, gust.alpha)
         s2 = np.asarray(ratio, float) ** 2
         tr = c.trim - alpha
-        force = 0.0 if noise is None else self.noise_scale(c.omega, dt) * noise
+        force = 0.0 if noise is None else self.noise_scale(c.omega, dt) * np.asarray(noise, float)
         h = dt
         d1, e1 = self._derivative(th, y, c, s2, tr, force)
         d2, e2 = self._derivative(th + 0.5 * h * d1, y + 0.5 * h * e1, c, s2, tr, force)

@@ -186,15 +186,19 @@ class TanhEnvelopePlant(OscillatorPlant):
     # ---- growth law ----------------------------------------------------------------------
 
     def _clip(self, delta_e: ArrayLike) -> NDArray[np.float64]:
-        return np.clip(np.asarray(delta_e, float), self._lo, self._hi)
+        clipped: NDArray[np.float64] = np.clip(np.asarray(delta_e, float), self._lo, self._hi)
+        return clipped
 
     def trim(self, delta_e: ArrayLike) -> NDArray[np.float64]:
         """Trim (fixed-point) pitch angle θ_trim(δe), rad (the table's, linear in δe)."""
-        return np.interp(self._clip(delta_e), self._rows[0], self._rows[1])
+        trim: NDArray[np.float64] = np.interp(self._clip(delta_e), self._rows[0], self._rows[1])
+        return trim
 
     def omega(self, delta_e: ArrayLike) -> NDArray[np.float64]:
         """Pitch frequency ω(δe), rad/s (the table's, linear in δe)."""
-        return np.interp(self._clip(delta_e), self._rows[0], self._rows[2])
+        omega: NDArray[np.float64] = np.interp(self._clip(delta_e), self._rows[0],
+                                               self._rows[2])
+        return omega
 
     def coefficients(self, delta_e: ArrayLike) -> EnvelopeCoefficients:
         """Table parameters at δe (rad): arrays of the shape of δe (scalar: shape (1,))."""
@@ -222,12 +226,12 @@ class TanhEnvelopePlant(OscillatorPlant):
         sets = coef.parameters.sets
         amps = sets.amplitudes.tolist()
         count = sets.count.tolist()
-        k_l = np.broadcast_to(coef.parameters.k, sets.count.shape).tolist()
+        k_l: list[float] = np.broadcast_to(coef.parameters.k, sets.count.shape).tolist()
         sqrt = math.sqrt
 
         def g(r2: float, i: int) -> float:
             psi = sqrt(r2)
-            row = amps[i]
+            row: list[float] = amps[i]
             n = count[i]
             j = 0
             while j + 1 < n and row[j + 1] <= psi:

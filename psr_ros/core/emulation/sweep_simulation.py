@@ -115,7 +115,8 @@ class SweepProfile:
         t0, t1 = kt[i], kt[i + 1]
         span = np.where(t1 > t0, t1 - t0, 1.0)
         u = np.clip((ta - t0) / span, 0.0, 1.0)
-        return kd[i] + (kd[i + 1] - kd[i]) * np.where(t1 > t0, u, 1.0)
+        command: NDArray[np.float64] = kd[i] + (kd[i + 1] - kd[i]) * np.where(t1 > t0, u, 1.0)
+        return command
 
     @classmethod
     def round_trip(cls, start: float, end: float, rate: float, settle: float = 60.0,
@@ -164,7 +165,8 @@ class SweepProfile:
         Returns:
             The profile (steps at the level changes).
         """
-        dw = [float(dwell)] * len(levels) if np.ndim(dwell) == 0 else [float(x) for x in dwell]
+        dw = ([float(np.asarray(dwell))] * len(levels) if np.ndim(dwell) == 0
+              else [float(x) for x in np.asarray(dwell)])
         if not levels or len(dw) != len(levels) or min(dw) <= 0.0:
             raise InputError('SweepProfile.steps: need levels and positive dwells (one each)')
         t: list[float] = [0.0]
@@ -292,7 +294,8 @@ def _ou(n: int, sigma: float, a: float, rng: np.random.Generator) -> NDArray[np.
         return np.zeros(n)
     x0 = sigma * rng.standard_normal()
     e = math.sqrt(1.0 - a * a) * sigma * rng.standard_normal(n)
-    return lfilter([1.0], [1.0, -a], e, zi=[a * x0])[0]
+    filtered: NDArray[np.float64] = lfilter([1.0], [1.0, -a], e, zi=[a * x0])[0]
+    return filtered
 
 
 def _integrate_fast(plant: Plant1Dof, x0: tuple[float, float], de_eff: NDArray[np.float64],
@@ -335,7 +338,7 @@ def _integrate_fast(plant: Plant1Dof, x0: tuple[float, float], de_eff: NDArray[n
             xr = x - trim  # noqa: B023 (evaluated within this step only)
             rho = xr * xr + (v / om) ** 2  # noqa: B023
             p = (rho - rs) / ns * ((rho - m) ** 2 - w) / nq  # noqa: B023
-            a = r2 * (-om2 * xr - d_max * tanh(ka * p / d_max) * v)  # noqa: B023
+            a: float = r2 * (-om2 * xr - d_max * tanh(ka * p / d_max) * v)  # noqa: B023
             if x > stop:
                 a -= so2 * (x - stop) + sz2 * v
             elif x < -stop:
@@ -404,7 +407,7 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
     n = int(math.floor(profile.duration * fs + 1e-9))
     if n < 1:
         raise InputError('simulate_record: the profile is shorter than one sample period')
-    t = np.arange(1, n + 1) * dt
+    t = np.arange(1, n + 1, dtype=np.float64) * dt
     cmd = profile.command(t - dt)  # the command in force during the step ending at t
     rng = np.random.default_rng(seed)
     if servo:
@@ -435,7 +438,7 @@ def simulate_record(profile: SweepProfile, rig: RigConfig | None = None, *, seed
         integrate = _integrate_fast if engine == 'fast' else _integrate_plant
         th, q = integrate(plant, (float(x0[0]), float(x0[1])), eff, ratio, alpha, dt)
     if sensors:
-        reading = SensorModel(rig.sensors, seed=rng.integers(1 << 31)).measure(th, q)
+        reading = SensorModel(rig.sensors, seed=int(rng.integers(1 << 31))).measure(th, q)
         th_m, q_m = reading.theta, reading.q
     else:
         th_m, q_m = th.copy(), q.copy()

@@ -52,6 +52,7 @@ from psr_ros.core.sweep.analysis import (
     analyze_sweep,
     oscillation_features,
     sweep_direction,
+    sweep_records,
 )
 from psr_ros.errors import AnalysisError, InputError
 
@@ -462,7 +463,7 @@ def _is_sweep(record: SweepColumns, options: SweepAnalysisOptions) -> bool:
         for move in np.split(fast, cuts):
             if abs(command[move[-1] + 1] - command[move[0]]) >= _STEP_MIN:
                 steps += 1
-    return steps <= 1 and np.count_nonzero(d) > 0.2 * d.size
+    return steps <= 1 and bool(np.count_nonzero(d) > 0.2 * d.size)
 
 
 def build_model(records: SweepColumns | Sequence[SweepColumns],
@@ -490,7 +491,7 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
         ValueError: ``ramping`` does not have one entry per record.
     """
     opts = options or BuildOptions()
-    recs = [records] if hasattr(records, 'stamp') else list(records)  # type: ignore[arg-type]
+    recs = sweep_records(records)
     said = list(ramping) if ramping is not None else [None] * len(recs)
     if len(said) != len(recs):
         raise ValueError(f'build_model: {len(said)} ramping entries for {len(recs)} records')
@@ -592,15 +593,15 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
     row_docs = []
     for (x, sets), trim in zip(rows, trims):
         om = float(np.interp(x, om_x, om_v)) if om_x.size else 6.0
-        k = float(np.interp(x, kx, kv)) if kx.size else opts.k_default
-        k = min(max(k, 0.02), 0.5 * om)
+        rate = float(np.interp(x, kx, kv)) if kx.size else opts.k_default
+        rate = min(max(rate, 0.02), 0.5 * om)
         prov = ('trim/amplitudes: sweep bins; omega: zero-crossing rate; k: '
                 + ('transient envelopes' if kx.size else 'default (no transient)'))
         if any(s[0] > 0 and not s[1] for s in sets):
             prov += '; unstable cycle placed by the square-root law (not measurable)'
         row_docs.append({'delta_e_deg': round(math.degrees(x), 4),
                          'trim_deg': round(math.degrees(trim), 4), 'omega': round(om, 4),
-                         'k': round(k, 4),
+                         'k': round(rate, 4),
                          'sets': [[round(math.degrees(a), 4), 'S' if s else 'U']
                                   for a, s in sets],
                          'provenance': prov})
@@ -642,10 +643,10 @@ def build_model_from_bags(bags: Sequence[str | Path], options: BuildOptions | No
         BagError: A bag cannot be read (the message names it).
         AnalysisError: As ``build_model``.
     """
-    from psr_ros.core.bag.columns import read_columns, reported_ramping
+    from psr_ros.core.bag.columns import RigSampleColumns, read_columns, reported_ramping
 
     report = on_stage or (lambda stage, done: None)
-    records = []
+    records: list[RigSampleColumns] = []
     for bag in bags:
         report('reading', len(records))
         records.append(read_columns(bag, topic))
@@ -852,7 +853,7 @@ def validate_model(table: LimitCycleTable, cols: SweepColumns, segment: float = 
             j = int(near[np.argmax(amp_seg[near])])
             if j not in picks:
                 picks.append(j)
-    tt = np.arange(m + 1) * dt
+    tt = np.arange(m + 1, dtype=np.float64) * dt
     overlays = tuple(SegmentOverlay(float(seg_de[j]), tt, theta[idx[:, j]], sim.theta[:, j],
                                     q[idx[:, j]], sim.q[:, j]) for j in sorted(
                                         picks, key=lambda j: -seg_de[j]))

@@ -26,9 +26,9 @@ All arguments and results are SI units and radians.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, TypedDict, TypeVar
 
 import numpy as np
 
@@ -58,6 +58,8 @@ __all__ = [
     'solve_envelope',
     'vector_field',
 ]
+
+_ScalarT = TypeVar('_ScalarT', bound=np.generic)
 
 # Safeguarded Newton converges in 3-6 iterations from Psi = r; the cap only guards bisection.
 _MAX_ITER = 40
@@ -270,6 +272,22 @@ HAWK_RIG = RigConstants(pitch_inertia=0.0343, density=1.225, speed=20.0, wing_ar
 ParametersOfTime = Callable[[float], EnvelopeParameters]
 
 
+class _EnvelopeState(TypedDict):
+    """What ``_solve`` finds for N samples: the fields of EstimatorResult it owns, each (N,)."""
+
+    radius: NDArray[np.float64]
+    psi: NDArray[np.float64]
+    lam: NDArray[np.float64]
+    mu: NDArray[np.float64]
+    theta_ddot: NDArray[np.float64]
+    chi: NDArray[np.float64]
+    envelope_tanh: NDArray[np.float64]
+    tau: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    on_set: NDArray[np.bool_]
+
+
 # -- core --------------------------------------------------------------------------------------
 
 
@@ -283,7 +301,7 @@ def _lam(psi: NDArray[np.float64], a: NDArray[np.float64], a_u: NDArray[np.float
 
 def _solve(theta_rel: NDArray[np.float64], theta_dot: NDArray[np.float64],
            a: NDArray[np.float64], a_u: NDArray[np.float64], k: NDArray[np.float64],
-           omega: NDArray[np.float64], usable: NDArray[np.bool_]) -> dict[str, NDArray]:
+           omega: NDArray[np.float64], usable: NDArray[np.bool_]) -> _EnvelopeState:
     """Envelope state from (theta_rel, theta_dot) for given A, A_u; all arrays (N,)."""
     r = np.sqrt(theta_rel * theta_rel + (theta_dot / omega) ** 2)
     lo = np.minimum(a, a_u)
@@ -341,7 +359,7 @@ def _solve(theta_rel: NDArray[np.float64], theta_dot: NDArray[np.float64],
 
 
 def _solve_scalar(theta_rel: float, theta_dot: float, a: float, a_u: float, k: float,
-                  omega: float, usable: bool) -> dict[str, NDArray]:
+                  omega: float, usable: bool) -> _EnvelopeState:
     """``_solve`` for one sample in plain floats (numpy overhead dominates at N = 1)."""
     r = math.sqrt(theta_rel * theta_rel + (theta_dot / omega) ** 2)
     lo, hi = min(a, a_u), max(a, a_u)
@@ -393,26 +411,27 @@ def _solve_scalar(theta_rel: float, theta_dot: float, a: float, a_u: float, k: f
     else:
         tau = math.copysign(math.inf, t_env)
     phi = chi - omega * tau if inside and math.isfinite(tau) else math.nan
-    out = {
-        'radius': r, 'psi': psi, 'lam': lam, 'mu': mu, 'theta_ddot': theta_ddot, 'chi': chi,
-        'envelope_tanh': t_env, 'tau': tau, 'phi': phi,
+    return {
+        'radius': np.array([r]), 'psi': np.array([psi]), 'lam': np.array([lam]),
+        'mu': np.array([mu]), 'theta_ddot': np.array([theta_ddot]), 'chi': np.array([chi]),
+        'envelope_tanh': np.array([t_env]), 'tau': np.array([tau]), 'phi': np.array([phi]),
+        'valid': np.array([inside or on_set or harmonic]), 'on_set': np.array([on_set]),
     }
-    res: dict[str, NDArray] = {key: np.array([v]) for key, v in out.items()}
-    res['valid'] = np.array([inside or on_set or harmonic])
-    res['on_set'] = np.array([on_set])
-    return res
 
 
-def _solve_any(theta_rel: NDArray, theta_dot: NDArray, a: NDArray, a_u: NDArray, k: NDArray,
-               omega: NDArray, usable: NDArray) -> dict[str, NDArray]:
+def _solve_any(theta_rel: NDArray[np.float64], theta_dot: NDArray[np.float64],
+               a: NDArray[np.float64], a_u: NDArray[np.float64], k: NDArray[np.float64],
+               omega: NDArray[np.float64], usable: NDArray[np.bool_]) -> _EnvelopeState:
     if theta_rel.size == 1:
         return _solve_scalar(float(theta_rel[0]), float(theta_dot[0]), float(a[0]),
                              float(a_u[0]), float(k[0]), float(omega[0]), bool(usable[0]))
     return _solve(theta_rel, theta_dot, a, a_u, k, omega, usable)
 
 
-def _result(theta_trim: NDArray, theta_rel: NDArray, a: NDArray, a_u: NDArray, k: NDArray,
-            omega: NDArray, divergent: NDArray, out: dict[str, NDArray]) -> EstimatorResult:
+def _result(theta_trim: NDArray[np.float64], theta_rel: NDArray[np.float64],
+            a: NDArray[np.float64], a_u: NDArray[np.float64], k: NDArray[np.float64],
+            omega: NDArray[np.float64], divergent: NDArray[np.bool_],
+            out: _EnvelopeState) -> EstimatorResult:
     return EstimatorResult(
         theta_trim=theta_trim, theta_rel=theta_rel, radius=out['radius'],
         amplitude_target=a, amplitude_from=a_u, omega=omega, k=k, psi=out['psi'],
@@ -490,7 +509,8 @@ def select_envelope(theta_rel: ArrayLike, theta_dot: ArrayLike,
 
 
 def _select_scalar(rel: float, thd: float, omega: float, amps: list[float],
-                   count: int) -> tuple[NDArray, NDArray, NDArray]:
+                   count: int) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                    NDArray[np.bool_]]:
     r = math.sqrt(rel * rel + (thd / omega) ** 2)
     j = sum(1 for x in amps if x <= r) - 1
     lower = amps[j]
@@ -533,7 +553,8 @@ def estimate(model: EnvelopeModel, theta: ArrayLike, theta_dot: ArrayLike,
     return _result(trim, rel, a, a_u, k, om, divergent, out)
 
 
-def _advance(est: EstimatorResult, dt: float) -> tuple[NDArray, NDArray]:
+def _advance(est: EstimatorResult,
+             dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Exact frozen-parameter flow over dt; returns (theta_rel, theta_dot) after the step."""
     a = est.amplitude_target
     a_u = est.amplitude_from
@@ -576,8 +597,8 @@ def predict_next(theta: ArrayLike, theta_dot: ArrayLike, delta_e: ArrayLike, dt:
 # -- time histories ----------------------------------------------------------------------------
 
 
-def _delta_e_sequence(delta_e: ArrayLike | Callable[[float], ArrayLike], t: NDArray,
-                      ) -> list[ArrayLike]:
+def _delta_e_sequence(delta_e: ArrayLike | Callable[[float], ArrayLike],
+                      t: NDArray[np.float64]) -> list[ArrayLike]:
     if callable(delta_e):
         return [delta_e(float(ti)) for ti in t]
     d = np.asarray(delta_e, dtype=float)
@@ -592,10 +613,12 @@ def _delta_e_sequence(delta_e: ArrayLike | Callable[[float], ArrayLike], t: NDAr
     return seq
 
 
-def _pack(t: NDArray, de: list, theta: list, q: list, acc: list, amp: list, valid: list,
+def _pack(t: NDArray[np.float64], de: Sequence[ArrayLike], theta: list[NDArray[np.float64]],
+          q: list[NDArray[np.float64]], acc: list[NDArray[np.float64]],
+          amp: list[NDArray[np.float64]], valid: list[NDArray[np.bool_]],
           scalar: bool) -> SimulationResult:
-    def stack(xs: list) -> NDArray:
-        arr = np.array(xs)
+    def stack(xs: Sequence[NDArray[_ScalarT]]) -> NDArray[_ScalarT]:
+        arr: NDArray[_ScalarT] = np.array(xs)
         return arr[:, 0] if scalar and arr.ndim == 2 else arr
 
     de_arr = np.array([np.broadcast_to(np.asarray(d, dtype=float), np.shape(theta[0]))
@@ -624,7 +647,7 @@ def simulate(model: EnvelopeModel, theta0: ArrayLike, theta_dot0: ArrayLike,
     Returns:
         The time history, n_steps + 1 samples.
     """
-    t = np.arange(n_steps + 1) * dt
+    t = np.arange(n_steps + 1, dtype=np.float64) * dt
     de = _delta_e_sequence(delta_e, t)
     scalar = np.ndim(theta0) == 0 and np.ndim(theta_dot0) == 0
     th, thd = _as_1d(theta0, theta_dot0)
@@ -665,7 +688,7 @@ def simulate_explicit(parameters: EnvelopeParameters | ParametersOfTime, theta0:
         The time history (``delta_e`` is nan).
     """
     fn = _parameters_function(parameters)
-    t = np.arange(n_steps + 1) * dt
+    t = np.arange(n_steps + 1, dtype=np.float64) * dt
     scalar = np.ndim(theta0) == 0 and np.ndim(theta_dot0) == 0
     th, thd = _as_1d(theta0, theta_dot0)
     out_th, out_q, out_acc, out_amp, out_valid = [], [], [], [], []
@@ -713,23 +736,23 @@ def simulate_direct_eq4(parameters: EnvelopeParameters | ParametersOfTime, theta
 
     def coefficients(t: float) -> tuple[float, float, float]:
         prm = fn(t)
-        k = float(prm.k)
-        om = float(prm.omega)
-        delta = 0.5 * (float(prm.a_u) - float(prm.a))
+        k = float(np.asarray(prm.k))
+        om = float(np.asarray(prm.omega))
+        delta = 0.5 * (float(np.asarray(prm.a_u)) - float(np.asarray(prm.a)))
         if not math.isfinite(tau0):
-            return om, 0.0, float(prm.theta_trim)
+            return om, 0.0, float(np.asarray(prm.theta_trim))
         th_k = math.tanh(k * (tau0 + t))
         sech2 = 1.0 - th_k * th_k
         chi = chi0 + om * t
         forcing = -2.0 * k * delta * om * math.cos(chi) * sech2 \
             + 2.0 * k * k * delta * math.sin(chi) * sech2 * th_k
-        return om, forcing, float(prm.theta_trim)
+        return om, forcing, float(np.asarray(prm.theta_trim))
 
     def accel(t: float, x: float) -> float:
         om, forcing, _ = coefficients(t)
         return -om * om * x + forcing
 
-    t = np.arange(n_steps + 1) * dt
+    t = np.arange(n_steps + 1, dtype=np.float64) * dt
     x = float(est0.theta_rel[0])
     v = float(np.asarray(theta_dot0, dtype=float))
     out_th, out_q, out_acc = [], [], []
@@ -748,7 +771,8 @@ def simulate_direct_eq4(parameters: EnvelopeParameters | ParametersOfTime, theta
         x += dt / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
         v += dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
     nan = np.full(t.size, np.nan)
-    return SimulationResult(t, nan, np.array(out_th), np.array(out_q), np.array(out_acc),
+    return SimulationResult(t, nan, np.array(out_th, dtype=float), np.array(out_q, dtype=float),
+                            np.array(out_acc, dtype=float),
                             nan.copy(), np.ones(t.size, dtype=bool))
 
 

@@ -48,7 +48,7 @@ import bisect
 import math
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -204,6 +204,12 @@ class CycleBranch:
     segment_shape: NDArray[np.int64]
     start_event: str
     end_event: str
+    if TYPE_CHECKING:
+        # Set by __post_init__; declared to the checker only, so that they stay out of the
+        # dataclass's fields (its constructor, equality and asdict).
+        _nodes: list[float] = field(init=False)
+        _values: list[float] = field(init=False)
+        _shapes: list[int] = field(init=False)
 
     def evaluate(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """Amplitude at each delta_e (rad), ``inf`` where the branch does not exist.
@@ -260,7 +266,8 @@ class CycleBranch:
             u = math.sqrt(min(max(u, 0.0), 1.0))
         elif shape == _SQRT_RIGHT:
             u = 1.0 - math.sqrt(min(max(1.0 - u, 0.0), 1.0))
-        return y0 + (y1 - y0) * u
+        amplitude: float = y0 + (y1 - y0) * u
+        return amplitude
 
     def __post_init__(self) -> None:
         """Cache plain-Python copies of the nodes for the scalar path."""
@@ -319,7 +326,8 @@ def stability_from_count(count: NDArray[np.int64], m: int) -> NDArray[np.bool_]:
     """
     j = np.arange(m)[None, :]
     c = count[:, None]
-    return (j < c) & ((c - 1 - j) % 2 == 1)
+    stable: NDArray[np.bool_] = (j < c) & ((c - 1 - j) % 2 == 1)
+    return stable
 
 
 def _sets_from_columns(columns: NDArray[np.float64]) -> InvariantSets:

@@ -18,7 +18,7 @@ import math
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import ClassVar, Self
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -488,7 +488,7 @@ def _pack(s: struct.Struct, *values: object) -> bytes:
         raise ProtocolError(f'cannot pack {values!r} as {s.format!r}: {err}') from err
 
 
-def _unpack(s: struct.Struct, payload: bytes, frame_type: FrameType) -> tuple:
+def _unpack(s: struct.Struct, payload: bytes, frame_type: FrameType) -> tuple[Any, ...]:
     if len(payload) != s.size:
         raise ProtocolError(
             f'{frame_type.name} payload is {len(payload)} bytes, the protocol defines {s.size}'

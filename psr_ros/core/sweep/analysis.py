@@ -53,7 +53,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, NoReturn, Protocol, TypeVar
 
 import numpy as np
 from scipy.fft import next_fast_len
@@ -75,7 +75,10 @@ from psr_ros.core.sweep.onset_fit import (
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
     from numpy.typing import NDArray
+    from tqdm import tqdm
+    from typing_extensions import TypeIs
 
 __all__ = [
     'BifurcationEvent',
@@ -96,9 +99,11 @@ __all__ = [
     'phase_portrait',
     'summarize_bin',
     'sweep_direction',
+    'sweep_records',
 ]
 
 _DEG = math.pi / 180.0
+_DataclassT = TypeVar('_DataclassT', bound='DataclassInstance')
 FIXED_POINT = 'fixed_point'
 CYCLE_MAX = 'cycle_max'
 CYCLE_MIN = 'cycle_min'
@@ -660,7 +665,8 @@ def summarize_bin(direction: int, index: int, t: NDArray[np.float64],
     m = (n // step) * step
     if m >= step:
         def dec(x: NDArray[np.float64]) -> NDArray[np.float64]:
-            return x[:m].reshape(-1, step).mean(axis=1)
+            means: NDArray[np.float64] = x[:m].reshape(-1, step).mean(axis=1)
+            return means
         trace = BinTrace(dec(t), dec(delta_e), dec(env), dec(feat.centre))
     else:
         trace = BinTrace(t.copy(), delta_e.copy(), env.copy(), feat.centre.copy())
@@ -690,7 +696,7 @@ def classify(bins: Sequence[BinSummary], opts: SweepAnalysisOptions) -> list[Bin
     return [_replace(b, kind='cycle' if c > 0.5 else FIXED_POINT) for b, c in zip(bins, smooth)]
 
 
-def _replace(b: Any, **changes: Any) -> Any:
+def _replace(b: _DataclassT, **changes: Any) -> _DataclassT:
     return replace(b, **changes)
 
 
@@ -1301,7 +1307,8 @@ def _sample_rate(stamp: NDArray[np.float64]) -> float:
     return 1.0 / float(np.median(d))
 
 
-def _record_bins(cols: SweepColumns, opts: SweepAnalysisOptions, progress: Any = None,
+def _record_bins(cols: SweepColumns, opts: SweepAnalysisOptions,
+                 progress: tqdm[NoReturn] | None = None,
                  ) -> tuple[list[BinSummary], StationarySamples, int]:
     t = np.asarray(cols.stamp, float)
     n = t.size
@@ -1343,6 +1350,17 @@ def _record_bins(cols: SweepColumns, opts: SweepAnalysisOptions, progress: Any =
     return bins, stationary, int(np.count_nonzero(use))
 
 
+def _is_one_record(records: SweepColumns | Sequence[SweepColumns]) -> TypeIs[SweepColumns]:
+    # A record is told apart from a sequence of them by its columns, so any object with the
+    # columns (not only RigSampleColumns) passes as one.
+    return hasattr(records, 'stamp')
+
+
+def sweep_records(records: SweepColumns | Sequence[SweepColumns]) -> list[SweepColumns]:
+    """One record or several, as a list of records."""
+    return [records] if _is_one_record(records) else list(records)
+
+
 def analyze_sweep(records: SweepColumns | Sequence[SweepColumns],
                   options: SweepAnalysisOptions | None = None, *, progress: bool = False,
                   sources: Sequence[str] = ()) -> SweepAnalysis:
@@ -1363,14 +1381,14 @@ def analyze_sweep(records: SweepColumns | Sequence[SweepColumns],
         AnalysisError: No usable sweep data.
     """
     opts = options or SweepAnalysisOptions()
-    recs = [records] if hasattr(records, 'stamp') else list(records)  # type: ignore[arg-type]
+    recs = sweep_records(records)
     bar = progress_bar(len(recs), 'sweep analysis', 'record', progress)
     all_bins: list[BinSummary] = []
     clouds: list[StationarySamples] = []
     n_samples = n_used = 0
     try:
         for cols in recs:
-            b, s, used = _record_bins(cols, opts, bar)  # type: ignore[arg-type]
+            b, s, used = _record_bins(cols, opts, bar)
             all_bins += b
             clouds.append(s)
             n_samples += len(cols.stamp)

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -45,6 +46,7 @@ from scipy.optimize import least_squares
 from scipy.special import ndtri
 
 from psr_ros.core.rig.guard import GuardFlag
+from psr_ros.core.sweep.analysis import sweep_records
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
@@ -292,20 +294,25 @@ class FreeResponseFit:
         return _response(np.asarray(t, float), np.asarray(self.x), self.model == 'landau')
 
 
-def _envelope_factor(t: NDArray[np.float64], sigma: float, gamma_a2: float) -> Any:
+def _envelope_factor(t: NDArray[np.float64], sigma: float,
+                     gamma_a2: float) -> NDArray[np.float64]:
     """a(t)/a0 of ȧ = -σ a - γ a³: e^(-σt) / √(1 + γ a0² (1 - e^(-2σt))/σ)."""
     x = 2.0 * sigma * t
     growth = -np.expm1(-x) / sigma if abs(sigma) > 1e-12 else 2.0 * t
-    return np.exp(-sigma * t) / np.sqrt(np.maximum(1.0 + gamma_a2 * growth, 1e-12))
+    factor: NDArray[np.float64] = \
+        np.exp(-sigma * t) / np.sqrt(np.maximum(1.0 + gamma_a2 * growth, 1e-12))
+    return factor
 
 
-def _response(t: NDArray[np.float64], p: NDArray[np.float64], landau: bool) -> Any:
+def _response(t: NDArray[np.float64], p: NDArray[np.float64],
+              landau: bool) -> NDArray[np.float64]:
     sigma, omega, c, a, b = p[:5]
     if landau:
         env = _envelope_factor(t, sigma, p[5] * (a * a + b * b))
     else:
         env = np.exp(-sigma * t)
-    return c + env * (a * np.cos(omega * t) + b * np.sin(omega * t))
+    response: NDArray[np.float64] = c + env * (a * np.cos(omega * t) + b * np.sin(omega * t))
+    return response
 
 
 def _linear_part(t: NDArray[np.float64], y: NDArray[np.float64], sigma: float,
@@ -469,7 +476,8 @@ class _Stack:
 
     def mean_theta(self, length: int, drop: int | None = None) -> NDArray[np.float64]:
         total = self.sum_theta[:length] - (self.theta[drop, :length] if drop is not None else 0)
-        return total / (self.n - (drop is not None))
+        mean: NDArray[np.float64] = total / (self.n - (drop is not None))
+        return mean
 
     def noise_power(self, length: int, omega: float) -> float:
         """2 var(q)/ω² about the mean, averaged over the window (unbiased in the count)."""
@@ -523,14 +531,14 @@ def estimate_dwell(doublets: Sequence[Doublet], records: Sequence[SweepColumns],
     length = window_samples(1.0)
     fit: FreeResponseFit | None = None
     for _ in range(4 if opts.window is None else 1):
-        tau = np.arange(length) * dt
+        tau = np.arange(length, dtype=np.float64) * dt
         fit = fit_free_response(tau, stack.mean_theta(length), opts)
         new = window_samples(fit.sigma)
         if new == length:
             break
         length = new
     assert fit is not None
-    tau = np.arange(length) * dt
+    tau = np.arange(length, dtype=np.float64) * dt
     noise = stack.noise_power(length, fit.omega)
     replicas = []
     for k in range(n):
@@ -593,21 +601,25 @@ class HopfLocation:
     def sigma(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """The fitted σ(δe), 1/s."""
         u = np.asarray(delta_e, float) - self.centre
-        return np.polynomial.polynomial.polyval(u, np.asarray(self.coefficients))
+        sigma: NDArray[np.float64] = np.polynomial.polynomial.polyval(
+            u, np.asarray(self.coefficients))
+        return sigma
 
     def sigma_se(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """Standard error of the fitted σ(δe), 1/s."""
         u = np.asarray(delta_e, float) - self.centre
         basis = np.stack([u ** k for k in range(len(self.coefficients))], axis=-1)
         cov = np.asarray(self.covariance)
-        return np.sqrt(np.maximum(np.einsum('...i,ij,...j->...', basis, cov, basis), 0.0))
+        variance = np.einsum('...i,ij,...j->...', basis, cov, basis)
+        se: NDArray[np.float64] = np.sqrt(np.maximum(variance, 0.0))
+        return se
 
 
 def _wls(u: NDArray[np.float64], y: NDArray[np.float64], w: NDArray[np.float64],
          degree: int) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     basis = np.stack([u ** k for k in range(degree + 1)], axis=1)
     a = basis * np.sqrt(w)[:, None]
-    cov = np.linalg.inv(a.T @ a)
+    cov = np.linalg.inv(a.T @ a).astype(np.float64, copy=False)
     beta = cov @ (a.T @ (y * np.sqrt(w)))
     r = (basis @ beta - y) * np.sqrt(w)
     return beta, cov, float(r @ r)
@@ -672,22 +684,22 @@ def locate_hopf(delta_e: Sequence[float], sigma: Sequence[float], sigma_se: Sequ
     real = roots[np.abs(roots.imag) < 1e-9 * max(1.0, float(np.max(np.abs(roots))))].real
     candidates = sorted(real, key=lambda r: abs(r - edge))
     z = float(ndtri(0.5 + 0.5 * confidence))
-    base = dict(confidence=confidence, model=chosen, coefficients=tuple(map(float, beta)),
-                covariance=tuple(tuple(map(float, row)) for row in cov), centre=centre,
-                side=side, chi2=chi2, dof=int(x.size - beta.size), aicc=aicc,
-                levels=tuple(map(float, x)))
+    located = partial(HopfLocation, confidence=confidence, model=chosen,
+                      coefficients=tuple(map(float, beta)),
+                      covariance=tuple(tuple(map(float, row)) for row in cov), centre=centre,
+                      side=side, chi2=chi2, dof=int(x.size - beta.size), aicc=aicc,
+                      levels=tuple(map(float, x)))
     if not candidates or side * edge_slope <= 0:
-        return HopfLocation(math.nan, math.nan, (-math.inf, math.inf), slope=math.nan,
-                            success=False, message='the fitted damping does not fall towards '
-                            'zero at the edge of the levels', **base)
+        return located(math.nan, math.nan, (-math.inf, math.inf), slope=math.nan,
+                       success=False, message='the fitted damping does not fall towards '
+                       'zero at the edge of the levels')
     root = float(candidates[0])
     slope = float(poly.deriv()(root))
     grad = -np.array([root ** k for k in range(beta.size)]) / slope
-    se_root = float(math.sqrt(max(grad @ cov @ grad, 0.0)))
+    se_root = float(math.sqrt(max(float(grad @ cov @ grad), 0.0)))
     interval = _fieller(beta, cov, root, z)
-    return HopfLocation(root + centre, se_root, (interval[0] + centre, interval[1] + centre),
-                        slope=slope, success=True,
-                        message=f'{chosen} fit of {x.size} levels', **base)
+    return located(root + centre, se_root, (interval[0] + centre, interval[1] + centre),
+                   slope=slope, success=True, message=f'{chosen} fit of {x.size} levels')
 
 
 def _fieller(beta: NDArray[np.float64], cov: NDArray[np.float64], root: float,
@@ -814,17 +826,17 @@ def analyze_dwells(records: SweepColumns | Sequence[SweepColumns],
         AnalysisError: No doublets, or no level with enough usable free responses.
     """
     opts = options or DwellOptions()
-    recs = [records] if hasattr(records, 'stamp') else list(records)  # type: ignore[arg-type]
+    recs = sweep_records(records)
     found: list[Doublet] = []
     for i, cols in enumerate(recs):
-        found += find_doublets(cols, opts, record=i)  # type: ignore[arg-type]
+        found += find_doublets(cols, opts, record=i)
     if not found:
         raise AnalysisError('no doublets found in the records (the command shows none)')
     dwells: list[DwellEstimate] = []
     skipped: list[tuple[float, str]] = []
     for group in _by_level(found, opts.level_tol):
         try:
-            dwells.append(estimate_dwell(group, recs, opts))  # type: ignore[arg-type]
+            dwells.append(estimate_dwell(group, recs, opts))
         except AnalysisError as error:
             skipped.append((group[0].level, str(error)))
     if not dwells:

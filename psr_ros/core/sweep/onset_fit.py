@@ -73,9 +73,12 @@ def onset_shape(shape: str, delta: NDArray[np.float64], width: float | NDArray[n
     z = delta / width
     if shape == NORMAL_FORM:
         # Δ + w φ(z)/Φ(z), with the Mills ratio in logs so that it stays finite far out.
-        return delta + width * np.exp(-0.5 * z * z - log_ndtr(z)) / _SQRT_2PI
+        normal_form: NDArray[np.float64] = \
+            delta + width * np.exp(-0.5 * z * z - log_ndtr(z)) / _SQRT_2PI
+        return normal_form
     if shape == ROUNDED_RAMP:
-        return delta * ndtr(z) + width * np.exp(-0.5 * z * z) / _SQRT_2PI
+        ramp: NDArray[np.float64] = delta * ndtr(z) + width * np.exp(-0.5 * z * z) / _SQRT_2PI
+        return ramp
     raise InputError(f'onset shape must be one of {", ".join(ONSET_SHAPES)}, got {shape!r}')
 
 
