@@ -15,7 +15,7 @@ os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
 @pytest.fixture
 def ros_domain() -> Iterator[int]:
     """A domain id of this test's own; child processes get it through ROS_DOMAIN_ID."""
-    from ros_harness import reserved_domain
+    from helpers.ros_harness import reserved_domain
 
     with reserved_domain() as domain:
         yield domain
@@ -24,7 +24,7 @@ def ros_domain() -> Iterator[int]:
 @pytest.fixture
 def ros(ros_domain: int) -> Iterator[object]:
     """A RosHarness: private context in a unique domain, an executor, a probe node."""
-    from ros_harness import RosHarness
+    from helpers.ros_harness import RosHarness
 
     harness = RosHarness(ros_domain)
     try:
@@ -59,7 +59,7 @@ def ros_env(ros_domain: int) -> dict[str, str]:
 def pytest_terminal_summary(terminalreporter) -> None:
     """Print the fault matrix's measured fault-to-disarm times, when its tests ran."""
     try:
-        from link_proxy import FAULT_TIMINGS
+        from helpers.link_proxy import FAULT_TIMINGS
     except ImportError:
         return
     if not FAULT_TIMINGS:

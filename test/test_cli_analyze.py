@@ -6,23 +6,19 @@ import argparse
 import dataclasses
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
+from helpers.sweep_cases import write_bag_with_sweep_status
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
-
-from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
-
-from psr_ros.cli import analyze, model, model_build  # noqa: E402
-from psr_ros.core.emulation.sweep_simulation import (  # noqa: E402
+from psr_ros.cli import analyze, model, model_build
+from psr_ros.core.emulation.sweep_simulation import (
     SweepProfile,
     simulate_record,
     write_bag,
 )
-from psr_ros.core.limit_cycle.table import load_table  # noqa: E402
-from psr_ros.errors import AnalysisError, PsrError  # noqa: E402
+from psr_ros.core.limit_cycle.table import load_table
+from psr_ros.errors import AnalysisError, PsrError
 
 DEG = math.pi / 180.0
 

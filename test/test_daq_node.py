@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from helpers.emulator import HAWK, REPO, TIME_SCALE, Emulator, make_node
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from psr_interfaces.msg import RigSample, TailplaneCommand
@@ -24,35 +23,6 @@ from psr_ros.core.rig import protocol as p
 from psr_ros.core.rig.config import load_rig_config
 from psr_ros.nodes.daq_node import DaqNode
 
-REPO = Path(__file__).resolve().parent.parent
-HAWK = REPO / 'config' / 'rigs' / 'hawk_1dof.yaml'
-TIME_SCALE = 4.0
-
-
-class Emulator:
-    """The emulator as a child process serving a pty linked at `port`."""
-
-    def __init__(self, port: Path, config: Path = HAWK, faults: str = 'none',
-                 time_scale: float = TIME_SCALE) -> None:
-        self.port, self.config, self.faults, self.time_scale = port, config, faults, time_scale
-        self.process: subprocess.Popen | None = None
-
-    def start(self) -> None:
-        self.process = subprocess.Popen(
-            [sys.executable, '-m', 'psr_ros.emulator', str(self.config), '--port', str(self.port),
-             '--time-scale', str(self.time_scale), '--faults', self.faults, '--seed', '3'],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        deadline = time.monotonic() + 20
-        while not self.port.is_symlink():
-            assert self.process.poll() is None, self.process.communicate()[0]
-            assert time.monotonic() < deadline, 'emulator did not create its port'
-            time.sleep(0.05)
-
-    def stop(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
-            self.process.wait(timeout=10)
-
 
 @pytest.fixture
 def emulator(tmp_path: Path) -> Iterator[Emulator]:
@@ -60,12 +30,6 @@ def emulator(tmp_path: Path) -> Iterator[Emulator]:
     rig.start()
     yield rig
     rig.stop()
-
-
-def make_node(ros, port: Path, config: Path = HAWK, **parameters: object) -> DaqNode:
-    overrides = [Parameter('port', value=str(port)), Parameter('rig_config', value=str(config))]
-    overrides += [Parameter(name, value=value) for name, value in parameters.items()]
-    return ros.add(DaqNode(context=ros.context, parameter_overrides=overrides))
 
 
 def command_stream(ros, node: DaqNode, delta_e: float, duration: float) -> None:

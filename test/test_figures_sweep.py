@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+from helpers.sweep_cases import round_trip_analysis
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / 'core'))
-
-from _sweep_cases import round_trip_analysis  # noqa: E402
-
-from psr_ros.figures.sweep import bifurcation_figure  # noqa: E402
+from psr_ros.figures.sweep import bifurcation_figure
 
 
 def test_orbit_diagram_runs_as_the_sweep_and_shows_the_onset_fits() -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from link_proxy import FAULT_TIMINGS, LinkProxy, TcpEmulator
+from helpers.link_proxy import FAULT_TIMINGS, LinkProxy, TcpEmulator
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from psr_interfaces.srv import StartSweep
 from rclpy.parameter import Parameter

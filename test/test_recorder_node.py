@@ -10,10 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-import full_disk
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from helpers import full_disk
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.parameter import Parameter
 

@@ -12,6 +12,7 @@ import pytest
 import yaml
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticStatus
+from helpers.emulator import Emulator, make_node
 from psr_interfaces.action import RunSweep
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
@@ -20,7 +21,6 @@ from rclpy.action.client import ClientGoalHandle
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from std_srvs.srv import SetBool, Trigger
-from test_daq_node import Emulator, make_node
 
 from psr_ros.core.rig.config import load_rig_config
 from psr_ros.core.sweep.damping_dwells import find_doublets

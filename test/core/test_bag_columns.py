@@ -4,21 +4,17 @@ from __future__ import annotations
 
 import shutil
 import sqlite3
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.sweep_cases import write_bag_with_sweep_status
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _sweep_cases import write_bag_with_sweep_status  # noqa: E402
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
-from rosbags.typesys.store import Typestore  # noqa: E402
-
-from psr_ros.core.bag.columns import (  # noqa: E402
+from psr_ros.core.bag.columns import (
     DEFAULT_TOPIC,
     VALUE_COLUMNS,
     BagFormatError,
@@ -27,7 +23,7 @@ from psr_ros.core.bag.columns import (  # noqa: E402
     read_sweep_states,
     reported_ramping,
 )
-from psr_ros.core.bag.types import (  # noqa: E402
+from psr_ros.core.bag.types import (
     RIG_SAMPLE,
     encode_rig_samples,
     find_msg_dir,

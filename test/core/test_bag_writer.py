@@ -4,22 +4,18 @@ from __future__ import annotations
 
 import errno
 import shutil
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from helpers import full_disk as full_disk_helper
+from helpers.full_disk import FullDisk
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import full_disk as full_disk_helper  # noqa: E402
-from full_disk import FullDisk  # noqa: E402
-
-from psr_ros.core.bag import writer as bag_writer  # noqa: E402
+from psr_ros.core.bag import writer as bag_writer
 from psr_ros.core.bag.columns import read_columns
 from psr_ros.core.bag.tools import bag_info, recover_bag
 from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore

@@ -5,27 +5,23 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.sweep_cases import DEG, round_trip, round_trip_analysis, steps_record
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _sweep_cases import DEG, round_trip, round_trip_analysis, steps_record  # noqa: E402
-
-from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record  # noqa: E402
-from psr_ros.core.limit_cycle.builder import (  # noqa: E402
+from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record
+from psr_ros.core.limit_cycle.builder import (
     ModelBuild,
     build_model,
     fit_logistic_envelope,
     validate_model,
     write_table,
 )
-from psr_ros.core.limit_cycle.model import attractors  # noqa: E402
-from psr_ros.core.limit_cycle.table import load_table  # noqa: E402
-from psr_ros.errors import AnalysisError  # noqa: E402
+from psr_ros.core.limit_cycle.model import attractors
+from psr_ros.core.limit_cycle.table import load_table
+from psr_ros.errors import AnalysisError
 
 
 @functools.cache

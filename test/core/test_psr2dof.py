@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
-from typing import Any
 
 import numpy as np
 import pytest
 
 from psr_ros.core.derivatives import psr2dof as m
+from psr_ros.core.rig.config import RigConfig, load_rig_config, rig_config_from_dict
 
 DEG = math.pi / 180.0
 SHIPPED = Path(__file__).resolve().parents[2] / 'config' / 'rigs' / 'm2370_2dof.yaml'
@@ -37,61 +37,36 @@ AERO = {
 }
 
 
-def local_config(**aero: float) -> Any:
-    """A RigConfig look-alike with the M2370 rig numbers (attribute names as in rig_config)."""
-    return SimpleNamespace(
-        name='test_2dof',
-        dof=2,
-        sample_rate_hz=1000.0,
-        air=SimpleNamespace(density=1.225, speed=26.0),
-        model=SimpleNamespace(mass=10.0, pitch_inertia=1.653, wing_area=0.30, chord=0.40),
-        strut=SimpleNamespace(
-            pivot_to_model=1.26,
-            mass=5.18,
-            cg_from_pivot=0.31,
-            cp_from_pivot=0.63,
-            frontal_area=0.0381 * 1.26,
-            lift_poly=PAPER_LIFT,
-            drag_poly=PAPER_DRAG,
-        ),
-        counterbalance=SimpleNamespace(mass=40.0 / 9.80665, x=0.525, z=0.10),
-        aero={**AERO, **aero},
-        servo=SimpleNamespace(delay=0.05),
-    )
-
-
-def shipped_config() -> Any:
-    """The shipped M2370 configuration, or skip if it (or its loader) is not there yet."""
-    rig_config = pytest.importorskip('psr_ros.core.rig.config')
-    if not SHIPPED.is_file():
-        pytest.skip(f'{SHIPPED.name} not shipped yet')
-    return rig_config.load_rig_config(SHIPPED)
-
-
-def validated_config() -> Any:
-    """The local numbers through the real loader's validation (a real ``RigConfig``)."""
-    rig_config = pytest.importorskip('psr_ros.core.rig.config')
-    cfg = local_config()
-    doc = {
+def local_config(**aero: float) -> RigConfig:
+    """The M2370 rig numbers (with ``aero`` overriding derivatives) through the loader."""
+    return rig_config_from_dict({
         'rig': {
-            'name': cfg.name,
+            'name': 'test_2dof',
             'dof': 2,
             'sample_rate_hz': 1000.0,
-            'air': vars(cfg.air),
-            'model': vars(cfg.model),
+            'air': {'density': 1.225, 'speed': 26.0},
+            'model': {'mass': 10.0, 'pitch_inertia': 1.653, 'wing_area': 0.30, 'chord': 0.40},
             'strut': {
-                **vars(cfg.strut),
+                'pivot_to_model': 1.26,
+                'mass': 5.18,
+                'cg_from_pivot': 0.31,
+                'cp_from_pivot': 0.63,
+                'frontal_area': 0.0381 * 1.26,
                 'lift_poly': list(PAPER_LIFT),
                 'drag_poly': list(PAPER_DRAG),
             },
-            'counterbalance': vars(cfg.counterbalance),
-            'aero': dict(AERO),
+            'counterbalance': {'mass': 40.0 / 9.80665, 'x': 0.525, 'z': 0.10},
+            'aero': {**AERO, **aero},
             'servo': {'delay': 0.05, 'rate_limit': 5.0, 'min': -0.4, 'max': 0.4},
             'sensors': {'theta_noise': 1e-3, 'q_noise': 1e-2, 'gamma_noise': 1e-3, 'adc_bits': 16},
             'limits': {'theta': 0.785, 'gamma': 0.785},
         }
-    }
-    return rig_config.rig_config_from_dict(doc)
+    })
+
+
+def shipped_config() -> RigConfig:
+    """The shipped M2370 configuration."""
+    return load_rig_config(SHIPPED)
 
 
 @pytest.fixture(scope='module')
@@ -168,10 +143,9 @@ def test_counterbalance_geometry_matches_the_paper() -> None:
 def test_drag_pushes_the_model_aft() -> None:
     # Pure drag, no lift, no counterbalance: the corrected Q_mod must swing the model aft.
     no_lift = {'CL0': 0.0, 'CLa': 0.0, 'CLq': 0.0, 'CLe': 0.0, 'CLV': 0.0, 'CD0': 0.1, 'k': 0.0}
-    cfg = local_config(**no_lift)
-    cfg.counterbalance = None
+    cfg = replace(local_config(**no_lift), counterbalance=None)
     for strut_area in (0.0, cfg.strut.frontal_area):
-        cfg.strut.frontal_area = strut_area
+        cfg = replace(cfg, strut=replace(cfg.strut, frontal_area=strut_area))
         rig = m.Psr2DofModel.from_config(cfg)
         trim = rig.trim(rig.aero['delta_e_ref'])
         assert trim.success
@@ -179,7 +153,7 @@ def test_drag_pushes_the_model_aft() -> None:
         # Released from γ = 0 at rest, the model starts moving aft.
         assert rig.derivatives([0.0, 0.0, trim.theta, 0.0], trim.delta_e)[1] > 0.0
     # Without the strut, the balance is the closed form (M_mod r + M_st r_st) g tan γ = r q̄ S C_D.
-    cfg.strut.frontal_area = 0.0
+    cfg = replace(cfg, strut=replace(cfg.strut, frontal_area=0.0))
     rig = m.Psr2DofModel.from_config(cfg)
     c = rig.constants
     expected = math.atan(c.r * 0.5 * c.density * c.speed**2 * c.wing_area * 0.1 / c.pendulum_moment)
@@ -295,12 +269,11 @@ def test_trim_with_shipped_config() -> None:
     assert heave.real < 0.0
 
 
-def test_real_rig_config_gives_the_same_model() -> None:
-    cfg = validated_config()
+def test_rig_config_aero_is_replaced_or_overridden() -> None:
+    cfg = local_config()
     rig = m.Psr2DofModel.from_config(cfg)
-    ref = m.Psr2DofModel.from_config(local_config())
-    assert rig.constants == ref.constants
-    assert rig.aero == ref.aero
+    assert rig.constants == m.Psr2DofConstants.from_config(cfg)
+    assert rig.aero == {**rig.aero, **AERO}
     # An AeroConfig replaces all parameters, a mapping overrides some.
     stiffer = m.Psr2DofModel.from_config(cfg, aero=cfg.aero.replace(Cma=-2.0))
     assert stiffer.aero['Cma'] == -2.0
@@ -485,8 +458,7 @@ def test_input_validation(model: m.Psr2DofModel) -> None:
         model.simulate(t, np.zeros(9))
     with pytest.raises(m.Psr2DofError):
         model.simulate(np.r_[t[:5], t[5:] + 0.01], np.zeros(10))
-    cfg = local_config()
-    cfg.strut = None
+    cfg = replace(local_config(), strut=None)
     with pytest.raises(m.Psr2DofError):
         m.Psr2DofModel.from_config(cfg)
 

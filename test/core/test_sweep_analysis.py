@@ -3,26 +3,22 @@
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis  # noqa: E402
-
-from psr_ros.core.bag.columns import read_columns  # noqa: E402
-from psr_ros.core.emulation.plant_energy_radius import Plant1Dof  # noqa: E402
-from psr_ros.core.emulation.sweep_simulation import (  # noqa: E402
+from psr_ros.core.bag.columns import read_columns
+from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
+from psr_ros.core.emulation.sweep_simulation import (
     SweepProfile,
     default_rig,
     simulate_record,
     write_bag,
 )
-from psr_ros.core.sweep.analysis import (  # noqa: E402
+from psr_ros.core.sweep.analysis import (
     BinSummary,
     BinTrace,
     OnlineOrbitDiagram,
@@ -33,8 +29,8 @@ from psr_ros.core.sweep.analysis import (  # noqa: E402
     phase_portrait,
     sweep_direction,
 )
-from psr_ros.core.sweep.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape  # noqa: E402
-from psr_ros.errors import AnalysisError, InputError  # noqa: E402
+from psr_ros.core.sweep.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape
+from psr_ros.errors import AnalysisError, InputError
 
 
 def _events(kind: str, direction: int) -> list[float]:

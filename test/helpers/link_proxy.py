@@ -21,7 +21,7 @@ from pathlib import Path
 
 from psr_ros.core.rig import protocol as p
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @dataclass
