@@ -55,7 +55,7 @@ from psr_ros.core.bag.writer import ROS_DISTRO
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:
-    from mcap.records import Channel, Schema
+    from mcap.records import Channel, Chunk, Schema
     from rosbags.highlevel import AnyReader
     from rosbags.typesys.store import Typestore
 
@@ -455,7 +455,7 @@ def _walk_mcap(f: io.BufferedReader, path: Path) -> Iterator[tuple[int, int, byt
         yield offset, op, bytes([op]) + len(body).to_bytes(8, 'little'), body
 
 
-def _open_chunk(body: bytes, path: Path) -> tuple[Any, bytes | None, str]:
+def _open_chunk(body: bytes, path: Path) -> tuple[Chunk | None, bytes | None, str]:
     """(Chunk, its records, '') for a sound chunk, else (Chunk or None, None, what failed)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Chunk

@@ -78,7 +78,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple, overload
 
 import numpy as np
 
@@ -1227,7 +1227,16 @@ def _hermite(y0: NDArray[np.float64], y1: NDArray[np.float64], d0: NDArray[np.fl
             + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * d1)
 
 
-def _poly(values: Sequence[float], size: int, name: str) -> Any:
+@overload
+def _poly(values: Sequence[float], size: Literal[3], name: str) -> tuple[float, float, float]: ...
+
+
+@overload
+def _poly(values: Sequence[float], size: Literal[4],
+          name: str) -> tuple[float, float, float, float]: ...
+
+
+def _poly(values: Sequence[float], size: int, name: str) -> tuple[float, ...]:
     """Validate a polynomial coefficient tuple from the configuration."""
     out = tuple(float(v) for v in values)
     if len(out) != size:

@@ -46,6 +46,7 @@ from psr_ros.core.limit_cycle.model import simulate
 from psr_ros.core.limit_cycle.table import LimitCycleTable, TableError
 from psr_ros.core.sweep.analysis import (
     FIXED_POINT,
+    BinSummary,
     SweepAnalysis,
     SweepAnalysisOptions,
     SweepColumns,
@@ -211,7 +212,7 @@ def _bin_kinds(analysis: SweepAnalysis) -> dict[int, str]:
     direction saw a cycle larger than the jump threshold.
     """
     w = analysis.options.bin_width
-    seen: dict[int, list[Any]] = {}
+    seen: dict[int, list[BinSummary]] = {}
     for b in analysis.bins:
         seen.setdefault(b.index, []).append(b)
     fits = [e.fit for e in analysis.bifurcations
@@ -311,7 +312,8 @@ def _pick_pair(sets: list[tuple[float, bool]], psi0: float, target: float,
 
 
 def _transients(records: Sequence[SweepColumns], analysis: SweepAnalysis,
-                sets_at: Any, opts: BuildOptions) -> list[EnvelopeFit]:
+                sets_at: Callable[[float], list[tuple[float, bool]]],
+                opts: BuildOptions) -> list[EnvelopeFit]:
     """Envelope fits after the sweep's jumps and in dwells (steps, releases)."""
     out: list[EnvelopeFit] = []
     ao = opts.analysis

@@ -46,7 +46,7 @@ from dataclasses import dataclass, fields
 from dataclasses import replace as _dc_replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import yaml
 
@@ -462,15 +462,23 @@ class _Num:
     integer: bool = False
 
 
-def _positive(unit: str, **kw: Any) -> _Num:
+class _NumOptions(TypedDict, total=False):
+    """The optional fields of a _Num, as keywords of the helpers below."""
+
+    required: bool
+    default: float | None
+    integer: bool
+
+
+def _positive(unit: str, **kw: Unpack[_NumOptions]) -> _Num:
     return _Num(unit, lambda v: v > 0.0, f'a number > 0 [{unit}]', **kw)
 
 
-def _non_negative(unit: str, **kw: Any) -> _Num:
+def _non_negative(unit: str, **kw: Unpack[_NumOptions]) -> _Num:
     return _Num(unit, lambda v: v >= 0.0, f'a number >= 0 [{unit}]', **kw)
 
 
-def _finite(unit: str, **kw: Any) -> _Num:
+def _finite(unit: str, **kw: Unpack[_NumOptions]) -> _Num:
     return _Num(unit, lambda v: True, f'a finite number [{unit}]', **kw)
 
 
