@@ -11,12 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
-    from psr_ros.core.derivatives.identification import JobMap
+    from psr_ros.core.derivatives.identification import Job, JobMap, JobResult
 
 __all__ = ['CONNECT_TIMEOUT', 'SchedulerError', 'dask_job_map']
 
@@ -56,7 +56,7 @@ def dask_job_map(address: str, timeout: float | None = None) -> Iterator[JobMap]
             f'address, e.g. tcp://HOST:8786, or leave --scheduler out to use local '
             f'processes') from err
 
-    def run(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[Any]:
+    def run(fn: Callable[[Job], JobResult], jobs: Sequence[Job]) -> Iterator[JobResult]:
         # pure=False: two identical jobs are still two fits (the results must be per job).
         futures = client.map(fn, list(jobs), pure=False)
         try:

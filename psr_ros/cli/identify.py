@@ -40,7 +40,9 @@ if TYPE_CHECKING:
     from psr_ros.core.derivatives.identification import (
         IdentificationOptions,
         IdentificationResult,
+        Job,
         JobMap,
+        JobResult,
         Progress,
     )
     from psr_ros.core.derivatives.psr2dof import Psr2DofModel
@@ -112,7 +114,7 @@ def _identify_with_progress(record: Any, model: Psr2DofModel, options: Identific
 def _counted(run: JobMap, bar: tqdm) -> JobMap:
     """``run`` that advances ``bar`` by one for every finished job."""
 
-    def counted_run(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[Any]:
+    def counted_run(fn: Callable[[Job], JobResult], jobs: Sequence[Job]) -> Iterator[JobResult]:
         for result in run(fn, jobs):
             bar.update(1)
             yield result

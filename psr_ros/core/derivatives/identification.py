@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -1296,11 +1296,19 @@ def _identify_job(args: tuple[RigRecord, ModelSpec, IdentificationOptions]) -> C
         return CampaignEntry(record.source, impulse_amplitude(record), None, str(err))
 
 
-JobMap = Callable[[Callable[[Any], Any], Sequence[Any]], Iterable[Any]]
-"""How campaigns and sensitivity analyses run their jobs: called like the builtin ``map``
-(``map_jobs(fn, jobs)``), it yields ``fn(job)`` for every job in job order. The builtin ``map``
-runs them here, :func:`process_job_map` in local worker processes (the default), and
-``psr_ros.dask_jobs.dask_job_map`` on a Dask cluster. ``fn`` and the jobs are picklable."""
+Job = TypeVar('Job')
+JobResult = TypeVar('JobResult')
+
+
+class JobMap(Protocol):
+    """How campaigns and sensitivity analyses run their jobs: called like the builtin ``map``
+    (``map_jobs(fn, jobs)``), it yields ``fn(job)`` for every job in job order. The builtin
+    ``map`` runs them here, :func:`process_job_map` in local worker processes (the default),
+    and ``psr_ros.dask_jobs.dask_job_map`` on a Dask cluster. ``fn`` and the jobs are
+    picklable."""
+
+    def __call__(self, fn: Callable[[Job], JobResult], jobs: Sequence[Job], /,
+                 ) -> Iterable[JobResult]: ...
 
 
 def process_job_map(workers: int) -> JobMap:
@@ -1313,7 +1321,7 @@ def process_job_map(workers: int) -> JobMap:
         The JobMap.
     """
 
-    def run(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[Any]:
+    def run(fn: Callable[[Job], JobResult], jobs: Sequence[Job]) -> Iterator[JobResult]:
         count = max(1, min(int(workers), len(jobs)))
         if count == 1:
             yield from map(fn, jobs)
@@ -1567,15 +1575,15 @@ def parse_fix(items: Sequence[str]) -> dict[str, float]:
 __all__ = [
     'DEFAULT_BOUNDS', 'PARAMETER_NAMES', 'SENSITIVITY_VARIABLES', 'CampaignEntry',
     'CampaignResult', 'ExperimentalLoads', 'FitQuality', 'IdentificationError',
-    'IdentificationOptions', 'IdentificationResult', 'InnerFit', 'JobMap', 'ModelSpec',
-    'ParameterEstimate', 'Progress', 'RigRecord', 'SensitivityCase', 'SensitivityResult',
-    'WhitenessTest', 'experimental_loads', 'identify', 'identify_campaign', 'impulse_amplitude',
-    'load_record', 'model_from_config', 'parse_fix', 'process_job_map', 'record_from_columns',
-    'sensitivity_analysis', 'whiteness',
+    'IdentificationOptions', 'IdentificationResult', 'InnerFit', 'Job', 'JobMap', 'JobResult',
+    'ModelSpec', 'ParameterEstimate', 'Progress', 'RigRecord', 'SensitivityCase',
+    'SensitivityResult', 'WhitenessTest', 'experimental_loads', 'identify', 'identify_campaign',
+    'impulse_amplitude', 'load_record', 'model_from_config', 'parse_fix', 'process_job_map',
+    'record_from_columns', 'sensitivity_analysis', 'whiteness',
 ]
 
 
-def write_json(path: Path, doc: Any) -> None:
+def write_json(path: Path, doc: object) -> None:
     """Write a result document as strict JSON (a nan is a bug in the document, not a value)."""
     path.write_text(json.dumps(doc, indent=2, allow_nan=False) + '\n', encoding='utf-8')
 
