@@ -69,6 +69,7 @@ def _warnings_once(prefix: str) -> Iterator[None]:
     def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
              file: object = None, line: str | None = None) -> None:
         if not issubclass(category, PsrWarning):
+            # `file` is whatever stream warnings passed in, handed back unchanged.
             other(message, category, filename, lineno, file, line)  # type: ignore[arg-type]
             return
         text = str(message)

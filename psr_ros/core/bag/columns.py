@@ -259,7 +259,7 @@ def _message_columns(msg: object) -> dict[str, float | int]:
         for part in path.split('.'):
             obj = getattr(obj, part, None)
         if obj is not None:
-            out[col] = obj  # type: ignore[assignment]
+            out[col] = obj  # type: ignore[assignment]  # RigSample's fields are ints and floats
     for col, source in _RIG_STAMP_FALLBACK.items():
         out.setdefault(col, out[source])
     return out

@@ -190,6 +190,7 @@ class TopicQos:
                 f'unknown QoS key(s) {", ".join(sorted(unknown))}; use history, depth, '
                 f'reliability, durability'
             )
+        # The keys are checked above; to_rosbags checks the values.
         return cls(**spec)  # type: ignore[arg-type]
 
     def to_rosbags(self, version: int = 9) -> Qos:

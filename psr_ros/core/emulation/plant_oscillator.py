@@ -288,9 +288,11 @@ class OscillatorGroundTruth(GroundTruth1Dof):
 
     def __init__(self, plant: OscillatorPlant, points: Sequence[BifurcationPoint],
                  hysteresis: tuple[float, float] | None) -> None:
-        self._plant = plant  # type: ignore[assignment]
+        # The base class's methods that read a Plant1Dof are overridden below, so only trim,
+        # omega and invariant_sets reach this plant; and a plant may have no hysteresis band.
+        self._plant = plant  # type: ignore[assignment]  # see above
         self.points = tuple(sorted(points, key=lambda p: -p.delta_e))
-        self.hysteresis = hysteresis  # type: ignore[assignment]
+        self.hysteresis = hysteresis  # type: ignore[assignment]  # see above
 
     def fixed_point_stable(self, delta_e: ArrayLike) -> NDArray[np.bool_]:
         """Whether the trim point attracts, per δe."""

@@ -736,7 +736,7 @@ def rig_config_from_dict(data: Mapping[str, Any], source: Path | str | None = No
 
     sens = ctx.section(sub('sensors', 'noise levels and ADC bits'), _SENSORS, 'rig.sensors')
     sens['adc_bits'] = int(sens['adc_bits'])
-    sensors = SensorConfig(**sens)  # type: ignore[arg-type]
+    sensors = SensorConfig(**sens)  # type: ignore[arg-type]  # adc_bits made an int above
 
     limits = LimitsConfig(**ctx.section(sub('limits', 'gimbal stops theta, gamma'), _LIMITS,
                                         'rig.limits'))
