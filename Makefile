@@ -56,4 +56,4 @@ lock:
 	$(BUILD)/lock-venv/bin/python tools/freeze_lock.py > requirements/lock.txt
 
 clean:
-	rm -rf $(VENV) $(BUILD) install log .pytest_cache
+	rm -rf $(VENV) $(BUILD) install log .pytest_cache .mypy_cache
