@@ -20,7 +20,7 @@ import numpy as np
 from psr_ros.core.cbc.rig_interface import RigReading
 from psr_ros.core.emulation.plant_energy_radius import Plant1Dof, TunnelTurbulence
 from psr_ros.core.emulation.plant_family import plant_from_config
-from psr_ros.core.emulation.plant_oscillator import OscillatorPlant
+from psr_ros.core.emulation.plant_oscillator import AnyOscillatorPlant, OscillatorPlant
 from psr_ros.core.emulation.servo import Servo, ServoDynamics
 
 if TYPE_CHECKING:
@@ -184,7 +184,7 @@ class SimulatedRig:
         self._q = q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         return self._theta, self._q
 
-    def _setup_oscillator(self, plant: OscillatorPlant, de0: float) -> None:
+    def _setup_oscillator(self, plant: AnyOscillatorPlant, de0: float) -> None:
         c = plant.coefficients(self._grid)
         self._trim_t = np.broadcast_to(c.trim, self._grid.shape).tolist()
         self._om_t = np.broadcast_to(c.omega, self._grid.shape).tolist()

@@ -16,6 +16,8 @@ disturbance (``plant_oscillator``).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
 from psr_ros.core.emulation.plant_oscillator import PATH, OscillatorPlant
 from psr_ros.core.emulation.plant_stuart_landau import StuartLandauPlant
@@ -27,7 +29,12 @@ __all__ = ['STRUCTURES', 'PitchPlant', 'plant_from_config', 'plant_structure']
 STRUCTURES = ('energy_radius', 'stuart_landau', 'tanh_envelope')
 """Values of ``plant_1dof.structure``, the default first."""
 
-PitchPlant = Plant1Dof | OscillatorPlant
+if TYPE_CHECKING:
+    from psr_ros.core.emulation.plant_oscillator import AnyOscillatorPlant
+
+    PitchPlant = Plant1Dof | AnyOscillatorPlant
+else:  # a plain union of classes, so that isinstance accepts it
+    PitchPlant = Plant1Dof | OscillatorPlant
 
 
 def plant_structure(cfg: RigConfig) -> str:

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Generic, Literal, Protocol, TypeVar
 
 import numpy as np
 
@@ -64,6 +64,8 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    'AnyOscillatorPlant',
+    'OscillatorCoefficients',
     'OscillatorGroundTruth',
     'OscillatorPlant',
 ]
@@ -76,7 +78,20 @@ PATH = 'rig.plant_1dof'
 FastGrowth = Callable[[float, int], float]
 
 
-class OscillatorPlant(ABC):
+class OscillatorCoefficients(Protocol):
+    """What every plant's parameter functions at δe have (its own NamedTuple adds the rest)."""
+
+    @property
+    def trim(self) -> NDArray[np.float64]: ...
+
+    @property
+    def omega(self) -> NDArray[np.float64]: ...
+
+
+Coefficients = TypeVar('Coefficients', bound=OscillatorCoefficients)
+
+
+class OscillatorPlant(ABC, Generic[Coefficients]):
     """Base of the amplitude-phase plants (see the module docstring for the equations).
 
     Subclasses give the growth law (``coefficients``, ``growth``, ``fast_growth``) and the
@@ -107,15 +122,15 @@ class OscillatorPlant(ABC):
         """Pitch frequency ω(δe) of the fixed point and of every cycle, rad/s."""
 
     @abstractmethod
-    def coefficients(self, delta_e: ArrayLike) -> Any:
+    def coefficients(self, delta_e: ArrayLike) -> Coefficients:
         """Parameter functions at δe (a NamedTuple with at least ``trim`` and ``omega``)."""
 
     @abstractmethod
-    def growth(self, r2: ArrayLike, coef: Any) -> NDArray[np.float64]:
+    def growth(self, r2: ArrayLike, coef: Coefficients) -> NDArray[np.float64]:
         """Growth rate g(|z|²) with the coefficients of ``coefficients``, 1/s (vectorised)."""
 
     @abstractmethod
-    def fast_growth(self, coef: Any) -> FastGrowth:
+    def fast_growth(self, coef: Coefficients) -> FastGrowth:
         """g(|z|², i) in plain floats, for the coefficients of a 1-D array of steps."""
 
     @abstractmethod
@@ -154,7 +169,7 @@ class OscillatorPlant(ABC):
         raise InputError(f'{type(self).__name__}.state_from: no state has θ = {theta!r} rad, '
                          f'q = {q!r} rad/s at δe = {delta_e!r} rad; start nearer the trim')
 
-    def _derivative(self, th: Any, y: Any, c: Any, s2: Any, tr: Any,
+    def _derivative(self, th: Any, y: Any, c: Coefficients, s2: Any, tr: Any,
                     force: Any) -> tuple[Any, Any]:
         x = th - tr
         g = self.growth(x * x + y * y, c)
@@ -165,7 +180,8 @@ class OscillatorPlant(ABC):
         return self.acceleration_noise / (np.asarray(omega, float) * math.sqrt(dt))
 
     def step(self, state: ArrayLike, delta_e: ArrayLike, dt: float, gust: Gust | None = None,
-             noise: ArrayLike | None = None, coef: Any = None) -> NDArray[np.float64]:
+             noise: ArrayLike | None = None,
+             coef: Coefficients | None = None) -> NDArray[np.float64]:
         """Advance by dt with fixed-step RK4, δe, the gust and the noise held over the step.
 
         Args:
@@ -275,6 +291,10 @@ class OscillatorPlant(ABC):
         return np.asarray(th_out), np.asarray(q_out)
 
 
+AnyOscillatorPlant = OscillatorPlant[Any]
+"""An OscillatorPlant whatever its coefficients (code that only steps it or reads its sets)."""
+
+
 class OscillatorGroundTruth(GroundTruth1Dof):
     """Analytic bifurcation diagram of an ``OscillatorPlant``, in rad (the same interface as
     ``GroundTruth1Dof``: trim, omega, sets, attractors, fixed_point_stable, branch_amplitude,
@@ -286,7 +306,7 @@ class OscillatorGroundTruth(GroundTruth1Dof):
             cycle are both stable, rad, or None if the plant has no such band.
     """
 
-    def __init__(self, plant: OscillatorPlant, points: Sequence[BifurcationPoint],
+    def __init__(self, plant: AnyOscillatorPlant, points: Sequence[BifurcationPoint],
                  hysteresis: tuple[float, float] | None) -> None:
         # The base class's methods that read a Plant1Dof are overridden below, so only trim,
         # omega and invariant_sets reach this plant; and a plant may have no hysteresis band.

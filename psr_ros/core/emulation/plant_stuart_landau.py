@@ -106,7 +106,7 @@ class StuartLandauCoefficients(NamedTuple):
     mu: NDArray[np.float64]
 
 
-class StuartLandauPlant(OscillatorPlant):
+class StuartLandauPlant(OscillatorPlant[StuartLandauCoefficients]):
     """The Hopf normal form as a pitch plant (see the module docstring)."""
 
     def __init__(self, params: StuartLandauParams, trim: _Table, omega: _Table, *,

@@ -127,7 +127,7 @@ def branch_names(table: LimitCycleTable) -> tuple[tuple[str, str], ...]:
     return tuple(zip(families, names))
 
 
-class TanhEnvelopePlant(OscillatorPlant):
+class TanhEnvelopePlant(OscillatorPlant[EnvelopeCoefficients]):
     """The tanh-envelope model of a limit-cycle table as a pitch plant (module docstring)."""
 
     def __init__(self, table: LimitCycleTable, *, acceleration_noise: float, speed: float,

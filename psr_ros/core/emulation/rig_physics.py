@@ -16,7 +16,7 @@ from psr_ros.core.derivatives.psr2dof import Psr2DofModel
 from psr_ros.core.emulation.firmware import FirmwareSettings, RigFirmware, RigPlant
 from psr_ros.core.emulation.plant_energy_radius import SensorModel, TunnelTurbulence
 from psr_ros.core.emulation.plant_family import plant_from_config, plant_structure
-from psr_ros.core.emulation.plant_oscillator import OscillatorPlant
+from psr_ros.core.emulation.plant_oscillator import AnyOscillatorPlant, OscillatorPlant
 from psr_ros.core.emulation.servo import ServoDynamics
 from psr_ros.core.rig.config import RigConfig
 
@@ -53,7 +53,7 @@ class OscillatorPitchPlant(HawkPitchPlant):
     def __init__(self, rig: RigConfig, seed: int) -> None:
         super().__init__(rig, seed)
         assert isinstance(self.plant, OscillatorPlant), 'build_plant checks the structure'
-        self.oscillator: OscillatorPlant = self.plant
+        self.oscillator: AnyOscillatorPlant = self.plant
         self._noise = np.random.default_rng(seed + 29)
 
     def initial_state(self, delta_e: float) -> np.ndarray:
