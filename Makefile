@@ -11,6 +11,7 @@ INTERFACE_SOURCES := $(wildcard msg_defs/psr_interfaces/msg/*.msg msg_defs/psr_i
 	msg_defs/psr_interfaces/CMakeLists.txt msg_defs/psr_interfaces/package.xml
 OUT ?= demo_output
 PYTEST_ARGS ?=
+TEST_WORKERS ?= 2
 
 .PHONY: setup demo test lint bench lock parameter-docs clean
 
@@ -34,11 +35,14 @@ $(VENV)/.psr_ros-installed: $(VENV)/.interfaces-built setup.py setup.cfg package
 demo: setup
 	$(VENV)/bin/psr demo --out $(OUT)
 
+# Two workers, one per core (TEST_WORKERS=0: one process, e.g. to debug with -x or -s).
 test: setup
-	$(VPY) -m pytest $(PYTEST_ARGS)
+	$(VPY) -m pytest -n $(TEST_WORKERS) $(PYTEST_ARGS)
 
+# ruff on every Python tree; mypy as mypy.ini sets it (strict on psr_ros/core).
 lint: setup
 	$(VENV)/bin/ruff check psr_ros test bench tools launch
+	$(VENV)/bin/mypy
 
 bench: setup
 	@for b in bench/bench_*.py; do echo "== $$b"; $(VPY) $$b || exit 1; done
@@ -54,4 +58,4 @@ lock:
 	$(BUILD)/lock-venv/bin/python tools/freeze_lock.py > requirements/lock.txt
 
 clean:
-	rm -rf $(VENV) $(BUILD) install log .pytest_cache
+	rm -rf $(VENV) $(BUILD) install log .pytest_cache .mypy_cache

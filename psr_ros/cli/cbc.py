@@ -16,7 +16,7 @@ import os
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from psr_ros.cli.arguments import (
     add_output_folder,
@@ -25,6 +25,9 @@ from psr_ros.cli.arguments import (
     show_progress,
 )
 from psr_ros.errors import AnalysisError, InputError
+
+if TYPE_CHECKING:
+    from psr_ros.core.cbc.report import PointMessage
 
 __all__ = ['analyze_bag', 'handle_analyze', 'handle_run', 'register', 'register_analyze',
            'write_outputs']
@@ -52,7 +55,8 @@ def analyze_bag(bag: Path, topic: str = POINTS_TOPIC) -> tuple[list[Any], list[A
                 topics = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
                 raise InputError(f'{bag}: no {topic} topic (CbcPoint); topics: {topics}. Fix: '
                                  'record the cbc_node points, or name the topic with --topic')
-            points = [point_from_message(reader.deserialize(raw, c.msgtype))
+            # The bag's CbcPoint definition is the interface's, so it has every field read.
+            points = [point_from_message(cast('PointMessage', reader.deserialize(raw, c.msgtype)))
                       for c, _, raw in reader.messages(connections=connections)]
     except InputError:
         raise

@@ -41,9 +41,15 @@ def _command_modules() -> list[ModuleType]:
             demo]
 
 
-def build_parser() -> argparse.ArgumentParser:
+class PsrParser(argparse.ArgumentParser):
+    """The `psr` parser, holding its subcommands for the default-subcommand rewrite."""
+
+    commands: argparse._SubParsersAction[PsrParser]
+
+
+def build_parser() -> PsrParser:
     """The `psr` parser; its subcommands are in ``parser.commands``."""
-    parser = argparse.ArgumentParser(
+    parser = PsrParser(
         prog='psr',
         description='Operate a pendulum support rig and analyse its records.',
     )
@@ -51,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for module in _command_modules():
         module.register(subparsers)
-    parser.commands = subparsers  # type: ignore[attr-defined]
+    parser.commands = subparsers
     return parser
 
 
@@ -65,6 +71,7 @@ def _warnings_once(prefix: str) -> Iterator[None]:
     def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
              file: object = None, line: str | None = None) -> None:
         if not issubclass(category, PsrWarning):
+            # `file` is whatever stream warnings passed in, handed back unchanged.
             other(message, category, filename, lineno, file, line)  # type: ignore[arg-type]
             return
         text = str(message)

@@ -36,7 +36,7 @@ def _style(stable: bool | None) -> str:
     return '-' if stable else ('--' if stable is False else ':')
 
 
-def _plot_branch(ax: Axes, ax2: Axes, branch: dict[str, Any], label: str) -> None:
+def _plot_branch(ax: Axes, ax2: Axes, branch: dict[str, Any], label: str | None) -> None:
     color = _COLOR[branch['kind']]
     for i, (stable, run) in enumerate(_runs(branch['points'])):
         de = np.array([p['delta_e_deg'] for p in run])
@@ -73,8 +73,8 @@ def _overlay_model(ax: Axes, ax2: Axes, model: dict[str, Any]) -> None:
                       (ax2, [p['amplitude_deg'] for p in pts])]
         else:
             curves = [(ax, [p['theta_deg'] for p in pts])]
-        for axis, y in curves:
-            y = np.asarray(y, float)
+        for axis, values in curves:
+            y = np.asarray(values, float)
             for mask, style in ((stable, '-'), (~stable, '--')):
                 axis.plot(de, np.where(mask, y, np.nan), style, color='0.35', lw=0.8,
                           label='model continuation' if first and axis is ax else None)

@@ -370,14 +370,16 @@ class SweepNode(ParameterizedNode):
             feedback.dwell_index, feedback.doublet_index = point.dwell, point.doublet
         return feedback
 
-    def _finish(self, state: str, reason: str) -> None:
+    def _finish(self, state: SweepState, reason: str) -> None:
         """End the sweep (lock held): commands stop and the rig is disarmed."""
         if self.run is not None:
             self.run.finish(state, reason)
         self._disarm_after(state, reason)
 
     def _disarm_after(self, state: SweepState, reason: str) -> None:
-        self.executor.create_task(self._disarm(f'sweep {self.run_id} {state}: {reason}'))
+        executor = self.executor
+        assert executor is not None, 'a run ends only from a callback, under an executor'
+        executor.create_task(self._disarm(f'sweep {self.run_id} {state}: {reason}'))
 
     # ---- rig time -----------------------------------------------------------------------
 

@@ -44,8 +44,8 @@ def _lstsq(design: NDArray[np.float64], y: NDArray[np.float64], sigma: NDArray[n
     coef, *_ = np.linalg.lstsq(a, b, rcond=None)
     dof = max(1, y.size - design.shape[1])
     chi2 = float(np.sum((a @ coef - b) ** 2)) / dof
-    cov = np.linalg.pinv(a.T @ a) * max(chi2, 1.0)
-    return coef, cov
+    cov: NDArray[np.float64] = np.linalg.pinv(a.T @ a) * max(chi2, 1.0)
+    return coef.astype(np.float64, copy=False), cov
 
 
 def eigenvalue_crossings(branch: Branch, persistence: int = 2) -> list[tuple[float, float]]:

@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -62,6 +62,7 @@ from psr_ros.errors import AnalysisError, InputError
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
+    from psr_ros.core.bag.columns import RigSampleColumns
     from psr_ros.core.rig.config import RigConfig
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(AERO_NAMES)
@@ -174,7 +175,7 @@ class RigRecord:
                        delta_e=self.delta_e + delta_e)
 
 
-def record_from_columns(cols: Any, source: str = '') -> RigRecord:
+def record_from_columns(cols: RigSampleColumns, source: str = '') -> RigRecord:
     """Build a record from ``bag_columns.RigSampleColumns``.
 
     Samples with a non-finite θ, γ or η are dropped; a grid that is not uniform within 1 %
@@ -823,7 +824,8 @@ class _Identifier:
         start = np.array([model.aero[n] for n in self.free], dtype=float)
         # A start on or outside a bound would stall TRF; nudge it just inside.
         span = self.upper - self.lower
-        self.start = np.clip(start, self.lower + 1e-6 * span, self.upper - 1e-6 * span)
+        self.start: NDArray[np.float64] = np.clip(start, self.lower + 1e-6 * span,
+                                                  self.upper - 1e-6 * span)
         self.fits: list[InnerFit] = []
         self._solutions: dict[tuple[str, float], tuple[NDArray[np.float64], InnerFit]] = {}
 
@@ -1106,7 +1108,7 @@ def _crb_covariance(jac: NDArray[np.float64], m: int,
     _, sv, vt = np.linalg.svd(jt, full_matrices=False)
     with np.errstate(divide='ignore'):
         inv = np.where(sv > sv[0] * 1e-13, 1.0 / sv**2, np.inf)
-    cov = (vt.T * inv) @ vt
+    cov: NDArray[np.float64] = (vt.T * inv) @ vt
     if np.any(np.isinf(inv)):
         # Unidentifiable directions: give the parameters that load on them infinite errors.
         bad = np.any(np.abs(vt[np.isinf(inv)]) > 1e-8, axis=0)
@@ -1294,11 +1296,19 @@ def _identify_job(args: tuple[RigRecord, ModelSpec, IdentificationOptions]) -> C
         return CampaignEntry(record.source, impulse_amplitude(record), None, str(err))
 
 
-JobMap = Callable[[Callable[[Any], Any], Sequence[Any]], Iterable[Any]]
-"""How campaigns and sensitivity analyses run their jobs: called like the builtin ``map``
-(``map_jobs(fn, jobs)``), it yields ``fn(job)`` for every job in job order. The builtin ``map``
-runs them here, :func:`process_job_map` in local worker processes (the default), and
-``psr_ros.dask_jobs.dask_job_map`` on a Dask cluster. ``fn`` and the jobs are picklable."""
+Job = TypeVar('Job')
+JobResult = TypeVar('JobResult')
+
+
+class JobMap(Protocol):
+    """How campaigns and sensitivity analyses run their jobs: called like the builtin ``map``
+    (``map_jobs(fn, jobs)``), it yields ``fn(job)`` for every job in job order. The builtin
+    ``map`` runs them here, :func:`process_job_map` in local worker processes (the default),
+    and ``psr_ros.dask_jobs.dask_job_map`` on a Dask cluster. ``fn`` and the jobs are
+    picklable."""
+
+    def __call__(self, fn: Callable[[Job], JobResult], jobs: Sequence[Job], /,
+                 ) -> Iterable[JobResult]: ...
 
 
 def process_job_map(workers: int) -> JobMap:
@@ -1311,7 +1321,7 @@ def process_job_map(workers: int) -> JobMap:
         The JobMap.
     """
 
-    def run(fn: Callable[[Any], Any], jobs: Sequence[Any]) -> Iterator[Any]:
+    def run(fn: Callable[[Job], JobResult], jobs: Sequence[Job]) -> Iterator[JobResult]:
         count = max(1, min(int(workers), len(jobs)))
         if count == 1:
             yield from map(fn, jobs)
@@ -1565,15 +1575,15 @@ def parse_fix(items: Sequence[str]) -> dict[str, float]:
 __all__ = [
     'DEFAULT_BOUNDS', 'PARAMETER_NAMES', 'SENSITIVITY_VARIABLES', 'CampaignEntry',
     'CampaignResult', 'ExperimentalLoads', 'FitQuality', 'IdentificationError',
-    'IdentificationOptions', 'IdentificationResult', 'InnerFit', 'JobMap', 'ModelSpec',
-    'ParameterEstimate', 'Progress', 'RigRecord', 'SensitivityCase', 'SensitivityResult',
-    'WhitenessTest', 'experimental_loads', 'identify', 'identify_campaign', 'impulse_amplitude',
-    'load_record', 'model_from_config', 'parse_fix', 'process_job_map', 'record_from_columns',
-    'sensitivity_analysis', 'whiteness',
+    'IdentificationOptions', 'IdentificationResult', 'InnerFit', 'Job', 'JobMap', 'JobResult',
+    'ModelSpec', 'ParameterEstimate', 'Progress', 'RigRecord', 'SensitivityCase',
+    'SensitivityResult', 'WhitenessTest', 'experimental_loads', 'identify', 'identify_campaign',
+    'impulse_amplitude', 'load_record', 'model_from_config', 'parse_fix', 'process_job_map',
+    'record_from_columns', 'sensitivity_analysis', 'whiteness',
 ]
 
 
-def write_json(path: Path, doc: Any) -> None:
+def write_json(path: Path, doc: object) -> None:
     """Write a result document as strict JSON (a nan is a bug in the document, not a value)."""
     path.write_text(json.dumps(doc, indent=2, allow_nan=False) + '\n', encoding='utf-8')
 
