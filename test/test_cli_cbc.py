@@ -101,7 +101,8 @@ def test_run_end_to_end_on_the_emulated_rig(psr, tmp_path: Path, ros_domain: int
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain))
     out = tmp_path / 'run'
-    code, stdout, err = psr('cbc', 'run', '--emulate', HAWK, '--time-scale', '6', '--from',
+    # 3x: the control loop closes through ROS with margin even with the other core busy.
+    code, stdout, err = psr('cbc', 'run', '--emulate', HAWK, '--time-scale', '3', '--from',
                             '-5', '--to', '-6', '--settle', '1', '--equilibrium-record', '4',
                             '--out', out, '--quiet')
     assert code == 0, stdout + err

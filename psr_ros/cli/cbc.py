@@ -35,6 +35,7 @@ __all__ = ['analyze_bag', 'handle_analyze', 'handle_run', 'register', 'register_
 POINTS_TOPIC = '/psr/cbc/points'
 GRAPH = 'cbc'
 SERVER_WAIT = 60.0  # wall s for the graph to come up
+SILENCE_LIMIT = 120.0  # wall s without feedback after which the run is given up (canceled)
 
 
 def analyze_bag(bag: Path, topic: str = POINTS_TOPIC) -> tuple[list[Any], list[Any], int]:
@@ -221,7 +222,10 @@ def _follow(args: argparse.Namespace, start: float, end: float, graph: Any) -> A
                            step=math.radians(args.step) if args.step else 0.0,
                            rig_time_budget=args.budget or 0.0)
 
+        last_heard = [time.monotonic()]
+
         def on_feedback(message: Any) -> None:
+            last_heard[0] = time.monotonic()
             f = message.feedback
             bar.n = f.points
             bar.set_postfix_str(f'{f.stage} δe {math.degrees(f.delta_e):.2f} deg, '
@@ -237,6 +241,12 @@ def _follow(args: argparse.Namespace, start: float, end: float, graph: Any) -> A
                 if not graph.running:
                     raise AnalysisError(f'the cbc graph stopped during the run: '
                                         f'{graph.outcome}')
+                if time.monotonic() - last_heard[0] > SILENCE_LIMIT:
+                    # The node reports every point; silence this long means it is stuck.
+                    handle.cancel_goal_async()
+                    executor.spin_once(timeout_sec=1.0)
+                    raise AnalysisError(f'cbc_node sent no feedback for {SILENCE_LIMIT:g} s; '
+                                        f'the run was canceled (logs: {graph.log_dir})')
                 executor.spin_once(timeout_sec=0.1)
         except KeyboardInterrupt:
             print('psr cbc run: canceling; the rig returns to safe', flush=True)

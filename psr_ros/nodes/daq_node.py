@@ -36,7 +36,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.rig import protocol as p
-from psr_ros.core.rig.clock import RigClockMapping
+from psr_ros.core.rig.clock import RigClockMapping, RigTimeMap
 from psr_ros.core.rig.config import RigConfig, load_rig_config
 from psr_ros.core.rig.guard import (
     CONFIRM_TIMEOUT,
@@ -249,8 +249,9 @@ class DaqNode(ParameterizedNode, LifecycleNode):
             watchdog_timeout=self.param('watchdog_timeout'), theta_limit=rig.limits.theta,
             gamma_limit=rig.limits.gamma if rig.dof == 2 else math.inf))
         self.link = RigLink()
-        # Rig time → ROS time for header stamps, and back for stamped commands.
+        # Rig time → ROS time for header stamps; the pairs published map stamped commands back.
         self.clock_map = RigClockMapping()
+        self._published_stamps = RigTimeMap()
         self._replies: dict[int, list[p.Message]] = {}
         self._arm_seq: int | None = None
         self._rig_time = 0.0
@@ -499,6 +500,7 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         self._link_state = LinkState.STREAMING
         with self._lock:
             stamp_ns = self.clock_map.stamp(linked.rig_time, arrival_ns)
+            self._published_stamps.add(linked.rig_time, stamp_ns)
             self._rate_monitor.tick(linked.rig_time)
             self._rig_time = linked.rig_time
             self._rig_status = sample.status
@@ -625,8 +627,8 @@ class DaqNode(ParameterizedNode, LifecycleNode):
         with self._lock:
             # A zero stamp applies at once; any other is ROS time, scheduled in rig time.
             effective_at = 0.0
-            if stamp_ns and self.clock_map.status().points:
-                effective_at = self.clock_map.to_rig_time(stamp_ns)
+            if stamp_ns and self._published_stamps.ready:
+                effective_at = self._published_stamps.rig_time(stamp_ns)
             outcome = self.guard.request(command.delta_e, self._rig_time,
                                          effective_at=effective_at,
                                          host_time=time.monotonic(), source=command.source)

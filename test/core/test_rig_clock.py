@@ -44,7 +44,7 @@ def test_stamps_follow_acquisition_within_a_millisecond_at_1_khz(slope: float) -
     # The transport floor (0.2 ms) stays in: the stamp is the earliest the host could see it.
     assert np.abs(error[settled] - 2e-4).max() < 1e-3
     assert np.all(np.diff(stamps) > 0)
-    assert np.all(stamps[settled] <= arrival[settled])
+    assert np.all(stamps[settled] <= arrival[settled] + 1e-4 * NS)
     status = mapping.status()
     assert status.fitted and status.slope == pytest.approx(slope, rel=1e-4)
     assert status.latency_max_ms < 40.0
@@ -90,15 +90,26 @@ def test_an_outage_of_the_rig_clock_restarts_the_mapping_a_stall_does_not() -> N
     assert np.abs(error[-1500:] - 2e-4).max() < 1e-3
 
 
-def test_to_rig_time_inverts_the_stamps() -> None:
-    rig, _, arrival = _arrivals(10_000, 500.0, slope=1.0 / 5.0)
+def test_a_command_stamped_ahead_lands_on_its_rig_sample_through_a_refit() -> None:
+    # The transport floor drops from 20 ms to 0.2 ms: the refits then bend the stamps by
+    # tens of ms over half-second blends. A sender predicting an edge 1 rig s ahead from the
+    # samples it has seen, and the driver mapping the stamp back from the pairs it published
+    # (a few more), still agree on the rig time.
+    rig, _, arrival = _arrivals(12_000, 1000.0, seed=7)
+    arrival[:6000] += round(0.02 * NS)
+    arrival = np.maximum.accumulate(arrival)
     mapping = RigClockMapping()
     stamps = _stamp_all(mapping, rig, arrival)
-    ahead = 0.4   # rig s
-    predicted = stamps[-1] + round(ahead * mapping.status().slope * NS)
-    assert mapping.to_rig_time(predicted) == pytest.approx(rig[-1] + ahead, abs=1e-5)
-    with pytest.raises(ValueError, match='rig clock is unknown'):
-        RigClockMapping().to_rig_time(T0_NS)
+    worst = 0.0
+    for k in range(6000, 10_000, 97):
+        sender, driver = RigTimeMap(), RigTimeMap()
+        for r, t in zip(rig[k - 2500:k], stamps[k - 2500:k]):
+            sender.add(float(r), int(t))
+        for r, t in zip(rig[k - 2500:k + 5], stamps[k - 2500:k + 5]):
+            driver.add(float(r), int(t))
+        edge = float(rig[k]) + 1.0
+        worst = max(worst, abs(driver.rig_time(sender.ros_ns(edge)) - edge))
+    assert worst < 5e-4, f'{worst * 1e3:.3f} ms'   # half a sample at 1 kHz
 
 
 def test_rig_time_map_predicts_the_driver_stamp_of_a_future_rig_time() -> None:

@@ -9,7 +9,7 @@ of the arrivals' heights above it while staying under all of them. The slope abs
 oscillator's drift, and the time scale of an emulator running faster than real time.
 
 The stamps it hands out are continuous (a refit is blended in over one refit interval, so the
-mapping never jumps), strictly increasing, and never later than the sample's arrival.
+mapping never jumps) and strictly increasing.
 `RigTimeMap` is the client side: from the (rig time, stamp) pairs of received samples, the
 ROS time at which a future rig time will come, so a node can schedule a command at a rig edge.
 """
@@ -54,8 +54,8 @@ class ClockMappingStatus:
 class RigClockMapping:
     """Continuous, monotonic rig-time → host-time mapping fitted to frame arrivals.
 
-    Feed every sample in order with :meth:`stamp` (rig time and host arrival time); read the
-    inverse with :meth:`to_rig_time` (for commands stamped in host time).
+    Feed every sample in order with :meth:`stamp` (rig time and host arrival time). Commands
+    stamped in host time are mapped back with a `RigTimeMap` of the published stamps.
 
     Args:
         window: Rig seconds of arrivals the line is fitted to.
@@ -128,11 +128,14 @@ class RigClockMapping:
         offset, slope = _lower_envelope_line(pts[:, 0], pts[:, 1])
         self._residual = float(np.sqrt(np.mean((pts[:, 1] - offset - slope * pts[:, 0]) ** 2)))
         self._slope, self._fitted = slope, True
-        # Blend: from where the stamps are now to the new line one interval ahead.
-        y_now = self._mapped(rig_now)
+        # Blend: from the last stamp handed out to the new line one interval ahead.
+        if self._last_rig > -math.inf:
+            r_now, y_now = self._last_rig, self._last_host
+        else:
+            r_now, y_now = rig_now, self._mapped(rig_now)
         r_end = rig_now + self.refit_interval
         y_end = offset + slope * r_end
-        self._segment = (rig_now, y_now, (y_end - y_now) / self.refit_interval)
+        self._segment = (r_now, y_now, (y_end - y_now) / (r_end - r_now))
         self._segment_end = r_end
         self._line = (r_end, y_end, slope)
 
@@ -148,8 +151,8 @@ class RigClockMapping:
         """The host-clock stamp (ns) of a sample taken at ``rig_time``, arrived ``arrival_ns``.
 
         Call once per sample, in stream order. The result is strictly greater than the
-        previous one and not later than ``arrival_ns`` (but by the nanoseconds that keep
-        the stamps of frames read together increasing before the first fit).
+        previous one; it lies under the arrivals' envelope, so before the arrival, except
+        while a change in the transport floor is being blended in.
         """
         host = self._host_s(arrival_ns)
         late = self._started and host - self._mapped(rig_time) > self.reset_threshold
@@ -169,22 +172,18 @@ class RigClockMapping:
         if rig_time >= self._next_refit:
             self._refit(rig_time)
             self._next_refit = rig_time + self.refit_interval
-        # Not later than the arrival, unless frames that came together need room to increase.
-        value = max(min(self._mapped(rig_time), host), self._last_host + 1e-9)
+        # On the continuous mapping, only ever forward. Until a line is fitted the guess may
+        # run ahead of the arrivals (an emulator's time scale): hold it to them. After that,
+        # no clamp: it would freeze the stamps for a while when the transport floor drops,
+        # and stamps that bend break the agreement of a sender scheduling ahead.
+        value = self._mapped(rig_time)
+        if not self._fitted:
+            value = min(value, host)
+        value = max(value, self._last_host + 1e-9)
         self._last_rig, self._last_host = rig_time, value
         self._latencies.append(host - value)
         assert self._base_ns is not None
         return self._base_ns + round(value * NS)
-
-    def to_rig_time(self, host_ns: int) -> float:
-        """The rig time the mapping puts at host time ``host_ns`` (for commands)."""
-        if self._base_ns is None:
-            raise ValueError('no sample has been stamped yet: the rig clock is unknown')
-        host = (host_ns - self._base_ns) / NS
-        r0, y0, slope = self._segment if self._last_rig < self._segment_end else self._line
-        if not slope > 0:
-            r0, y0, slope = self._line
-        return r0 + (host - y0) / slope
 
     def status(self) -> ClockMappingStatus:
         """The fit's slope, residual and recent latencies."""
@@ -251,11 +250,25 @@ class RigTimeMap:
         """True once a sample has been seen."""
         return bool(self._pairs)
 
-    def ros_ns(self, rig_time: float) -> int:
-        """The header stamp (ns) the driver gives rig time ``rig_time``."""
+    def _line(self) -> tuple[float, int, float]:
         if not self._pairs:
             raise ValueError('no sample seen yet: the rig clock is unknown')
         r1, t1 = self._pairs[-1]
         r0, t0 = self._pairs[0]
         slope = (t1 - t0) / NS / (r1 - r0) if r1 > r0 and t1 > t0 else 1.0
+        return r1, t1, slope
+
+    def ros_ns(self, rig_time: float) -> int:
+        """The header stamp (ns) the driver gives rig time ``rig_time``."""
+        r1, t1, slope = self._line()
         return t1 + round((rig_time - r1) * slope * NS)
+
+    def rig_time(self, ros_ns: int) -> float:
+        """The rig time of header stamp ``ros_ns``: the inverse of :meth:`ros_ns`.
+
+        The driver schedules a stamped command with it, fed with the pairs it published, so
+        a sender predicting with :meth:`ros_ns` from the same samples lands on the same rig
+        sample, however the mapping's refits bend the stamps meanwhile.
+        """
+        r1, t1, slope = self._line()
+        return r1 + (ros_ns - t1) / NS / slope
