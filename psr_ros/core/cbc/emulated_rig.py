@@ -4,8 +4,9 @@ The closed loop needs each sample before the next command, so unlike the offline
 simulator (``sweep_simulation``, which integrates a known schedule vectorised) this steps the
 plant one sample at a time. It does so in plain floats: the plant's parameter functions of δe
 are tabulated once on a 0.002 deg grid over the servo travel and interpolated linearly (their
-curvature makes that exact to ~1e-9 rad), the RK4 right-hand sides are the plants' own
-(``Plant1Dof._accel``, ``OscillatorPlant._derivative``) term by term, and the servo, the tunnel
+curvature makes that exact to ~1e-9 rad), the energy-radius plant is stepped by its own scalar
+``rk4_step`` (the offline record simulator's), the oscillators' right-hand side is
+``OscillatorPlant._derivative`` term by term, and the servo, the tunnel
 turbulence and the sensor model are the emulator's (``Servo``, ``TunnelTurbulence``,
 ``SensorModel`` noise levels and ADC). About 25 µs per sample.
 """
@@ -18,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psr_ros.core.cbc.rig_interface import RigReading
-from psr_ros.core.emulation.plant_energy_radius import Plant1Dof, TunnelTurbulence
+from psr_ros.core.emulation.plant_energy_radius import Plant1Dof, TunnelTurbulence, rk4_step
 from psr_ros.core.emulation.plant_family import plant_from_config
 from psr_ros.core.emulation.plant_oscillator import AnyOscillatorPlant, OscillatorPlant
 from psr_ros.core.emulation.servo import Servo, ServoDynamics
@@ -154,34 +155,9 @@ class SimulatedRig:
 
     def _step_energy(self, delta_e: float, s2: float, alpha: float) -> tuple[float, float]:
         i, u = self._locate(delta_e)
-        trim, om, ka, rs, ns, m, w, nq = (t[i] + u * (t[i + 1] - t[i]) for t in self._tables)
-        trim -= alpha  # θ_r = θ + α_g − trim
-        om2 = om * om
-        d_max, stop, sk, sc = self._d_max, self._stop, self._stop_k, self._stop_c
-        tanh = math.tanh
-
-        def acc(x: float, v: float) -> float:
-            xr = x - trim
-            rho = xr * xr + (v / om) ** 2
-            p = (rho - rs) / ns * ((rho - m) ** 2 - w) / nq
-            a: float = s2 * (-om2 * xr - d_max * tanh(ka * p / d_max) * v)
-            if x > stop:
-                a -= sk * (x - stop) + sc * v
-            elif x < -stop:
-                a -= sk * (x + stop) + sc * v
-            return a
-
-        h = self._dt
-        th, q = self._theta, self._q
-        a1 = acc(th, q)
-        t2, q2 = th + 0.5 * h * q, q + 0.5 * h * a1
-        a2 = acc(t2, q2)
-        t3, q3 = th + 0.5 * h * q2, q + 0.5 * h * a2
-        a3 = acc(t3, q3)
-        t4, q4 = th + h * q3, q + h * a3
-        a4 = acc(t4, q4)
-        self._theta = th + h / 6.0 * (q + 2.0 * q2 + 2.0 * q3 + q4)
-        self._q = q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        coefficients = [t[i] + u * (t[i + 1] - t[i]) for t in self._tables]
+        self._theta, self._q = rk4_step(self._theta, self._q, self._dt, coefficients, alpha, s2,
+                                        self._d_max, self._stop, self._stop_k, self._stop_c)
         return self._theta, self._q
 
     def _setup_oscillator(self, plant: AnyOscillatorPlant, de0: float) -> None:

@@ -71,6 +71,7 @@ __all__ = [
     'Plant1Dof',
     'Plant1DofParams',
     'PlantCoefficients',
+    'rk4_step',
     'SensorModel',
     'TunnelTurbulence',
     'quantise',
@@ -795,6 +796,50 @@ class GroundTruth1Dof:
 
 
 # ---- turbulence and sensors ----------------------------------------------------------------
+
+
+def rk4_step(theta: float, q: float, h: float, c: Sequence[float], gust_alpha: float,
+             ratio2: float, damping_limit: float, stop: float, stop_k: float,
+             stop_c: float) -> tuple[float, float]:
+    """One RK4 step of ``Plant1Dof``'s right-hand side in plain floats (``substeps = 1``).
+
+    For the loops that need one sample at a time at a few µs a step (the offline record
+    simulator, the closed-loop emulated rig); it mirrors ``Plant1Dof._accel`` term by term.
+
+    Args:
+        theta, q: State, rad and rad/s.
+        h: Step, s.
+        c: The step's ``PlantCoefficients`` as floats (trim, omega, k_a, ...).
+        gust_alpha: Gust angle of attack, rad (θ_r = θ + α_g − trim).
+        ratio2: (V / V_o)² of the gust.
+        damping_limit, stop, stop_k, stop_c: ``params.damping_limit``, ``theta_stop`` and the
+            stop's stiffness ω_s² and damping 2 ζ_s ω_s.
+    """
+    trim0, om, ka, rs, ns, m, w, nq = c
+    trim = trim0 - gust_alpha
+    om2 = om * om
+    tanh = math.tanh
+
+    def acc(x: float, v: float) -> float:
+        xr = x - trim
+        rho = xr * xr + (v / om) ** 2
+        p = (rho - rs) / ns * ((rho - m) ** 2 - w) / nq
+        a: float = ratio2 * (-om2 * xr - damping_limit * tanh(ka * p / damping_limit) * v)
+        if x > stop:
+            a -= stop_k * (x - stop) + stop_c * v
+        elif x < -stop:
+            a -= stop_k * (x + stop) + stop_c * v
+        return a
+
+    a1 = acc(theta, q)
+    t2, q2 = theta + 0.5 * h * q, q + 0.5 * h * a1
+    a2 = acc(t2, q2)
+    t3, q3 = theta + 0.5 * h * q2, q + 0.5 * h * a2
+    a3 = acc(t3, q3)
+    t4, q4 = theta + h * q3, q + h * a3
+    a4 = acc(t4, q4)
+    return (theta + h / 6.0 * (q + 2.0 * q2 + 2.0 * q3 + q4),
+            q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4))
 
 
 class TunnelTurbulence:

@@ -39,7 +39,12 @@ from psr_ros.core.bag.types import (
     encode_rig_samples,
     psr_typestore,
 )
-from psr_ros.core.emulation.plant_energy_radius import Gust, Plant1Dof, SensorModel
+from psr_ros.core.emulation.plant_energy_radius import (
+    Gust,
+    Plant1Dof,
+    SensorModel,
+    rk4_step,
+)
 from psr_ros.core.emulation.plant_family import plant_from_config
 from psr_ros.core.emulation.plant_oscillator import OscillatorPlant
 from psr_ros.core.emulation.servo import Servo, ServoDynamics
@@ -301,59 +306,22 @@ def _ou(n: int, sigma: float, a: float, rng: np.random.Generator) -> NDArray[np.
 def _integrate_fast(plant: Plant1Dof, x0: tuple[float, float], de_eff: NDArray[np.float64],
                     ratio: NDArray[np.float64], alpha: NDArray[np.float64],
                     dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """RK4 of Plant1Dof's right-hand side in plain floats, one step per entry of de_eff.
-
-    Mirrors ``Plant1Dof._accel`` / ``Plant1Dof.step`` (substeps = 1) term by term; the
-    coefficients of every step are computed vectorised beforehand.
-    """
+    """``rk4_step`` once per entry of de_eff; the coefficients of every step are computed
+    vectorised beforehand."""
     c = plant.coefficients(de_eff)
-    cols = [np.broadcast_to(v, de_eff.shape).tolist() for v in c]
-    trim_l, om_l, ka_l, rs_l, ns_l, m_l, w_l, nq_l = cols
+    rows = list(zip(*(np.broadcast_to(v, de_eff.shape).tolist() for v in c)))
     d_max = plant.params.damping_limit
     stop = plant.theta_stop
     so = plant.params.stop_omega
-    so2 = so * so
-    sz2 = 2.0 * plant.params.stop_damping_ratio * so
-    tanh = math.tanh
+    stop_k, stop_c = so * so, 2.0 * plant.params.stop_damping_ratio * so
     r2_l = (ratio * ratio).tolist()
     al_l = alpha.tolist()
     n = de_eff.size
     th_out = [0.0] * n
     q_out = [0.0] * n
     th, q = x0
-    h = dt
     for i in range(n):
-        trim = trim_l[i] - al_l[i]  # θ_r = θ + α_g - trim
-        om = om_l[i]
-        om2 = om * om
-        ka = ka_l[i]
-        rs = rs_l[i]
-        ns = ns_l[i]
-        m = m_l[i]
-        w = w_l[i]
-        nq = nq_l[i]
-        r2 = r2_l[i]
-
-        def acc(x: float, v: float) -> float:
-            xr = x - trim  # noqa: B023 (evaluated within this step only)
-            rho = xr * xr + (v / om) ** 2  # noqa: B023
-            p = (rho - rs) / ns * ((rho - m) ** 2 - w) / nq  # noqa: B023
-            a: float = r2 * (-om2 * xr - d_max * tanh(ka * p / d_max) * v)  # noqa: B023
-            if x > stop:
-                a -= so2 * (x - stop) + sz2 * v
-            elif x < -stop:
-                a -= so2 * (x + stop) + sz2 * v
-            return a
-
-        a1 = acc(th, q)
-        t2, q2 = th + 0.5 * h * q, q + 0.5 * h * a1
-        a2 = acc(t2, q2)
-        t3, q3 = th + 0.5 * h * q2, q + 0.5 * h * a2
-        a3 = acc(t3, q3)
-        t4, q4 = th + h * q3, q + h * a3
-        a4 = acc(t4, q4)
-        th = th + h / 6.0 * (q + 2.0 * q2 + 2.0 * q3 + q4)
-        q = q + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        th, q = rk4_step(th, q, dt, rows[i], al_l[i], r2_l[i], d_max, stop, stop_k, stop_c)
         th_out[i] = th
         q_out[i] = q
     return np.asarray(th_out), np.asarray(q_out)
