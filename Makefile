@@ -11,7 +11,7 @@ INTERFACE_SOURCES := $(wildcard msg_defs/psr_interfaces/msg/*.msg msg_defs/psr_i
 	msg_defs/psr_interfaces/CMakeLists.txt msg_defs/psr_interfaces/package.xml
 OUT ?= demo_output
 PYTEST_ARGS ?=
-TEST_WORKERS ?= 2
+TEST_WORKERS ?= 0
 
 .PHONY: setup demo test lint bench lock parameter-docs clean
 
@@ -35,7 +35,8 @@ $(VENV)/.psr_ros-installed: $(VENV)/.interfaces-built setup.py setup.cfg package
 demo: setup
 	$(VENV)/bin/psr demo --out $(OUT)
 
-# Two workers, one per core (TEST_WORKERS=0: one process, e.g. to debug with -x or -s).
+# One process by default: the live-graph tests time samples and starve on a shared core.
+# TEST_WORKERS=2 runs two xdist workers (faster; those timing tests then may flake).
 test: setup
 	$(VPY) -m pytest -n $(TEST_WORKERS) $(PYTEST_ARGS)
 

@@ -70,12 +70,15 @@ def test_header_stamps_are_ros_time_at_1_khz_and_rig_stamps_keep_the_spacing(
     seen_ns = np.array([t for _, t in window])
     assert set(np.diff(rig_ns)) == {1_000_000}, 'the rig clock: exactly 1 ms per sample'
     assert np.all(np.diff(header_ns) > 0)
-    # ROS time of acquisition: before the subscriber saw it, and within 5 ms of it.
-    lag_ms = (seen_ns - header_ns) * 1e-6
-    assert np.percentile(lag_ms, 1) >= -1.0
-    assert np.median(lag_ms) < 5.0
+    # ROS time of acquisition: within 5 ms of the host clock at the frame's arrival (the
+    # driver's own measure), and before any subscriber sees it. How late this test's
+    # subscriber sees it depends on its executor, which a busy other core holds up (by
+    # hundreds of ms at worst), so that lag is not bounded here.
     status = node.clock_map.status()
     assert status.fitted and abs(status.drift_ppm) < 1e4 and status.resets == 0
+    assert 0.0 <= status.latency_p50_ms < 5.0
+    lag_ms = (seen_ns - header_ns) * 1e-6
+    assert np.percentile(lag_ms, 1) >= -1.0
 
 
 def test_samples_at_rig_rate_with_rig_time(ros, emulator: Emulator) -> None:
@@ -121,7 +124,9 @@ def test_arm_command_rate_limit_and_clamp(ros, emulator: Emulator) -> None:
     # The ramp to the request takes as long as the rate limit demands (commands reach the rig
     # with link jitter, so individual sample steps may pair up).
     moving = [i for i, (a, b) in enumerate(zip(commanded, commanded[1:])) if b != a]
-    ramp_time = (moving[-1] - moving[0] + 1) * 0.01
+    # Timed on the rig clock: a subscriber that falls behind may miss samples of the ramp.
+    rig_time = [s.rig_stamp.sec + s.rig_stamp.nanosec * 1e-9 for s in samples]
+    ramp_time = rig_time[moving[-1] + 1] - rig_time[moving[0]]
     assert ramp_time >= math.radians(10) / rig.servo.rate_limit - 0.011
     assert min(commanded) >= math.radians(-15) - 1e-6
     assert samples[-1].delta_e_cmd == pytest.approx(math.radians(-15), abs=1e-4)
