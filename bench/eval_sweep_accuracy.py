@@ -41,7 +41,8 @@ from psr_ros.core.emulation.sweep_simulation import (  # noqa: E402
     simulate_record,
 )
 from psr_ros.core.rig.config import RigConfig, load_rig_config  # noqa: E402
-from psr_ros.core.sweep.analysis import SweepAnalysis, analyze_sweep  # noqa: E402
+from psr_ros.core.sweep.analysis import analyze_sweep  # noqa: E402
+from psr_ros.core.sweep.results import SweepAnalysis  # noqa: E402
 
 DEG = math.pi / 180.0
 PAPER_RATE = 25.0 * DEG / 3600.0

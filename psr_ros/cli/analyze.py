@@ -7,8 +7,9 @@ phase-plane density and time history at one deflection into ``DIR/phase_<DEG>deg
 ``psr analyze dwells BAG [BAG ...]
 --out DIR`` writes ``DIR/damping.json`` (per-level decay rates and the Hopf onsets where they
 extrapolate to zero; degrees) and ``DIR/damping.png``. Bags are read with
-``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep.analysis`` or
-``psr_ros.core.sweep.damping_dwells`` and rendered from its result.
+``bag_columns.read_columns``; everything is computed by ``psr_ros.core.sweep.analysis``,
+``psr_ros.core.sweep.phase_plane`` or ``psr_ros.core.sweep.damping_dwells`` and rendered from
+its result.
 """
 
 from __future__ import annotations
@@ -30,13 +31,13 @@ from psr_ros.cli.arguments import (
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:  # the core loads only when a command runs: `psr --help` stays fast
-    from psr_ros.core.sweep.analysis import SweepAnalysisOptions
+    from psr_ros.core.sweep.options import SweepAnalysisOptions
 
 __all__ = ['handle_dwells', 'handle_phase', 'handle_sweep', 'phase_file_name', 'register']
 
 
 def _options(args: argparse.Namespace) -> SweepAnalysisOptions:
-    from psr_ros.core.sweep.analysis import SweepAnalysisOptions
+    from psr_ros.core.sweep.options import SweepAnalysisOptions
 
     options = SweepAnalysisOptions()
     if args.q_tol is not None:
@@ -118,7 +119,7 @@ def handle_dwells(args: argparse.Namespace) -> int:
 
 def handle_phase(args: argparse.Namespace) -> int:
     from psr_ros.core.bag.columns import read_columns
-    from psr_ros.core.sweep.analysis import phase_portrait
+    from psr_ros.core.sweep.phase_plane import phase_portrait
     from psr_ros.figures.sweep import phase_figure, save
 
     if not args.width > 0:

@@ -27,7 +27,8 @@ from psr_ros.core.bifurcation_kind import BifurcationKind
 
 if TYPE_CHECKING:
     from psr_ros.core.limit_cycle.builder import ModelBuild, ValidationResult
-    from psr_ros.core.sweep.analysis import PhasePortrait, SweepAnalysis
+    from psr_ros.core.sweep.phase_plane import PhasePortrait
+    from psr_ros.core.sweep.results import SweepAnalysis
 
 __all__ = ['bifurcation_figure', 'model_figure', 'phase_figure', 'save', 'validation_figure']
 

@@ -34,12 +34,10 @@ from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.limit_cycle.table import load_table
 from psr_ros.core.rig.config import load_rig_config
-from psr_ros.core.sweep.analysis import (
-    OnlineOrbitDiagram,
-    SweepAnalysisOptions,
-    max_quasi_static_rate,
-)
+from psr_ros.core.sweep.online import OnlineOrbitDiagram
+from psr_ros.core.sweep.options import SweepAnalysisOptions
 from psr_ros.core.sweep.plan import SweepPlan, SweepRequest, SweepState
+from psr_ros.core.sweep.quasi_static import max_quasi_static_rate
 from psr_ros.core.sweep.run import SweepRun
 from psr_ros.errors import PsrError
 from psr_ros.nodes.common import (

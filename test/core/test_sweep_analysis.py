@@ -18,18 +18,15 @@ from psr_ros.core.emulation.sweep_simulation import (
     simulate_record,
     write_bag,
 )
-from psr_ros.core.sweep.analysis import (
-    BinSummary,
-    BinTrace,
-    OnlineOrbitDiagram,
-    SweepAnalysisOptions,
-    analyze_bins,
-    analyze_sweep,
-    max_quasi_static_rate,
-    phase_portrait,
-    sweep_direction,
-)
+from psr_ros.core.sweep.analysis import analyze_sweep
+from psr_ros.core.sweep.events import analyze_bins
+from psr_ros.core.sweep.features import sweep_direction
+from psr_ros.core.sweep.online import OnlineOrbitDiagram
 from psr_ros.core.sweep.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape
+from psr_ros.core.sweep.options import SweepAnalysisOptions
+from psr_ros.core.sweep.phase_plane import phase_portrait
+from psr_ros.core.sweep.quasi_static import max_quasi_static_rate
+from psr_ros.core.sweep.results import BifurcationEvent, BinSummary, BinTrace, OnsetFit
 from psr_ros.errors import AnalysisError, InputError
 
 
@@ -274,7 +271,7 @@ def test_an_onset_of_either_shape_lies_inside_its_interval(shape: str) -> None:
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:
     # A live record: the small cycle's own fit strayed to -3.97 deg, within onset_window of
     # the large cycle's -6.39, though their cycles appeared 7 deg apart (-1.76, -8.76).
-    import psr_ros.core.sweep.analysis as sa
+    import psr_ros.core.sweep.events as ev
 
     kinds = ['cycle'] * 8 + ['fixed_point'] * 28 + ['cycle'] * 8  # 0 .. -10.75 deg, sweep down
     trace = BinTrace(*(np.zeros(2) for _ in range(4)))
@@ -285,12 +282,11 @@ def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.Monke
 
     def onset(bins: list, k: int, direction: int, opts: object, stops: object) -> tuple:
         x = fitted[k]
-        fit = sa.OnsetFit(x, 0.3 * DEG, 0.0, 1 if k == 7 else -1, 0.0, 10, (x, x), 0.5 * DEG,
-                          0.1 * DEG)
-        event = sa.BifurcationEvent('hopf_supercritical', x, 0.0, direction, 0.0, 0.0,
-                                    fit=fit)
-        return event, sa._OnsetSearch(bins[k].delta_e, fit.side, -30 * DEG, 10 * DEG, x)
+        fit = OnsetFit(x, 0.3 * DEG, 0.0, 1 if k == 7 else -1, 0.0, 10, (x, x), 0.5 * DEG,
+                       0.1 * DEG)
+        event = BifurcationEvent('hopf_supercritical', x, 0.0, direction, 0.0, 0.0, fit=fit)
+        return event, ev._OnsetSearch(bins[k].delta_e, fit.side, -30 * DEG, 10 * DEG, x)
 
-    monkeypatch.setattr(sa, '_onset', onset)
-    found = sa._events(bins, -1, SweepAnalysisOptions())
+    monkeypatch.setattr(ev, '_onset', onset)
+    found = ev._events(bins, -1, SweepAnalysisOptions())
     assert sorted(round(e.delta_e / DEG, 2) for e in found) == [-6.39, -3.97]

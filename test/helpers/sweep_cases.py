@@ -19,7 +19,8 @@ from psr_ros.core.bag.types import (
     rig_sample,
 )
 from psr_ros.core.emulation.sweep_simulation import SweepProfile, SweepRecord, simulate_record
-from psr_ros.core.sweep.analysis import SweepAnalysis, analyze_sweep
+from psr_ros.core.sweep.analysis import analyze_sweep
+from psr_ros.core.sweep.results import SweepAnalysis
 
 DEG = math.pi / 180.0
 PAPER_RATE = 25.0 * DEG / 3600.0

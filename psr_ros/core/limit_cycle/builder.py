@@ -44,17 +44,10 @@ from scipy.ndimage import uniform_filter1d
 from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.limit_cycle.model import simulate
 from psr_ros.core.limit_cycle.table import LimitCycleTable, TableError
-from psr_ros.core.sweep.analysis import (
-    FIXED_POINT,
-    BinSummary,
-    SweepAnalysis,
-    SweepAnalysisOptions,
-    SweepColumns,
-    analyze_sweep,
-    oscillation_features,
-    sweep_direction,
-    sweep_records,
-)
+from psr_ros.core.sweep.analysis import analyze_sweep, sweep_records
+from psr_ros.core.sweep.features import oscillation_features, sweep_direction
+from psr_ros.core.sweep.options import SweepAnalysisOptions, SweepColumns
+from psr_ros.core.sweep.results import FIXED_POINT, BinSummary, SweepAnalysis
 from psr_ros.errors import AnalysisError, InputError
 
 if TYPE_CHECKING:

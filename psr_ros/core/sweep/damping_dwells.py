@@ -52,7 +52,7 @@ from psr_ros.errors import AnalysisError, InputError
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-    from psr_ros.core.sweep.analysis import SweepColumns
+    from psr_ros.core.sweep.options import SweepColumns
 
 __all__ = [
     'Doublet',
