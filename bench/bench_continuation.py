@@ -21,12 +21,13 @@ import math  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from psr_ros.core.continuation.diagram import bifurcation_diagram  # noqa: E402
 from psr_ros.core.continuation.problems import (  # noqa: E402
     ModelSetup,
     emulator_problem,
     estimator_problem,
 )
-from psr_ros.core.continuation.solver import ContinuationResult, bifurcation_diagram  # noqa: E402
+from psr_ros.core.continuation.types import ContinuationResult  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from psr_ros.cli import continuation
+from psr_ros.core.continuation.diagram import bifurcation_diagram
 from psr_ros.core.continuation.problems import estimator_problem
-from psr_ros.core.continuation.solver import bifurcation_diagram
 from psr_ros.core.limit_cycle.table import load_table
 from psr_ros.errors import InputError, PsrError
 from psr_ros.figures.continuation import continuation_figure

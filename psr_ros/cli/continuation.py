@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from psr_ros.cli.arguments import add_output_folder
+from psr_ros.core.continuation.diagram import bifurcation_diagram
 from psr_ros.core.continuation.problems import (
     ModelSetup,
     emulator_problem,
@@ -23,11 +24,7 @@ from psr_ros.core.continuation.problems import (
     load_derivatives,
     psr2dof_problem,
 )
-from psr_ros.core.continuation.solver import (
-    ContinuationOptions,
-    ContinuationResult,
-    bifurcation_diagram,
-)
+from psr_ros.core.continuation.types import ContinuationOptions, ContinuationResult
 from psr_ros.errors import AnalysisError, InputError
 
 _MODELS = ('estimator', 'emulator', 'psr2dof')

@@ -23,7 +23,7 @@ from psr_ros.core.bifurcation_kind import BifurcationKind
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from psr_ros.core.continuation.solver import ContinuationBranch, ContinuationResult
+    from psr_ros.core.continuation.types import ContinuationBranch, ContinuationResult
 
 __all__ = ['continuation_figure', 'save_continuation_figure']
 

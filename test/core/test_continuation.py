@@ -8,16 +8,14 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from psr_ros.core.continuation.cycles import continue_cycles, switch_at_hopf
+from psr_ros.core.continuation.diagram import bifurcation_diagram
+from psr_ros.core.continuation.equilibria import continue_equilibria, first_lyapunov_coefficient
 from psr_ros.core.continuation.problems import emulator_problem, estimator_problem
-from psr_ros.core.continuation.solver import (
+from psr_ros.core.continuation.types import (
     ContinuationOptions,
     ContinuationProblem,
     ContinuationResult,
-    bifurcation_diagram,
-    continue_cycles,
-    continue_equilibria,
-    first_lyapunov_coefficient,
-    switch_at_hopf,
 )
 from psr_ros.paths import config_directory
 

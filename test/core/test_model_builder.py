@@ -155,8 +155,9 @@ def test_fold_node_lies_between_the_cycles_next_to_it() -> None:
 
 
 def test_continuation_of_the_built_table_turns_at_the_cyclic_fold() -> None:
+    from psr_ros.core.continuation.diagram import bifurcation_diagram
     from psr_ros.core.continuation.problems import estimator_problem
-    from psr_ros.core.continuation.solver import ContinuationOptions, bifurcation_diagram
+    from psr_ros.core.continuation.types import ContinuationOptions
 
     setup = estimator_problem(built().table)
     lo, hi = setup.problem.param_bounds

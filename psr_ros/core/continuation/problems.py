@@ -1,4 +1,4 @@
-"""The project's models as continuation problems (``psr_ros.core.continuation.solver``).
+"""The project's models as continuation problems (``psr_ros.core.continuation.types``).
 
 * ``estimator_problem``: the tanh-envelope model of Davidson, Lowenberg & di Bernardo,
   "Experimental analysis and modelling of limit cycles in a dynamic wind-tunnel rig" (2003),
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from psr_ros.core.continuation.solver import ContinuationProblem
+from psr_ros.core.continuation.types import ContinuationProblem
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
