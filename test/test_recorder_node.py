@@ -20,7 +20,7 @@ from psr_interfaces.msg import RigSample, TailplaneCommand
 from rclpy.parameter import Parameter
 
 from psr_ros.core.bag.columns import read_columns
-from psr_ros.core.bag.tools import recover_bag
+from psr_ros.core.bag.recover import recover_bag
 from psr_ros.nodes.common import SAMPLE_QOS
 from psr_ros.nodes.recorder_node import RecorderNode
 

@@ -7,13 +7,10 @@ import json
 from pathlib import Path
 
 from psr_ros.cli.arguments import add_output_folder, output_folder
+from psr_ros.core.bag.export import export_bag
+from psr_ros.core.bag.info import bag_info, format_info
+from psr_ros.core.bag.recover import recover_bag
 from psr_ros.core.bag.storage import find_bags
-from psr_ros.core.bag.tools import (
-    bag_info,
-    export_bag,
-    format_info,
-    recover_bag,
-)
 from psr_ros.errors import InputError
 
 

@@ -25,7 +25,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
 from psr_ros.core.bag.columns import read_columns
-from psr_ros.core.bag.tools import recover_bag
+from psr_ros.core.bag.recover import recover_bag
 from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
 from psr_ros.core.bag.writer import BagRecorder, TopicQos
 from psr_ros.core.derivatives.identification import RigRecord

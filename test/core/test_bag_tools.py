@@ -22,14 +22,10 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
 from psr_ros.core.bag.columns import read_columns
+from psr_ros.core.bag.export import RIG_SAMPLE_UNITS, export_bag
+from psr_ros.core.bag.info import bag_info, format_info
+from psr_ros.core.bag.recover import recover_bag
 from psr_ros.core.bag.storage import BagError, find_bags
-from psr_ros.core.bag.tools import (
-    RIG_SAMPLE_UNITS,
-    bag_info,
-    export_bag,
-    format_info,
-    recover_bag,
-)
 from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore, rig_sample_cdr
 from psr_ros.core.bag.writer import BagRecorder
 from psr_ros.errors import InputError

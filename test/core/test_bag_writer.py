@@ -17,7 +17,8 @@ from rosbags.rosbag2 import Reader
 
 from psr_ros.core.bag import writer as bag_writer
 from psr_ros.core.bag.columns import read_columns
-from psr_ros.core.bag.tools import bag_info, recover_bag
+from psr_ros.core.bag.info import bag_info
+from psr_ros.core.bag.recover import recover_bag
 from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
 from psr_ros.core.bag.writer import (
     BagBackendError,

@@ -8,7 +8,7 @@ metadata version 9, or 8 for Humble) and adds what a long wind-tunnel run needs:
   it. The recorder checkpoints every ``checkpoint_messages`` messages or ``checkpoint_seconds``
   of wall time, whichever comes first: sqlite3 commits its transaction, MCAP closes the open
   chunk, flushes it and (with ``fsync=True``) syncs it to disk. After a crash at most one
-  checkpoint interval is lost and :func:`psr_ros.core.bag.tools.recover_bag` rebuilds the
+  checkpoint interval is lost and :func:`psr_ros.core.bag.recover.recover_bag` rebuilds the
   metadata (a crash always leaves ``metadata.yaml`` missing: rosbags writes it at close only).
 * **Definitions and QoS embedded.** Every topic's full message definition and RIHS01 hash come
   from the typestore (psr_interfaces + ROS 2 Jazzy by default), so readers decode the bag without
@@ -19,7 +19,7 @@ metadata version 9, or 8 for Humble) and adds what a long wind-tunnel run needs:
 * **Checksummed MCAP.** rosbags writes every CRC of an MCAP file as 0 ("not computed"), so a
   flipped bit reads back as a plausible-looking number. The recorder fills in each chunk's
   ``uncompressed_crc``, the data section CRC (DataEnd) and the summary CRC (Footer), so readers
-  that check them (the mcap library, :func:`psr_ros.core.bag.tools.bag_info`, the columnar
+  that check them (the mcap library, :func:`psr_ros.core.bag.info.bag_info`, the columnar
   reader) refuse a damaged chunk instead of returning garbage.
 * **Survives a failing disk.** An ``OSError`` (``ENOSPC``, ``EIO``, ...) or a sqlite3 disk error
   while writing or checkpointing stops the recording instead of leaving a half-written bag
@@ -27,7 +27,7 @@ metadata version 9, or 8 for Humble) and adds what a long wind-tunnel run needs:
   ``metadata.yaml``), :class:`BagStorageError` is raised with the errno and path, and every
   later :meth:`BagRecorder.write` raises it again and counts its message in
   ``RecorderStats.dropped_messages``. Everything up to the last checkpoint stays on disk;
-  :func:`~psr_ros.core.bag.tools.recover_bag` makes it readable.
+  :func:`~psr_ros.core.bag.recover.recover_bag` makes it readable.
 * **Optional splitting** by message-time duration or payload bytes: the output path is then a
   folder holding complete bags ``<path>/<name>_000/``, ``<path>/<name>_001/``, ... (``<name>``
   is the folder's own name). Without splitting the output path is the bag itself.
