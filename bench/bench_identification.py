@@ -3,7 +3,7 @@
 Not a test. The record is the paper's excitation (+10 deg x 0.2 s tailplane impulse from trim,
 0.05 deg white noise on θ and γ, 50 ms delay) simulated with the shipped M2370 rig.
 
-* fast: ``psr_ros.core.derivatives.identification.identify`` with its defaults (delay grid 0.01-0.4
+* fast: ``psr_ros.core.derivatives.delay_search.identify`` with its defaults (delay grid 0.01-0.4
 s every 20 ms with coarse fits, bounded-Brent refinement, curvature points, error bars),
   started from derivatives 20 % off the truth.
 * naive: the straightforward implementation: every residual evaluation integrates the model
@@ -28,12 +28,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
-from psr_ros.core.derivatives.identification import (
-    PARAMETER_NAMES,
-    IdentificationOptions,
-    identify,
-    model_from_config,
-)
+from psr_ros.core.derivatives.delay_search import identify, model_from_config
+from psr_ros.core.derivatives.results import PARAMETER_NAMES, IdentificationOptions
 from psr_ros.core.emulation.excitation import impulse_record
 from psr_ros.core.rig.config import load_rig_config
 

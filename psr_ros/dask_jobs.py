@@ -1,7 +1,7 @@
 """Offline jobs (campaign and sensitivity fits) on a Dask distributed cluster.
 
 ``dask_job_map(address)`` connects to a running scheduler and yields a
-``psr_ros.core.derivatives.identification.JobMap`` that submits every job to the cluster's workers.
+``psr_ros.core.derivatives.campaigns.JobMap`` that submits every job to the cluster's workers.
 The workers need psr_ros importable (the same version), since the job functions are sent by name.
 ``distributed`` is imported only here, so the commands that do not use a cluster do not pay
 for its import.
@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 from psr_ros.errors import InputError
 
 if TYPE_CHECKING:
-    from psr_ros.core.derivatives.identification import Job, JobMap, JobResult
+    from psr_ros.core.derivatives.campaigns import Job, JobMap, JobResult
 
 __all__ = ['CONNECT_TIMEOUT', 'SchedulerError', 'dask_job_map']
 

@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from psr_ros.cli import main as cli_main
-from psr_ros.core.derivatives.identification import model_from_config
+from psr_ros.core.derivatives.delay_search import model_from_config
 from psr_ros.core.emulation.excitation import impulse_record, write_record_bag
 from psr_ros.core.progress import progress_wanted
 from psr_ros.core.rig.config import load_rig_config
@@ -245,7 +245,7 @@ def test_unreachable_scheduler_is_bad_input(psr: Run, bags: dict[str, Path], tmp
 def test_without_scheduler_distributed_is_not_imported() -> None:
     import subprocess
 
-    script = ('import sys; import psr_ros.core.derivatives.identification; '
+    script = ('import sys; import psr_ros.core.derivatives.campaigns; '
               'from psr_ros.cli.main import build_parser; build_parser(); '
               'print(sorted(m for m in ("dask", "distributed") if m in sys.modules))')
     done = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,

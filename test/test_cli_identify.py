@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
-from psr_ros.core.derivatives.identification import PARAMETER_NAMES, model_from_config
+from psr_ros.core.derivatives.delay_search import model_from_config
+from psr_ros.core.derivatives.results import PARAMETER_NAMES
 from psr_ros.core.emulation.excitation import impulse_record, write_record_bag
 from psr_ros.core.rig.config import load_rig_config
 

@@ -23,7 +23,8 @@ from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
 
 from psr_ros.core.bag.types import psr_typestore
-from psr_ros.core.derivatives.identification import PARAMETER_NAMES, model_from_config
+from psr_ros.core.derivatives.delay_search import model_from_config
+from psr_ros.core.derivatives.results import PARAMETER_NAMES
 from psr_ros.core.emulation.excitation import impulse_record, write_record_bag
 from psr_ros.core.rig.config import load_rig_config
 from psr_ros.nodes.fit_node import FitNode

@@ -37,15 +37,13 @@ from psr_ros.errors import AnalysisError, InputError
 if TYPE_CHECKING:
     from tqdm import tqdm
 
-    from psr_ros.core.derivatives.identification import (
+    from psr_ros.core.derivatives.campaigns import Job, JobMap, JobResult
+    from psr_ros.core.derivatives.psr2dof import Psr2DofModel
+    from psr_ros.core.derivatives.results import (
         IdentificationOptions,
         IdentificationResult,
-        Job,
-        JobMap,
-        JobResult,
         Progress,
     )
-    from psr_ros.core.derivatives.psr2dof import Psr2DofModel
 
 DEFAULT_FORM = 'derivatives'
 FORMS = (DEFAULT_FORM, 'sensitivity', 'campaign', 'tare')
@@ -53,7 +51,7 @@ DEFAULT_WORKERS = 2
 
 
 def _load_model(rig: Path | None) -> tuple[Psr2DofModel, Any]:
-    from psr_ros.core.derivatives.identification import model_from_config
+    from psr_ros.core.derivatives.delay_search import model_from_config
     from psr_ros.core.rig.config import load_rig_config
 
     if rig is None:
@@ -63,7 +61,7 @@ def _load_model(rig: Path | None) -> tuple[Psr2DofModel, Any]:
 
 
 def _options(args: argparse.Namespace, cfg: Any) -> IdentificationOptions:
-    from psr_ros.core.derivatives.identification import IdentificationOptions, parse_fix
+    from psr_ros.core.derivatives.results import IdentificationOptions, parse_fix
 
     fix = parse_fix([item for group in args.fix for item in group])
     noise = (float(cfg.sensors.theta_noise), float(cfg.sensors.gamma_noise))
@@ -102,7 +100,7 @@ class _FitProgress:
 
 def _identify_with_progress(record: Any, model: Psr2DofModel, options: IdentificationOptions,
                             enabled: bool) -> IdentificationResult:
-    from psr_ros.core.derivatives.identification import identify
+    from psr_ros.core.derivatives.delay_search import identify
 
     bar = _FitProgress(enabled)
     try:
@@ -126,7 +124,7 @@ def _counted(run: JobMap, bar: tqdm) -> JobMap:
 def _job_map(args: argparse.Namespace, workers: int) -> Iterator[JobMap]:
     """Local worker processes, or the Dask cluster of ``--scheduler``."""
     if args.scheduler is None:
-        from psr_ros.core.derivatives.identification import process_job_map
+        from psr_ros.core.derivatives.campaigns import process_job_map
 
         yield process_job_map(workers)
         return
@@ -163,7 +161,7 @@ def _print_result(result: IdentificationResult, path: Path) -> None:
 
 
 def _run_identify(args: argparse.Namespace) -> int:
-    from psr_ros.core.derivatives.identification import load_record
+    from psr_ros.core.derivatives.records import load_record
     from psr_ros.figures.identification import save_identification_report
 
     bag = _one_bag(args, DEFAULT_FORM)
@@ -180,12 +178,9 @@ def _run_identify(args: argparse.Namespace) -> int:
 
 
 def _run_sensitivity(args: argparse.Namespace) -> int:
-    from psr_ros.core.derivatives.identification import (
-        SENSITIVITY_VARIABLES,
-        load_record,
-        sensitivity_analysis,
-        write_json,
-    )
+    from psr_ros.core.derivatives.campaigns import SENSITIVITY_VARIABLES, sensitivity_analysis
+    from psr_ros.core.derivatives.records import load_record
+    from psr_ros.core.derivatives.results import write_json
     from psr_ros.figures.identification import save_identification_report
 
     bag = _one_bag(args, 'sensitivity')
@@ -218,7 +213,9 @@ def _run_sensitivity(args: argparse.Namespace) -> int:
 
 
 def _run_campaign(args: argparse.Namespace) -> int:
-    from psr_ros.core.derivatives.identification import identify_campaign, load_record, write_json
+    from psr_ros.core.derivatives.campaigns import identify_campaign
+    from psr_ros.core.derivatives.records import load_record
+    from psr_ros.core.derivatives.results import write_json
 
     model, cfg = _load_model(args.rig)
     options = _options(args, cfg)
@@ -285,8 +282,8 @@ def _run_tare(args: argparse.Namespace) -> int:
     import numpy as np
     import yaml
 
-    from psr_ros.core.derivatives.identification import write_json
     from psr_ros.core.derivatives.psr2dof import Psr2DofError, fit_strut_tare
+    from psr_ros.core.derivatives.results import write_json
 
     gamma, lift, drag = read_tare_csv(args.csv)
     qbar, area = args.dynamic_pressure, args.area

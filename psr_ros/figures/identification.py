@@ -1,10 +1,9 @@
 """Figures of the derivative identification: fit, residuals, delay profile, loads, summaries.
 
-Drawn from the result dataclasses of ``psr_ros.core.derivatives.identification`` (nothing is
-computed here but unit conversion and plotting decimation) on ``matplotlib.figure.Figure`` objects
-with the
-Agg canvas, so no pyplot state is touched and the figures can be made from a service thread.
-Angles are shown in degrees, times in s.
+Drawn from the result dataclasses of ``psr_ros.core.derivatives.results`` and ``.campaigns``
+(nothing is computed here but unit conversion and plotting decimation) on
+``matplotlib.figure.Figure`` objects with the Agg canvas, so no pyplot state is touched and the
+figures can be made from a service thread. Angles are shown in degrees, times in s.
 """
 
 from __future__ import annotations
@@ -18,12 +17,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 if TYPE_CHECKING:
-    from psr_ros.core.derivatives.identification import (
-        CampaignResult,
-        IdentificationResult,
-        SensitivityResult,
-    )
+    from psr_ros.core.derivatives.campaigns import CampaignResult, SensitivityResult
     from psr_ros.core.derivatives.psr2dof import TareFit
+    from psr_ros.core.derivatives.results import IdentificationResult
 
 __all__ = [
     'campaign_figure',
@@ -156,7 +152,7 @@ def sensitivity_figure(result: SensitivityResult) -> Figure:
     Returns:
         The figure (one panel per derivative, one bar pair per variable).
     """
-    from psr_ros.core.derivatives.identification import PARAMETER_NAMES
+    from psr_ros.core.derivatives.results import PARAMETER_NAMES
 
     fig, axes = _grid(PARAMETER_NAMES)
     variables = result.variables
@@ -186,7 +182,7 @@ def campaign_figure(result: CampaignResult) -> Figure:
     Returns:
         The figure.
     """
-    from psr_ros.core.derivatives.identification import PARAMETER_NAMES
+    from psr_ros.core.derivatives.results import PARAMETER_NAMES
 
     fig, axes = _grid(PARAMETER_NAMES)
     done = [e for e in result.entries if e.result is not None]
@@ -246,7 +242,7 @@ def save_identification_report(result: IdentificationResult, out_dir: Path | str
     Returns:
         Path of ``derivatives.json``.
     """
-    from psr_ros.core.derivatives.identification import write_identification_json
+    from psr_ros.core.derivatives.results import write_identification_json
 
     path = write_identification_json(result, out_dir)
     if figures:

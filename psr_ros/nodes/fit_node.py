@@ -2,7 +2,7 @@
 
 Services (relative to the node namespace, default ``/psr``):
     ``fit/derivatives`` (psr_interfaces/srv/FitDerivatives): runs the two-tier output-error
-        identification of ``psr_ros.core.derivatives.identification`` on the RigSample topic of
+        identification of ``psr_ros.core.derivatives.delay_search`` on the RigSample topic of
         ``bag_path`` (window ``t_start``-``t_end`` s from the record start, 0, 0 = all; delay
         range ``delay_min``-``delay_max`` s, 0, 0 = 0.01-0.4 s) with the rig configuration
         ``rig_config`` (empty: the ``rig_config`` parameter). It writes the report
@@ -49,13 +49,12 @@ from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 
-from psr_ros.core.derivatives.identification import (
+from psr_ros.core.derivatives.delay_search import identify, model_from_config
+from psr_ros.core.derivatives.records import load_record
+from psr_ros.core.derivatives.results import (
     IdentificationOptions,
     Progress,
     ProgressCallback,
-    identify,
-    load_record,
-    model_from_config,
 )
 from psr_ros.core.rig.config import load_rig_config
 from psr_ros.errors import InputError, PsrError
@@ -75,7 +74,7 @@ from psr_ros.paths import confined_output
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
-    from psr_ros.core.derivatives.identification import IdentificationResult
+    from psr_ros.core.derivatives.results import IdentificationResult
     from psr_ros.core.limit_cycle.builder import ModelBuild
 
 

@@ -28,7 +28,7 @@ from psr_ros.core.bag.columns import read_columns
 from psr_ros.core.bag.recover import recover_bag
 from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
 from psr_ros.core.bag.writer import BagRecorder, TopicQos
-from psr_ros.core.derivatives.identification import RigRecord
+from psr_ros.core.derivatives.records import RigRecord
 from psr_ros.core.emulation.excitation import write_record_bag
 from psr_ros.core.emulation.sweep_simulation import write_bag
 

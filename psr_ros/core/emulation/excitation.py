@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from psr_ros.core.derivatives.identification import RigRecord
+from psr_ros.core.derivatives.records import RigRecord
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
