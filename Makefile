@@ -11,7 +11,7 @@ INTERFACE_SOURCES := $(wildcard msg_defs/psr_interfaces/msg/*.msg msg_defs/psr_i
 	msg_defs/psr_interfaces/CMakeLists.txt msg_defs/psr_interfaces/package.xml
 OUT ?= demo_output
 PYTEST_ARGS ?=
-TEST_WORKERS ?= 0
+TEST_WORKERS ?= 2
 
 .PHONY: setup demo test lint bench lock parameter-docs clean
 
@@ -35,10 +35,15 @@ $(VENV)/.psr_ros-installed: $(VENV)/.interfaces-built setup.py setup.cfg package
 demo: setup
 	$(VENV)/bin/psr demo --out $(OUT)
 
-# One process by default: the live-graph tests time samples and starve on a shared core.
-# TEST_WORKERS=2 runs two xdist workers (faster; those timing tests then may flake).
+# Two phases: every test that runs no ROS graph on TEST_WORKERS xdist workers (a test file stays
+# on one worker, so its module fixtures are built once), then the live-graph tests in one
+# process, alone on the machine: they time their samples and would starve beside a busy worker.
+# Exit status 5 (nothing collected, e.g. PYTEST_ARGS naming one phase's tests) is not a failure.
 test: setup
-	$(VPY) -m pytest -n $(TEST_WORKERS) $(PYTEST_ARGS)
+	@$(VPY) -m pytest -m 'not live' -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS); first=$$?; \
+	$(VPY) -m pytest -m live $(PYTEST_ARGS); second=$$?; \
+	for code in $$first $$second; do [ $$code -eq 0 ] || [ $$code -eq 5 ] || exit $$code; done; \
+	[ $$first -eq 0 ] || [ $$second -eq 0 ] || { echo 'no test collected' >&2; exit 5; }
 
 # ruff on every Python tree; mypy as mypy.ini sets it (strict on psr_ros/core).
 lint: setup

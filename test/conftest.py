@@ -56,6 +56,14 @@ def ros_env(ros_domain: int) -> dict[str, str]:
     return {**os.environ, 'ROS_DOMAIN_ID': str(ros_domain)}
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every test that runs a ROS graph `live`: those time their samples, so `make test`
+    runs them alone, after the rest has run on all cores."""
+    for item in items:
+        if 'ros_domain' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.live)
+
+
 def pytest_terminal_summary(terminalreporter) -> None:
     """Print the fault matrix's measured fault-to-disarm times, when its tests ran."""
     try:

@@ -14,9 +14,9 @@ VENV_BIN = Path(sys.executable).parent
 
 
 @pytest.mark.slow
-def test_colcon_builds_both_packages_and_ros2_run_layout(tmp_path: Path,
-                                                         ros_env: dict[str, str]) -> None:
-    env = {**ros_env, 'AMENT_PREFIX_PATH': sys.prefix, 'CMAKE_PREFIX_PATH': sys.prefix,
+def test_colcon_builds_both_packages_and_ros2_run_layout(tmp_path: Path) -> None:
+    # Nothing here joins a ROS graph (`psr --help` only), so no test domain is needed.
+    env = {**os.environ, 'AMENT_PREFIX_PATH': sys.prefix, 'CMAKE_PREFIX_PATH': sys.prefix,
            'PATH': f'{VENV_BIN}{os.pathsep}{os.environ["PATH"]}'}
     # The command the README gives for a workspace with this repository in src/.
     build = subprocess.run(

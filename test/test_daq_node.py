@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+import serial
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from helpers.emulator import HAWK, REPO, TIME_SCALE, Emulator, make_node
@@ -21,7 +23,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from psr_ros.core.rig import protocol as p
 from psr_ros.core.rig.config import load_rig_config
-from psr_ros.nodes.daq_node import DaqNode
+from psr_ros.nodes.daq_node import DaqNode, read_available
 
 
 @pytest.fixture
@@ -358,3 +360,24 @@ def test_periods_and_baudrate_take_effect_when_set(ros, emulator: Emulator) -> N
     assert node.set_parameters([Parameter('baudrate', value=115200)])[0].successful
     assert ros.spin_until(lambda: node._port is not None and node._port.baudrate == 115200
                           and node._link_state == 'streaming', 10.0)
+
+
+def test_a_socket_port_is_read_whole_not_byte_by_byte() -> None:
+    # A serial-to-Ethernet bridge: pyserial's in_waiting there says 0 or 1, and reading one
+    # byte per call let the driver fall seconds behind a 400 Hz rig.
+    with socket.create_server(('127.0.0.1', 0)) as server:
+        port = serial.serial_for_url(f'socket://127.0.0.1:{server.getsockname()[1]}',
+                                     timeout=0.02)
+        rig_end, _ = server.accept()
+        try:
+            assert read_available(port) == b'', 'nothing pending: empty after the timeout'
+            frames = bytes(range(256)) * 16
+            rig_end.sendall(frames)
+            time.sleep(0.05)
+            assert read_available(port) == frames, 'everything pending, in one read'
+            rig_end.close()
+            time.sleep(0.05)
+            with pytest.raises(serial.SerialException, match='end of file'):
+                read_available(port)
+        finally:
+            port.close()

@@ -114,6 +114,18 @@ def record(fault: str, start: float, host: float | None, rig_side: float | None)
                             None if rig_side is None else rig_side - start)
 
 
+def test_the_host_keeps_up_with_the_rig_over_a_socket_link(rig: Rig) -> None:
+    # The rig streams at 400 samples/s (100 Hz at 4x); every one the proxy forwards must be
+    # published within the window, or the guard acts on a stale picture of the rig.
+    rig.ros.spin_for(0.5)
+    seq_before, sent_before = rig.samples[-1].seq, len(rig.proxy.timeline.wall)
+    rig.ros.spin_for(3.0)
+    published = rig.samples[-1].seq - seq_before
+    sent = len(rig.proxy.timeline.wall) - sent_before
+    assert sent > 1000
+    assert published >= sent - 20, f'{published} samples published of {sent} the rig sent'
+
+
 def test_dead_cable_disarms_both_sides_and_stays_disarmed(rig: Rig) -> None:
     rig.armed_and_following()
     rig.proxy.faults.mute_to_rig = rig.proxy.faults.mute_to_host = True

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ import yaml
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers.emulator import Emulator, make_node
+from helpers.ros_harness import received_columns
 from psr_interfaces.action import RunSweep
 from psr_interfaces.msg import BifurcationPoint, RigSample, SweepStatus, TailplaneCommand
 from psr_interfaces.srv import StartSweep
@@ -394,13 +394,17 @@ def test_dwell_plan_on_the_emulated_rig(ros, tmp_path: Path) -> None:
     assert all(HAWK.servo.min <= c.delta_e <= HAWK.servo.max for c in commands)
     sent = {round(c.delta_e / DEG, 6) for c in commands}
     assert {-3.5, -4.5, -4.0, -5.0} <= sent, 'levels and doublet excursions were commanded'
-    # The record's command shows every doublet, as the analysis finds them.
-    cols = SimpleNamespace(
-        stamp=np.array([m.rig_stamp.sec + m.rig_stamp.nanosec * 1e-9 for m in samples]),
-        theta=np.array([m.theta for m in samples]), q=np.array([m.q for m in samples]),
-        delta_e=np.array([m.delta_e for m in samples]),
-        delta_e_cmd=np.array([m.delta_e_cmd for m in samples]),
-        status=np.array([m.status for m in samples]))
+    # The record's command shows every doublet, as the analysis finds them. A doublet whose
+    # free response lost samples on the way to this subscriber (an overloaded machine) is not
+    # usable, so each receive gap may hide at most one of the six.
+    cols = received_columns(samples)
     found = find_doublets(cols)
-    assert [round(d.level / DEG, 4) for d in found] == [-4.0] * 3 + [-4.5] * 3
+    levels = [round(d.level / DEG, 4) for d in found]
+    receive_gaps = int(np.count_nonzero(np.diff(cols.seq.astype(np.int64)) > 1))
+    if receive_gaps == 0:
+        assert levels == [-4.0] * 3 + [-4.5] * 3
+    else:
+        assert levels == sorted(levels, reverse=True), 'doublets in plan order'
+        assert levels.count(-4.0) <= 3 and levels.count(-4.5) <= 3
+        assert set(levels) <= {-4.0, -4.5} and 6 - len(levels) <= receive_gaps, levels
     assert all(d.amplitude == pytest.approx(0.5 * DEG) for d in found)

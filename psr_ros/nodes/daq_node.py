@@ -18,7 +18,10 @@ stops commands but keeps the port and the guard; cleanup and shutdown close the 
 from __future__ import annotations
 
 import collections
+import io
 import math
+import os
+import select
 import threading
 import time
 import traceback
@@ -71,6 +74,7 @@ from psr_ros.nodes.diagnostics import (
 )
 from psr_ros.paths import config_directory
 
+READ_CHUNK = 1 << 16    # bytes; one read takes whatever the port has, up to this
 READ_TIMEOUT = 0.02      # s; bounds how long the reader blocks before checking for shutdown
 REPLY_TIMEOUT = 0.5      # wall s to wait for the rig's ACK/NACK of ARM
 LATENCY_WINDOW = 20000   # publish latencies kept for the diagnostics percentiles
@@ -106,6 +110,27 @@ def _check_rig_config(path: str) -> str | None:
     return None
 
 
+def read_available(port: _SerialPort) -> bytes:
+    """What the port holds, read in one system call; b'' after READ_TIMEOUT without data.
+
+    pyserial's ``in_waiting`` is a byte count on a serial device but only 0 or 1 on a
+    ``socket://`` port (a serial-to-Ethernet bridge), where ``read(max(1, in_waiting))`` takes
+    one byte per call: at a few hundred samples per second the reader then falls behind the
+    rig, seconds behind within a minute. Ports with a descriptor are read whole; the rest
+    (``loop://``, ``rfc2217://``) through ``read``.
+    """
+    try:
+        descriptor = port.fileno()
+    except (AttributeError, io.UnsupportedOperation):
+        return port.read(max(1, port.in_waiting))
+    if not select.select([descriptor], [], [], READ_TIMEOUT)[0]:
+        return b''
+    data = os.read(descriptor, READ_CHUNK)
+    if not data:
+        raise serial.SerialException('the port reached end of file (the other end closed it)')
+    return data
+
+
 class _SerialPort(Protocol):
     """What the driver uses of an open pyserial port."""
 
@@ -113,6 +138,8 @@ class _SerialPort(Protocol):
     def in_waiting(self) -> int: ...
 
     def read(self, size: int = -1, /) -> bytes: ...
+
+    def fileno(self) -> int: ...
 
     def write(self, b: bytes, /) -> int | None: ...
 
@@ -347,11 +374,13 @@ class DaqNode(ParameterizedNode, LifecycleNode):
                 port = self._port
                 if port is None:
                     continue
-                data = port.read(max(1, port.in_waiting))
+                data = read_available(port)
                 arrival = time.perf_counter()
                 arrival_ns = self.get_clock().now().nanoseconds
-            except (serial.SerialException, OSError, TypeError, AttributeError) as error:
-                # TypeError/AttributeError: pyserial raising from a port closed under it.
+            except (serial.SerialException, OSError, TypeError, AttributeError,
+                    ValueError) as error:
+                # TypeError/AttributeError/ValueError: pyserial, or the closed descriptor of
+                # a port closed under the reader.
                 self._close_port(f'link lost: {error}')
                 continue
             if data:

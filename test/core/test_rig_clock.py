@@ -50,6 +50,22 @@ def test_stamps_follow_acquisition_within_a_millisecond_at_1_khz(slope: float) -
     assert status.latency_max_ms < 40.0
 
 
+def test_a_backlog_read_at_connect_does_not_stop_the_stamps() -> None:
+    # A socket link read whole: the samples the rig sent before the driver's first read come
+    # in one read, so they share one arrival over several bins. A line fitted under that flat
+    # step had slope 0 and stamped every later sample with one time.
+    rig, acquired, arrival = _arrivals(4000, 400.0, slope=0.25, batch=2)
+    arrival[:160] = arrival[160]
+    mapping = RigClockMapping()
+    stamps = _stamp_all(mapping, rig, arrival)
+    assert mapping.status().slope == pytest.approx(0.25, rel=1e-2)
+    fitted = rig > 1.0
+    steps = np.diff(stamps[fitted]) / NS
+    assert np.abs(steps - 0.25 / 400.0).max() < 1e-4, 'every step one sample period'
+    error = (stamps[fitted] - T0_NS) / NS - acquired[fitted]
+    assert np.abs(error).max() < 5e-3
+
+
 def test_a_refit_never_makes_the_stamps_jump() -> None:
     rig, _, arrival = _arrivals(20_000, 1000.0, slope=1.0 + 300e-6, seed=3)
     stamps = _stamp_all(RigClockMapping(), rig, arrival)

@@ -8,11 +8,15 @@ import itertools
 import os
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
+from numpy.typing import NDArray
+from psr_interfaces.msg import RigSample
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -48,6 +52,31 @@ def reserved_domain() -> Iterator[int]:
             handle.close()
         return
     raise RuntimeError(f'all {_DOMAIN_COUNT} test domains are in use on this machine')
+
+
+@dataclass(frozen=True)
+class ReceivedColumns:
+    """RigSamples a test subscriber received, as the columns the sweep analyses read."""
+
+    stamp: NDArray[np.float64]
+    seq: NDArray[np.uint32]
+    theta: NDArray[np.float64]
+    q: NDArray[np.float64]
+    delta_e: NDArray[np.float64]
+    delta_e_cmd: NDArray[np.float64]
+    status: NDArray[np.uint16]
+
+
+def received_columns(samples: Sequence[RigSample]) -> ReceivedColumns:
+    """Columns of received samples, stamped with the rig clock (``rig_stamp``)."""
+    def column(field: str, dtype: type) -> Any:
+        return np.array([getattr(m, field) for m in samples], dtype=dtype)
+
+    return ReceivedColumns(
+        stamp=np.array([m.rig_stamp.sec + m.rig_stamp.nanosec * 1e-9 for m in samples]),
+        seq=column('seq', np.uint32), theta=column('theta', np.float64),
+        q=column('q', np.float64), delta_e=column('delta_e', np.float64),
+        delta_e_cmd=column('delta_e_cmd', np.float64), status=column('status', np.uint16))
 
 
 class RosHarness:

@@ -122,10 +122,17 @@ class RigClockMapping:
         oldest = math.floor((rig_now - self.window) / self.bin_width)
         for key in [k for k in self._bins if k < oldest]:
             del self._bins[key]
-        if len(self._bins) < 2:
-            return
         pts = np.array(sorted(self._bins.values()))
+        # Samples that came in one read share its arrival, and only the read's last sample
+        # was waiting for it: an earlier one that stands for its bin would put a flat step
+        # under the envelope, and a line fitted on it stops the stamps.
+        if len(pts):
+            pts = pts[np.append(pts[1:, 1] != pts[:-1, 1], True)]
+        if len(pts) < 2:
+            return
         offset, slope = _lower_envelope_line(pts[:, 0], pts[:, 1])
+        if not slope > 0.0:
+            return   # the host clock stepped back under the window: keep the line in force
         self._residual = float(np.sqrt(np.mean((pts[:, 1] - offset - slope * pts[:, 0]) ** 2)))
         self._slope, self._fitted = slope, True
         # Blend: from the last stamp handed out to the new line one interval ahead.
