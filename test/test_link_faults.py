@@ -49,6 +49,13 @@ class Rig:
     def __init__(self, ros, config: Path = HAWK, **parameters: object) -> None:
         self.ros = ros
         self.emulator = TcpEmulator(HAWK)
+        try:
+            self._start(ros, config, parameters)
+        except BaseException:
+            self.close()   # a setup that fails must not leave its emulator process running
+            raise
+
+    def _start(self, ros, config: Path, parameters: dict[str, object]) -> None:
         self.proxy = LinkProxy(self.emulator.address)
         self.samples = ros.collect(RigSample, 'rig/sample')
         self.diagnostics = ros.collect(DiagnosticArray, '/diagnostics')
@@ -63,7 +70,8 @@ class Rig:
         assert ros.spin_until(lambda: self.node.link.identity is not None, 5.0)
 
     def close(self) -> None:
-        self.proxy.close()
+        if hasattr(self, 'proxy'):
+            self.proxy.close()
         self.emulator.stop()
 
     def arm(self, on: bool = True) -> SetBool.Response:
