@@ -35,15 +35,21 @@ $(VENV)/.psr_ros-installed: $(VENV)/.interfaces-built setup.py setup.cfg package
 demo: setup
 	$(VENV)/bin/psr demo --out $(OUT)
 
-# Two phases: every test that runs no ROS graph on TEST_WORKERS xdist workers (a test file stays
-# on one worker, so its module fixtures are built once), then the live-graph tests in one
-# process, alone on the machine: they time their samples and would starve beside a busy worker.
-# Exit status 5 (nothing collected, e.g. PYTEST_ARGS naming one phase's tests) is not a failure.
+# Two groups at once: the live-graph tests (every test that takes a ROS domain) in one process at
+# normal priority, because they time samples; beside them, at the lowest CPU priority, the tests
+# that run no ROS graph on TEST_WORKERS xdist workers (a test file stays on one worker, so its
+# module fixtures are built once). The live tests mostly wait on the emulated rig, and the
+# niced workers fill that idle time without starving them. The niced group's report follows.
+# Exit status 5 (nothing collected, e.g. PYTEST_ARGS naming one group's tests) is no failure.
 test: setup
-	@$(VPY) -m pytest -m 'not live' -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS); first=$$?; \
-	$(VPY) -m pytest -m live $(PYTEST_ARGS); second=$$?; \
-	for code in $$first $$second; do [ $$code -eq 0 ] || [ $$code -eq 5 ] || exit $$code; done; \
-	[ $$first -eq 0 ] || [ $$second -eq 0 ] || { echo 'no test collected' >&2; exit 5; }
+	@log=$$(mktemp); \
+	nice -n 19 $(VPY) -m pytest -m 'not live' -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS) \
+		> $$log 2>&1 & background=$$!; \
+	$(VPY) -m pytest -m live $(PYTEST_ARGS); live=$$?; \
+	wait $$background; rest=$$?; \
+	echo '== the tests that run no ROS graph (run beside the live ones)'; cat $$log; rm -f $$log; \
+	for code in $$live $$rest; do [ $$code -eq 0 ] || [ $$code -eq 5 ] || exit $$code; done; \
+	[ $$live -eq 0 ] || [ $$rest -eq 0 ] || { echo 'no test collected' >&2; exit 5; }
 
 # ruff on every Python tree; mypy as mypy.ini sets it (strict on psr_ros/core).
 lint: setup

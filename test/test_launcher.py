@@ -166,9 +166,20 @@ def test_cli_forwards_sigint_and_exits_zero(prefix: Path, tmp_path: Path) -> Non
     process = subprocess.Popen([*PSR, 'launch', str(graph_file), '--log-dir', str(tmp_path / 'l')],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                env=os.environ.copy())
-    time.sleep(2.0)
+    # SIGINT once both nodes run: earlier it would land in the CLI's start-up (a loaded
+    # machine takes seconds to import it), which is not what this test is about.
+    lines: list[str] = []
+    assert process.stdout is not None
+    reader = threading.Thread(target=lambda: lines.extend(iter(process.stdout.readline, '')))
+    reader.start()
+    deadline = time.monotonic() + 60.0
+    while not all(any(line.startswith(f'[{n}] tick') for line in list(lines)) for n in 'ab'):
+        assert time.monotonic() < deadline and process.poll() is None, ''.join(lines)
+        time.sleep(0.05)
     process.send_signal(signal.SIGINT)
-    output, _ = process.communicate(timeout=15)
+    process.wait(timeout=15)
+    reader.join(timeout=5)
+    output = ''.join(lines)
     assert process.returncode == 0, output
     assert '[a] bye' in output and '[b] bye' in output and 'stopped cleanly' in output
 

@@ -96,11 +96,18 @@ class ImpulseClient(Node):
         return _run(self, executor, timeout)
 
     @property
+    def clock_settled(self) -> bool:
+        """True once the samples' stamps follow one line (see RigTimeMap.settled)."""
+        return self._rig_clock.settled()
+
+    @property
     def finished(self) -> bool:
         return self.elapsed >= self.request.record_time
 
     def _on_sample(self, sample: RigSample) -> None:
         self.samples_seen += 1
+        self._rig_clock.add(sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9,
+                            sample.header.stamp.sec * 1_000_000_000 + sample.header.stamp.nanosec)
         if not self.started or self.finished or self.abort_reason:
             return
         if sample.status & RigSample.STATUS_ESTOP:
@@ -113,8 +120,6 @@ class ImpulseClient(Node):
                                  'does not re-arm it')
             return
         stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
-        self._rig_clock.add(stamp, sample.header.stamp.sec * 1_000_000_000
-                            + sample.header.stamp.nanosec)
         if self.start_stamp is None:
             self.start_stamp = stamp
             if self.trim is None:
@@ -174,6 +179,12 @@ def _run(client: ImpulseClient, executor: Executor, timeout: float) -> float:
         if time.monotonic() > deadline:
             raise AnalysisError(f'no rig samples or {client.arm_client.srv_name} service after '
                                 '30 s: is daq_node running and connected to the rig?')
+        executor.spin_once(timeout_sec=0.1)
+    # The edges are scheduled in ROS time: arm only once the driver's stamps are on their line.
+    while not client.clock_settled:
+        if time.monotonic() > deadline:
+            raise AnalysisError('the rig samples\' header stamps did not settle on one line '
+                                'within 30 s: is the host clock being stepped?')
         executor.spin_once(timeout_sec=0.1)
     if not _call_arm(executor, client, True).success:
         raise AnalysisError(f'cannot arm the rig: {client.arm_reply}')

@@ -139,3 +139,21 @@ def test_rig_time_map_predicts_the_driver_stamp_of_a_future_rig_time() -> None:
     assert abs(client.ros_ns(float(rig[10_500])) - stamps[10_500]) < 1e-4 * NS / 12
     client.add(0.0, int(stamps[-1]))   # a reboot: the old pairs belong to another clock
     assert client.ros_ns(0.0) == stamps[-1]
+
+
+def test_rig_time_map_is_settled_only_on_one_line_over_its_span() -> None:
+    rig = np.arange(3000) / 1000.0
+    on_line = T0_NS + np.round(rig * 0.25 * NS).astype(np.int64)
+    time_map = RigTimeMap(span=2.0)
+    for r, t in zip(rig[:1500], on_line[:1500]):
+        time_map.add(float(r), int(t))
+    assert not time_map.settled(), 'under its span'
+    for r, t in zip(rig[1500:], on_line[1500:]):
+        time_map.add(float(r), int(t))
+    assert time_map.settled()
+    # A driver's first fit blended in: 40 ms moved over half a second, inside the span.
+    blending = RigTimeMap(span=2.0)
+    shift = np.clip((rig - 1.0) / 0.5, 0.0, 1.0) * 0.04 * NS
+    for r, t in zip(rig, on_line + np.round(shift).astype(np.int64)):
+        blending.add(float(r), int(t))
+    assert not blending.settled()

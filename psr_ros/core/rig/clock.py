@@ -257,6 +257,21 @@ class RigTimeMap:
         """True once a sample has been seen."""
         return bool(self._pairs)
 
+    def settled(self, tolerance: float = 5e-4) -> bool:
+        """True once the pairs span ``span`` and lie on one line to ``tolerance`` (s).
+
+        The driver's stamps settle on their line within a few refits of the stream's start
+        (the first fit, then its blend); a sender that schedules an edge before that maps it
+        through a line that is still moving, and the edge lands tens of ms off.
+        """
+        if len(self._pairs) < 5 or self._pairs[-1][0] - self._pairs[0][0] < self.span:
+            return False
+        (r0, t0), (r1, t1) = self._pairs[0], self._pairs[-1]
+        slope = (t1 - t0) / (r1 - r0)
+        n = len(self._pairs)
+        return all(abs(t0 + (self._pairs[k][0] - r0) * slope - self._pairs[k][1])
+                   <= tolerance * NS for k in (n // 4, n // 2, 3 * n // 4))
+
     def _line(self) -> tuple[float, int, float]:
         if not self._pairs:
             raise ValueError('no sample seen yet: the rig clock is unknown')
