@@ -119,17 +119,29 @@ def test_arm_command_rate_limit_and_clamp(ros, emulator: Emulator) -> None:
     assert samples[-1].delta_e == pytest.approx(math.radians(-5), abs=1e-3)
     response = arm(ros)
     assert response.success, response.message
+    # The driver's setpoints, each with the rig time it was computed for.
+    setpoints: list[tuple[float, float]] = []
+    update = node.guard.update
+
+    def recording_update(now: float, host_time: float | None = None) -> float:
+        setpoints.append((now, update(now, host_time)))
+        return setpoints[-1][1]
+
+    node.guard.update = recording_update  # type: ignore[method-assign]
     samples.clear()
     command_stream(ros, node, math.radians(-15), 2.0)
     commanded = [s.delta_e_cmd for s in samples]
     rig = load_rig_config(HAWK)
-    # The ramp to the request takes as long as the rate limit demands (commands reach the rig
-    # with link jitter, so individual sample steps may pair up).
-    moving = [i for i, (a, b) in enumerate(zip(commanded, commanded[1:])) if b != a]
-    # Timed on the rig clock: a subscriber that falls behind may miss samples of the ramp.
-    rig_time = [s.rig_stamp.sec + s.rig_stamp.nanosec * 1e-9 for s in samples]
-    ramp_time = rig_time[moving[-1] + 1] - rig_time[moving[0]]
-    assert ramp_time >= math.radians(10) / rig.servo.rate_limit - 0.011
+    # The driver ramps to the request no faster than the rate limit, on the rig clock ...
+    times, values = np.array(setpoints).T
+    period = 1.0 / rig.sample_rate_hz
+    assert abs(values[0] - math.radians(-5)) <= rig.servo.rate_limit * period + 1e-9
+    assert values[-1] == pytest.approx(math.radians(-15), abs=1e-6)
+    # (with the ends above, the 10 deg take at least 10 deg / rate_limit of rig time)
+    assert np.all(np.abs(np.diff(values)) <= rig.servo.rate_limit * np.diff(times) + 1e-9)
+    # ... and the rig follows that ramp, not a jump (a host stall may bunch two setpoints
+    # into one sample, so only intermediate values are asserted here).
+    assert any(math.radians(-14.5) < c < math.radians(-5.5) for c in commanded)
     assert min(commanded) >= math.radians(-15) - 1e-6
     assert samples[-1].delta_e_cmd == pytest.approx(math.radians(-15), abs=1e-4)
     assert samples[-1].delta_e == pytest.approx(math.radians(-15), abs=math.radians(0.5))
