@@ -56,9 +56,10 @@ DERIVATIVE_TOLERANCE = 0.02
 RESOLVED_FRACTION = 1.0 / 3.0
 DELAY_TOLERANCE = 0.002  # s
 # The control-based continuation stage: a short equilibrium branch that crosses the Hopf point
-# at -7.5 deg into the unstable trims, at a time scale the 2-core loop still closes at.
+# at -7.5 deg into the unstable trims, at a time scale the 2-core loop closes at with margin
+# (at 8x a slower 2-core machine lost lock at 94 rig s; 4x costs some 20 s of wall time).
 CBC_RANGE_DEG = (-6.5, -9.0)
-CBC_TIME_SCALE = 8.0
+CBC_TIME_SCALE = 4.0
 CBC_SETTLE = 3.0              # rig s before each measurement
 CBC_EQUILIBRIUM_RECORD = 12.0  # rig s per point
 CBC_THETA_TOLERANCE_DEG = 0.1  # the equilibria's accuracy target
