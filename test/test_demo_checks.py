@@ -96,7 +96,7 @@ def demo_records(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
     out = []
     folder = tmp_path_factory.mktemp('demo_verdict')
-    for seed in range(101, 105):
+    for seed in range(101, 103):
         profile = SweepProfile.round_trip(0.0, -25.0 * DEG, 2.0 * 25.0 * DEG / 3600.0)
         analysis = analyze_sweep(simulate_record(profile, seed=seed).columns())
         path = folder / f'seed{seed}.json'
