@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from psr_interfaces.msg import RigSample, TailplaneCommand
 from std_srvs.srv import SetBool
@@ -46,19 +47,45 @@ def test_edges_on_rig_time_and_keep_alives_at_their_period(ros) -> None:
         n += 1
     assert ros.spin_until(lambda: len(received) >= 2 + 4.0 / KEEPALIVE_PERIOD, 10.0)
     ros.spin_for(0.3)
-    edges = [c for c in received if _stamp(c) - start in (pytest.approx(1.5),
-                                                           pytest.approx(1.7))]
-    assert [round(_stamp(c) - start, 9) for c in edges] == [1.5, 1.7]
-    assert edges[0].delta_e == pytest.approx(TRIM + AMPLITUDE)
-    assert edges[1].delta_e == pytest.approx(TRIM)
-    # One command per keep-alive period, not per sample: the driver's link stays light.
-    assert len(received) == 2 + math.ceil(4.0 / KEEPALIVE_PERIOD)
+    edge_stamps = (pytest.approx(1.5), pytest.approx(1.7))
+    edges = [c for c in received if _stamp(c) - start in edge_stamps]
+    assert sorted({round(_stamp(c) - start, 9) for c in edges}) == [1.5, 1.7]
+    for c in edges:
+        rising = _stamp(c) - start == pytest.approx(1.5)
+        assert c.delta_e == pytest.approx(TRIM + AMPLITUDE if rising else TRIM)
+    # One keep-alive per period, not one command per sample: the driver's link stays light.
     keep = sorted(_stamp(c) for c in received if c not in edges)
+    assert len(keep) == math.ceil(4.0 / KEEPALIVE_PERIOD)
     assert min(b - a for a, b in zip(keep, keep[1:])) >= KEEPALIVE_PERIOD - 1e-6
     # Each keep-alive carries the impulse's value at its own stamp.
     for c in received:
         high = 1.5 <= _stamp(c) - start < 1.7 - 1e-9
         assert c.delta_e == pytest.approx(TRIM + AMPLITUDE if high else TRIM), _stamp(c)
+
+
+def test_each_keep_alive_repeats_the_edges_still_ahead(ros) -> None:
+    """The command topic keeps the latest few messages: a lost edge comes again."""
+    request = ImpulseRequest(AMPLITUDE, 0.2, lead_time=1.5, record_time=2.0)
+    client = ros.add(ImpulseClient(request, context=ros.context))
+    sent: list[tuple[float, float, float]] = []   # (rig time of sending, stamp, value)
+    now = [0.0]
+    client.command_pub.publish = lambda c: sent.append((now[0], _stamp(c), c.delta_e))
+    client.begin()
+    start = 100.0
+    n = 0
+    while not client.finished:
+        now[0] = start + 0.001 * n
+        client._on_sample(_sample(now[0]))
+        n += 1
+    for edge in (1.5, 1.7):
+        copies = [at - start for at, stamp, _ in sent if stamp - start == pytest.approx(edge)]
+        # From EDGE_NOTICE ahead until the edge, with every keep-alive: a driver that drops
+        # all but the last copy still has the edge 50 ms ahead of it.
+        assert copies[0] == pytest.approx(edge - 1.0)
+        # A keep-alive falls due on the first sample at least its period after the last.
+        period = KEEPALIVE_PERIOD + 0.001 + 1e-9
+        assert edge - period <= copies[-1] < edge
+        assert np.diff(copies).max() <= period, 'a copy with every keep-alive'
 
 
 class FakeDriver:

@@ -127,11 +127,17 @@ class ImpulseClient(Node):
         self.elapsed = stamp - self.start_stamp
         # The two edges go out EDGE_NOTICE ahead, so link bursts cannot move them; the
         # keep-alive commands feed the watchdog (late ones are stale and ignored).
+        keepalive_due = stamp - self._last_keepalive >= KEEPALIVE_PERIOD
         for edge in (self.request.lead_time, self.request.lead_time + self.request.duration):
-            if edge not in self._edges_sent and self.elapsed + EDGE_NOTICE >= edge:
+            first_notice = edge not in self._edges_sent and self.elapsed + EDGE_NOTICE >= edge
+            # Each keep-alive repeats the edges still ahead: the command topic keeps only
+            # the latest few messages, so a driver that falls behind would otherwise drop an
+            # edge and take it from the next keep-alive, up to KEEPALIVE_PERIOD late.
+            repeat = keepalive_due and edge in self._edges_sent and self.elapsed < edge
+            if first_notice or repeat:
                 self._edges_sent.add(edge)
                 self._publish(self.start_stamp + edge, self._schedule(edge))
-        if stamp - self._last_keepalive >= KEEPALIVE_PERIOD:
+        if keepalive_due:
             self._last_keepalive = stamp
             self._publish(stamp + LOOKAHEAD, self._schedule(self.elapsed + LOOKAHEAD))
 
