@@ -9,13 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.cbc.branch import ContinuationOptions, continue_equilibria
 from psr_ros.core.cbc.controller import design_controller
 from psr_ros.core.cbc.emulated_rig import SimulatedRig
 from psr_ros.core.cbc.experiment import CbcAbortError, ControlledRig, Reference
-from psr_ros.core.cbc.result import CbcResult
+from psr_ros.core.cbc.result import Branch, BranchPoint, CbcResult
 from psr_ros.core.cbc.run import CbcPlan, simulate_cbc
 from psr_ros.core.cbc.solver import CycleState, MeasurementOptions, solve_cycle
+from psr_ros.core.cbc.special import hopf_points
 from psr_ros.core.rig.config import load_rig_config
 
 RIGS = Path(__file__).resolve().parents[2] / 'config' / 'rigs'
@@ -116,3 +118,16 @@ def test_a_whole_run_on_the_stuart_landau_plant_serialises() -> None:
     back = CbcResult.from_dict(json.loads(text))
     assert back == result
     assert result.rig_time > 0
+
+
+def test_a_branch_wholly_inside_the_hopf_fit_range_gives_one_hopf_point() -> None:
+    """Both ends of a short branch are the same fit: one Hopf point, not two copies."""
+    amplitudes = np.array([1.0, 1.3, 1.6, 1.9]) * DEG
+    points = tuple(BranchPoint(delta_e=-12.0 * DEG - 0.1 * a * a / DEG, theta=0.0,
+                               amplitude=float(a), omega=7.0, stable=False, residual=0.0,
+                               noise_level=0.0, delta_e_stderr=0.01 * DEG)
+                   for a in amplitudes)
+    found = hopf_points(Branch('cycle', points), 0, (0.5 * DEG, 3.0 * DEG))
+    assert len(found) == 1
+    assert found[0].delta_e == pytest.approx(-12.0 * DEG, abs=1e-6)
+    assert found[0].kind == BifurcationKind.HOPF_SUBCRITICAL

@@ -95,6 +95,8 @@ def hopf_points(branch: Branch, index: int, fit_range: tuple[float, float],
         sel = [p for p in run if p.amplitude >= lo]
         if len(sel) < 3 or min(p.amplitude for p in run) > 0.5 * (lo + hi):
             continue
+        if out and len(run) == len(pts):
+            break   # the whole branch is in the fit range: its two ends are one fit, one point
         a2 = np.array([p.amplitude ** 2 for p in sel])
         de = np.array([p.delta_e for p in sel])
         sig = np.array([p.delta_e_stderr if math.isfinite(p.delta_e_stderr) and
