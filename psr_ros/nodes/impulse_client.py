@@ -4,12 +4,13 @@ Used by `psr rig impulse`: arms the rig, holds the trim deflection, steps it by 
 for the duration, returns to trim and holds until the record is long enough. Every
 KEEPALIVE_PERIOD of rig time the client sends the command for LOOKAHEAD seconds later, stamped
 with the ROS time the driver gives that rig time (from the samples' rig_stamp/header.stamp
-pairs; the driver maps it back), and it sends the two edges EDGE_NOTICE ahead: the driver
-applies each on its own sample, so the impulse keeps its exact length in rig time however
-bursty the delivery is. (A command per sample, 1000 a second, doubled the driver's work and
-made its own frames to the rig leave in bursts, which delayed the edges by up to 10 ms under
-load.) The test aborts on an e-stop or on any disarm it did not ask for, never re-arms, and
-disarms the rig when it ends.
+pairs; the driver maps it back), and it sends the two edges EDGE_NOTICE ahead, repeated with
+each keep-alive until they are due: the driver applies each on its own sample, so the impulse
+keeps its exact length in rig time however bursty the delivery is (the rig applies a command
+when its frame arrives, so only a stall of the driver itself at an edge moves it). A command
+per sample, 1000 a second, doubled the driver's work and made its own frames to the rig leave
+in bursts, which delayed the edges by up to 10 ms under load. The test aborts on an e-stop or
+on any disarm it did not ask for, never re-arms, and disarms the rig when it ends.
 """
 
 from __future__ import annotations
@@ -106,7 +107,8 @@ class ImpulseClient(Node):
 
     def _on_sample(self, sample: RigSample) -> None:
         self.samples_seen += 1
-        self._rig_clock.add(sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9,
+        stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
+        self._rig_clock.add(stamp,
                             sample.header.stamp.sec * 1_000_000_000 + sample.header.stamp.nanosec)
         if not self.started or self.finished or self.abort_reason:
             return
@@ -119,7 +121,6 @@ class ImpulseClient(Node):
             self.abort_reason = (f'the rig was disarmed (status {sample.status:#x}); the test '
                                  'does not re-arm it')
             return
-        stamp = sample.rig_stamp.sec + sample.rig_stamp.nanosec * 1e-9
         if self.start_stamp is None:
             self.start_stamp = stamp
             if self.trim is None:
