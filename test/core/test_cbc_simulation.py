@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from psr_ros.core.bifurcation_kind import BifurcationKind
-from psr_ros.core.cbc.branch import ContinuationOptions, continue_equilibria
+from psr_ros.core.cbc.branch import ContinuationOptions, continue_cycles, continue_equilibria
 from psr_ros.core.cbc.controller import design_controller
 from psr_ros.core.cbc.emulated_rig import SimulatedRig
 from psr_ros.core.cbc.experiment import CbcAbortError, ControlledRig, Reference
@@ -131,3 +131,45 @@ def test_a_branch_wholly_inside_the_hopf_fit_range_gives_one_hopf_point() -> Non
     assert len(found) == 1
     assert found[0].delta_e == pytest.approx(-12.0 * DEG, abs=1e-6)
     assert found[0].kind == BifurcationKind.HOPF_SUBCRITICAL
+
+
+def _delta_e_on_branch(gt, branch: str, amplitude: float, lo: float, hi: float) -> float:
+    """δe (rad) where a true cycle branch has the given amplitude (nan if it never does)."""
+    grid = np.linspace(lo, hi, 4001)
+    offset = gt.branch_amplitude(branch, grid) - amplitude
+    ok = np.isfinite(offset)
+    x, d = grid[ok], offset[ok]
+    cross = np.flatnonzero(np.sign(d[:-1]) != np.sign(d[1:]))
+    if not cross.size:
+        return math.nan
+    i = cross[0]
+    return float(x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i]))
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_cycle_branch_from_a_hopf_point_keeps_its_amplitude_and_honest_errors(
+        seed: int) -> None:
+    """Near the Hopf point A is held (a corrector free in A slid to A = 0, the equilibrium,
+    noninvasive everywhere), and each point's δe error bar covers the true branch."""
+    ctl, sim = _controlled('stuart_landau_sub', seed=seed)
+    gt = sim.plant.ground_truth()
+    hopf = -12.0 * DEG
+    omega = float(gt.omega(hopf))
+    ctl.run(Reference.constant(float(gt.trim(hopf)), hopf), 8.0, ramp=4.0)
+    opts = ContinuationOptions((-15.0 * DEG, -11.5 * DEG), max_points=7)
+    branch = continue_cycles(ctl, (opts.amplitude_start, hopf, omega), float(gt.trim(hopf)),
+                             opts, MeasurementOptions())
+    amplitudes = [p.amplitude for p in branch.points]
+    assert len(amplitudes) == 7, branch.message
+    assert min(amplitudes) >= opts.amplitude_start - 1e-9, 'A never slides below its start'
+    assert amplitudes[-1] > 2.0 * DEG
+    z, bars = [], []
+    for p in branch.points:
+        truth = _delta_e_on_branch(gt, 'large_unstable', p.amplitude, -15.0 * DEG, hopf)
+        z.append((p.delta_e - truth) / p.delta_e_stderr)
+        bars.append(p.delta_e_stderr)
+    # The bars cover the truth (they were the deflection's record noise alone, 0.01 deg,
+    # 20-60 times too small), and they say something: at the Hopf point the mismatch hardly
+    # depends on δe₀, so one bar may be wide there, not the typical one.
+    assert np.mean(np.abs(z) <= 2.5) >= 0.7, np.round(z, 1)
+    assert np.median(bars) < 1.0 * DEG

@@ -202,7 +202,10 @@ def _cycle_point(sol: CycleSolution) -> BranchPoint:
     m = sol.measurement
     amp, de0, om = sol.x
     harm = tuple((float(c.real), float(-c.imag)) for c in m.theta.harmonics)
-    se_de = m.delta_e_mean[1]
+    # Where the non-invasive δe₀ is (from the mismatch's noise and its sensitivity to δe₀),
+    # and how well the record measures the mean deflection there.
+    se_de = math.hypot(m.delta_e_mean[1], sol.delta_e_stderr) \
+        if math.isfinite(sol.delta_e_stderr) else m.delta_e_mean[1]
     stable = None if not math.isfinite(sol.damping_slope) else bool(sol.damping_slope > 0.0)
     return BranchPoint(delta_e=de0 if sol.averaged else m.delta_e_mean[0], theta=m.theta.mean,
                        amplitude=amp, omega=om, stable=stable, residual=m.invasiveness,
@@ -258,7 +261,8 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
             if ds < opts.arclength_min or not sols or failures > 3:
                 message = 'corrector failed to converge at the smallest step'
                 break
-            guess = _predict(sols, ds, scale, tangent)
+            guess = _next_guess(sols, ds, scale, opts)
+            tangent = None if guess[0] < opts.small_amplitude else tangent
             continue
         failures = 0
         sols.append(sol)
@@ -282,10 +286,31 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
             guess = np.array([amp + min(ds, opts.arclength_small) * _DEG, de0, sol.x[2]])
             tangent = None
             continue
-        tangent = _secant(sols, scale)
-        step = min(ds, opts.arclength_small) if amp < opts.small_amplitude else ds
-        guess = _predict(sols, step, scale, tangent)
+        guess = _next_guess(sols, ds, scale, opts)
+        # Near a Hopf point the branch is single-valued in A (δe₀ = δe_H + c A²), and A is
+        # held: a corrector free in A slides toward A = 0, the equilibrium, which is
+        # noninvasive at every δe₀. Elsewhere pseudo-arclength passes any turning point.
+        tangent = None if guess[0] < opts.small_amplitude else _secant(sols, scale)
     return Branch('cycle', tuple(points), message)
+
+
+def _next_guess(sols: list[CycleSolution], ds: float, scale: np.ndarray,
+                opts: ContinuationOptions) -> np.ndarray:
+    """The next point's predicted (A, δe₀, ω) from the last two.
+
+    Below ``small_amplitude``: a step of A by min(ds, arclength_small) deg the way the branch
+    goes, δe₀ and ω extrapolated linearly in A; above: the pseudo-arclength predictor.
+    """
+    if len(sols) < 2:
+        return _predict(sols, min(ds, opts.arclength_small), scale, None)
+    last, prev = np.array(sols[-1].x), np.array(sols[-2].x)
+    if last[0] < opts.small_amplitude:
+        change = last[0] - prev[0]
+        step_a = math.copysign(min(ds, opts.arclength_small) * _DEG, change or 1.0)
+        natural: NDArray[np.float64] = last + np.array([step_a, 0.0, 0.0]) \
+            if abs(change) < 1e-3 * _DEG else last + (last - prev) * (step_a / change)
+        return natural
+    return _predict(sols, ds, scale, _secant(sols, scale))
 
 
 def _secant(sols: list[CycleSolution], scale: np.ndarray) -> np.ndarray:

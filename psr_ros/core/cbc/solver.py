@@ -267,6 +267,10 @@ class CycleSolution:
             (nan without one).
         history: Every measurement of the point.
         averaged: x is the zero of the model averaged over the measurements, not the last one.
+        delta_e_stderr: Standard error of δe₀ as the zero of the mismatch: the first
+            harmonic's noise carried through the Jacobian's (δe₀, ω) block at fixed A, rad
+            (inf where that block is singular). Near a Hopf point the mismatch hardly
+            depends on δe₀, and this is large.
     """
 
     converged: bool
@@ -277,6 +281,7 @@ class CycleSolution:
     damping_slope: float
     history: tuple[CycleMeasurement, ...] = field(default=(), repr=False)
     averaged: bool = False
+    delta_e_stderr: float = math.nan
 
 
 def _converged(m: CycleMeasurement, opts: MeasurementOptions) -> bool:
@@ -373,7 +378,10 @@ def solve_cycle(ctl: ControlledRig, guess: tuple[float, float, float], state: Cy
         dx[1] = float(np.clip(dx[1], -opts.max_step_delta_e, opts.max_step_delta_e))
         dx[2] = float(np.clip(dx[2], -opts.max_step_omega, opts.max_step_omega))
         if tangent is not None:
-            dx[0] = float(np.clip(dx[0], -5 * opts.fd_amplitude, 5 * opts.fd_amplitude))
+            # A = 0 (the equilibrium) is noninvasive at every δe₀: a corrector free in A must
+            # not slide down to it, so A moves by at most half of itself per step.
+            reach = min(5 * opts.fd_amplitude, 0.5 * x[0])
+            dx[0] = float(np.clip(dx[0], -reach, reach))
         x_new = x + dx
         if x_new[0] <= 0.0:
             x_new[0] = 0.5 * x[0]
@@ -387,12 +395,33 @@ def solve_cycle(ctl: ControlledRig, guess: tuple[float, float, float], state: Cy
             jb = state.jacobian
             state.jacobian = jb + np.outer(dy - jb @ dxa, dxa) / float(dxa @ dxa)
         x, m = x_new, m_new
+    if converged and tangent is not None and x[0] < 0.5 * x_pred[0]:
+        converged = False   # it fell toward the trivial solution: the branch retries shorter
     slope = math.nan
     if converged and opts.probe_amplitude > 0.0:
         slope, probes = _stability_probe(ctl, x, state, opts)
         history.extend(probes)
     return CycleSolution(converged, (float(x[0]), float(x[1]), float(x[2])), m, len(history),
-                         ctl.rig_time - t0, slope, tuple(history), averaged)
+                         ctl.rig_time - t0, slope, tuple(history), averaged,
+                         zero_stderr(state.jacobian, m.theta_stderr[0]))
+
+
+def zero_stderr(jacobian: NDArray[np.float64] | None, mismatch_stderr: float) -> float:
+    """Standard error of δe₀ at the mismatch's zero for A held: ``(J⁻¹ Σ J⁻ᵀ)₀₀``, rad.
+
+    Args:
+        jacobian: d(Re r, Im r, D)/d(A, δe₀, ω); its (δe₀, ω) block of the two mismatch rows
+            is used.
+        mismatch_stderr: Standard error of each of Re r and Im r, rad.
+    """
+    if jacobian is None or not math.isfinite(mismatch_stderr):
+        return math.nan
+    block = np.asarray(jacobian, float)[:2, 1:]
+    try:
+        inverse = np.linalg.inv(block)
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(mismatch_stderr * math.sqrt(float(inverse[0] @ inverse[0])))
 
 
 def _stability_probe(ctl: ControlledRig, x: NDArray[np.float64], state: CycleState,
