@@ -69,6 +69,25 @@ def _cycle_errors(gt, points) -> list[tuple[float, float, float, str]]:
     return out
 
 
+def _delta_e_error(gt, p) -> float:
+    """δe of a cycle point minus the nearest true δe with the same amplitude, rad.
+
+    The continuation holds A near a Hopf point and reports δe with its standard error, so
+    this is the error its error bar is for.
+    """
+    grid = np.linspace(-30.0, 10.0, 8001) * DEG
+    best = math.nan
+    for name in ('small', 'large_stable', 'large_unstable'):
+        offset = gt.branch_amplitude(name, grid) - p.amplitude
+        ok = np.isfinite(offset)
+        x, d = grid[ok], offset[ok]
+        for i in np.flatnonzero(np.sign(d[:-1]) != np.sign(d[1:])):
+            at = x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i])
+            if math.isnan(best) or abs(p.delta_e - at) < abs(best):
+                best = p.delta_e - at
+    return float(best)
+
+
 def evaluate(name: str, seed: int, starts: list[float] | None = None,
              tracking_error: float | None = None) -> dict[str, float]:
     rig = load_rig_config(RIGS / f'{name}.yaml')
@@ -100,13 +119,16 @@ def evaluate(name: str, seed: int, starts: list[float] | None = None,
     print(f'  equilibria: {inside.sum()} points in range, {unstable_n} open-loop unstable; '
           f'|Δθ| max {err.max():.3f} deg, rms {np.sqrt(np.mean(err ** 2)):.3f} deg '
           f'(target 0.1); stability agrees at {np.mean(est_stable == truth_stable):.0%}')
-    row = {'rig_min': res.rig_time / 60, 'eq_max': float(err.max())}
+    row: dict[str, float] = {'rig_min': res.rig_time / 60, 'eq_max': float(err.max())}
+    z_points: list[float] = []
     for i, b in enumerate(res.branches):
         if b.kind != 'cycle' or not b.points:
             continue
         ce = _cycle_errors(gt, b.points)
         ok = [e <= max(0.03 * a, 0.1) for _, a, e, _ in ce]
         dist = [_curve_distance(gt, p) for p in b.points]
+        z_points += [_delta_e_error(gt, p) / p.delta_e_stderr for p in b.points
+                     if p.delta_e_stderr > 0]
         print(f'  cycle branch {i}: {len(ce)} points, |ΔA| at the measured δe within 3 % or '
               f'0.1 deg: {sum(ok)}/{len(ok)}; |ΔA| median {np.median([c[2] for c in ce]):.3f},'
               f' max {max(c[2] for c in ce):.3f} deg; distance to the true curve in (δe, A) '
@@ -139,6 +161,8 @@ def evaluate(name: str, seed: int, starts: list[float] | None = None,
               f'{"MET" if abs(e) <= target else "NOT MET"}{cc}; amplitude '
               f'{s.amplitude / DEG:.2f} (truth {gp.amplitude / DEG:.2f}); {s.points_used} pts')
         row[f'{kind}@{gp.delta_e / DEG:g}'] = e
+        row[f'z {kind}@{gp.delta_e / DEG:g}'] = e * DEG / s.delta_e_stderr
+    row['points_z'] = z_points  # type: ignore[assignment]
     extra = [s for s in res.special_points if all(
         abs(s.delta_e - g.delta_e) > 0.5 * DEG or g.kind != s.kind for g in gt.points)]
     for s in extra:
@@ -161,9 +185,35 @@ def main() -> None:
             rows[(name, seed)] = evaluate(name, seed, args.starts, args.tracking_error)
     print('\nsummary (errors in deg of δe; rig time in min, budget 120):')
     for (name, seed), row in rows.items():
-        print(f'  {name} seed {seed}: ' + ', '.join(f'{k} {v:+.2f}' if 'hopf' in k or 'fold'
-                                                   in k else f'{k} {v:.2f}'
-                                                   for k, v in row.items()))
+        print(f'  {name} seed {seed}: ' + ', '.join(
+            f'{k} {v:+.2f}' if 'hopf' in k or 'fold' in k else f'{k} {v:.2f}'
+            for k, v in row.items() if not k.startswith('z ') and k != 'points_z'))
+    if len(args.seeds) > 1:
+        _seed_summary(rows)
+
+
+def _seed_summary(rows: dict[tuple[str, int], dict[str, float]]) -> None:
+    """Over the seeds: each special point's bias, spread and z-scores; the points' z."""
+    print('\nover the seeds (deg of δe; z: error / its standard error):')
+    for name in dict.fromkeys(n for n, _ in rows):
+        runs = [row for (n, _), row in rows.items() if n == name]
+        z = np.concatenate([np.asarray(r['points_z'], float) for r in runs])
+        z = z[np.isfinite(z)]
+        if z.size:
+            print(f'  {name}: {z.size} cycle points, z SD {np.std(z):.2f}, '
+                  f'|z| <= 2 for {np.mean(np.abs(z) <= 2):.0%}')
+        keys = [k for k in runs[0] if '@' in k and not k.startswith('z ')]
+        for key in keys:
+            e = np.array([r[key] for r in runs])
+            zk = np.array([r.get('z ' + key, math.nan) for r in runs])
+            ok = np.isfinite(e)
+            if not ok.any():
+                print(f'    {key}: found 0/{e.size}')
+                continue
+            target = TARGETS[key.split('@')[0]]
+            print(f'    {key}: found {ok.sum()}/{e.size}, bias {e[ok].mean():+.2f}, '
+                  f'spread {e[ok].std():.2f}, z SD {np.std(zk[ok]):.2f}, '
+                  f'within {target}: {np.mean(np.abs(e[ok]) <= target):.0%}')
 
 
 if __name__ == '__main__':
