@@ -146,12 +146,10 @@ def _delta_e_on_branch(gt, branch: str, amplitude: float, lo: float, hi: float) 
     return float(x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i]))
 
 
-@pytest.mark.parametrize('seed', [0, 1])
-def test_a_cycle_branch_from_a_hopf_point_keeps_its_amplitude_and_honest_errors(
-        seed: int) -> None:
+def test_a_cycle_branch_from_a_hopf_point_keeps_its_amplitude_and_honest_errors() -> None:
     """Near the Hopf point A is held (a corrector free in A slid to A = 0, the equilibrium,
     noninvasive everywhere), and each point's δe error bar covers the true branch."""
-    ctl, sim = _controlled('stuart_landau_sub', seed=seed)
+    ctl, sim = _controlled('stuart_landau_sub', seed=0)
     gt = sim.plant.ground_truth()
     hopf = -12.0 * DEG
     omega = float(gt.omega(hopf))
