@@ -108,6 +108,7 @@ def main() -> int:
         node = rclpy.create_node('bench_probe')
         received: list[int] = []
         latencies: list[tuple[float, float]] = []
+        lateness: list[float] = []   # arrival minus header stamp, the clock mapping's median
         node.create_subscription(RigSample, '/psr/rig/sample', lambda m: received.append(m.seq),
                                  SAMPLE_QOS)
 
@@ -116,6 +117,8 @@ def main() -> int:
             if values.get('publish_latency_p99_ms', 'n/a') != 'n/a':
                 latencies.append((float(values['publish_latency_p50_ms']),
                                   float(values['publish_latency_p99_ms'])))
+            if values.get('clock_arrival_minus_stamp_p50_ms', 'n/a') != 'n/a':
+                lateness.append(float(values['clock_arrival_minus_stamp_p50_ms']))
 
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
         warm = time.monotonic() + 30
@@ -150,6 +153,8 @@ def main() -> int:
         print(f'{"arrival->publish p50 (ms, median of 1 s)":<44}{p50:>14.3f}')
         print(f'{"arrival->publish p99 (ms, median of 1 s)":<44}{p99:>14.3f}')
         print(f'{"arrival->publish p99 (ms, worst 1 s window)":<44}{p99_worst:>14.3f}')
+        late = float(lateness[-1]) if lateness else float('nan')
+        print(f'{"arrival-header stamp p50 (ms, clock window)":<44}{late:>14.3f}')
         for name, share in cpu.items():
             print(f'{"CPU " + name + " (% of a core)":<44}{100 * share:>14.1f}')
         print(f'{"CPU bare decoder (% of a core)":<44}{100 * bare["cpu"]:>14.1f}')
