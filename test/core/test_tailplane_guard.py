@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from psr_ros.core.rig.guard import GuardFlag, RigOrder, ServoEnvelope, TailplaneGuard
@@ -107,6 +108,32 @@ def test_scheduled_requests_apply_on_their_rig_time() -> None:
         guard.request(-0.2 if 3 <= k < 6 else -0.1, 0.0, effective_at=0.1 + 0.01 * k)
     targets = [guard.target(0.1 + 0.01 * k) for k in range(10)]
     assert targets == pytest.approx([-0.1] * 3 + [-0.2] * 3 + [-0.1] * 4)
+
+
+def test_repeated_copies_of_scheduled_edges_change_nothing() -> None:
+    """The impulse client repeats its edges with every keep-alive until they are due."""
+    once, repeated = armed_guard(), armed_guard()
+    for guard in (once, repeated):
+        guard.request(-0.1, 0.0)
+    edges = [(0.5, -0.2), (0.7, -0.1)]
+    for guard in (once, repeated):
+        for at, value in edges:
+            guard.request(value, 0.0, effective_at=at)
+
+    def impulse(t: float) -> float:
+        return -0.2 if 0.5 <= t < 0.7 else -0.1
+
+    for k in range(1, 20):   # keep-alives every 50 ms; one guard also gets the edges again
+        now = 0.05 * k
+        for guard in (once, repeated):
+            guard.request(impulse(now + 0.25), now, effective_at=now + 0.25)
+        for at, value in edges:
+            if now < at:
+                repeated.request(value, now, effective_at=at)
+    times = np.arange(0.0, 1.0, 0.01)
+    expected = [once.target(t) for t in times]
+    assert expected == pytest.approx([impulse(t) for t in times])
+    assert [repeated.target(t) for t in times] == expected
 
 
 def test_far_future_stamp_applies_at_once() -> None:

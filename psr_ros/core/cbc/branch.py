@@ -261,8 +261,7 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
             if ds < opts.arclength_min or not sols or failures > 3:
                 message = 'corrector failed to converge at the smallest step'
                 break
-            guess = _next_guess(sols, ds, scale, opts)
-            tangent = None if guess[0] < opts.small_amplitude else tangent
+            guess, tangent = _next_step(sols, ds, scale, opts)
             continue
         failures = 0
         sols.append(sol)
@@ -286,31 +285,32 @@ def continue_cycles(ctl: ControlledRig, start: tuple[float, float, float], centr
             guess = np.array([amp + min(ds, opts.arclength_small) * _DEG, de0, sol.x[2]])
             tangent = None
             continue
-        guess = _next_guess(sols, ds, scale, opts)
-        # Near a Hopf point the branch is single-valued in A (δe₀ = δe_H + c A²), and A is
-        # held: a corrector free in A slides toward A = 0, the equilibrium, which is
-        # noninvasive at every δe₀. Elsewhere pseudo-arclength passes any turning point.
-        tangent = None if guess[0] < opts.small_amplitude else _secant(sols, scale)
+        guess, tangent = _next_step(sols, ds, scale, opts)
     return Branch('cycle', tuple(points), message)
 
 
-def _next_guess(sols: list[CycleSolution], ds: float, scale: np.ndarray,
-                opts: ContinuationOptions) -> np.ndarray:
-    """The next point's predicted (A, δe₀, ω) from the last two.
+def _next_step(sols: list[CycleSolution], ds: float, scale: np.ndarray,
+               opts: ContinuationOptions) -> tuple[np.ndarray, np.ndarray | None]:
+    """The next point's predicted (A, δe₀, ω) and the corrector's tangent (None: A held).
 
-    Below ``small_amplitude``: a step of A by min(ds, arclength_small) deg the way the branch
-    goes, δe₀ and ω extrapolated linearly in A; above: the pseudo-arclength predictor.
+    Near a Hopf point (below ``small_amplitude``) the branch is single-valued in A (δe₀ =
+    δe_H + c A²), so A is stepped by min(ds, arclength_small) deg the way the branch goes and
+    held, δe₀ and ω extrapolated linearly in A: a corrector free in A slides toward A = 0, the
+    equilibrium, which is noninvasive at every δe₀. Elsewhere the pseudo-arclength predictor
+    and its tangent pass any turning point.
     """
     if len(sols) < 2:
-        return _predict(sols, min(ds, opts.arclength_small), scale, None)
+        return _predict(sols, min(ds, opts.arclength_small), scale, None), None
     last, prev = np.array(sols[-1].x), np.array(sols[-2].x)
+    tangent = _secant(sols, scale)
     if last[0] < opts.small_amplitude:
         change = last[0] - prev[0]
         step_a = math.copysign(min(ds, opts.arclength_small) * _DEG, change or 1.0)
-        natural: NDArray[np.float64] = last + np.array([step_a, 0.0, 0.0]) \
+        guess: NDArray[np.float64] = last + np.array([step_a, 0.0, 0.0]) \
             if abs(change) < 1e-3 * _DEG else last + (last - prev) * (step_a / change)
-        return natural
-    return _predict(sols, ds, scale, _secant(sols, scale))
+    else:
+        guess = _predict(sols, ds, scale, tangent)
+    return guess, None if guess[0] < opts.small_amplitude else tangent
 
 
 def _secant(sols: list[CycleSolution], scale: np.ndarray) -> np.ndarray:
