@@ -97,7 +97,9 @@ def record(path: Path, n: int, storage: str = 'mcap', **options: object) -> BagR
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_round_trip(tmp_path: Path, storage: str) -> None:
     bag = tmp_path / 'bag'
-    rec = record(bag, 2500, storage)
+    # The message-count checkpoints only: a loaded machine takes longer than the wall-time
+    # trigger's interval for these 2500 writes and adds one.
+    rec = record(bag, 2500, storage, checkpoint_seconds=None)
     st = rec.stats
     assert st.messages == {RIG: 2500, CMD: 250, CHAT: 25}
     assert st.total_messages == 2775 and st.bags == [bag]
