@@ -388,14 +388,18 @@ def fit_free_response(t: NDArray[np.float64], theta: NDArray[np.float64],
         lower.append(-0.5 * s_hi / a2)
         upper.append(g_max)
     p0 = np.clip(p0, np.array(lower) + 1e-12, np.array(upper) - 1e-12)
-    sol = least_squares(lambda p: _response(t, p, landau) - y, p0, bounds=(lower, upper),
-                        x_scale='jac', method='trf')
+    def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        difference: NDArray[np.float64] = _response(t, p, landau) - y
+        return difference
+
+    sol = least_squares(residual, p0, bounds=(lower, upper), x_scale='jac', method='trf')
     resid = sol.fun
     dof = max(1, t.size - p0.size)
     s2 = float(resid @ resid) / dof
     errors = np.full(p0.size, np.nan)
     try:
-        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+        jacobian = np.asarray(sol.jac, dtype=float)
+        cov = np.linalg.inv(jacobian.T @ jacobian) * s2
         errors = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         pass

@@ -146,7 +146,8 @@ def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int
     dof = max(1, x.size - 3)
     rms = math.sqrt(2.0 * best.cost / x.size) * scale
     try:
-        cov = np.linalg.inv(best.jac.T @ best.jac) * (2.0 * best.cost / dof)
+        jacobian = np.asarray(best.jac, dtype=float)
+        cov = np.linalg.inv(jacobian.T @ jacobian) * (2.0 * best.cost / dof)
         se = math.sqrt(max(0.0, float(cov[0, 0])))
     except np.linalg.LinAlgError:
         se = math.nan
