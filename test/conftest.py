@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -34,7 +34,7 @@ def ros(ros_domain: int) -> Iterator[object]:
 
 
 @pytest.fixture
-def psr(capsys: pytest.CaptureFixture[str]):
+def psr(capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str]]:
     """Run `psr ARGS...` in-process; returns (exit code, stdout, stderr)."""
     from psr_ros.cli import main as cli_main
 

@@ -41,7 +41,8 @@ class FakeLaunchConfiguration(Recorded):
 
 
 @pytest.fixture
-def launch_module(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+def launch_module(monkeypatch: pytest.MonkeyPatch,
+                  tmp_path: Path) -> tuple[types.ModuleType, Path]:
     share = tmp_path / 'share' / 'psr_ros'
     (share / 'config' / 'graphs').mkdir(parents=True)
     monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros_home'))

@@ -18,13 +18,13 @@ from psr_ros.core.cbc.controller import (
     verify_on_plant,
 )
 from psr_ros.core.emulation.plant_family import plant_from_config
-from psr_ros.core.rig.config import load_rig_config
+from psr_ros.core.rig.config import RigConfig, load_rig_config
 
 RIGS = Path(__file__).resolve().parents[2] / 'config' / 'rigs'
 
 
 @pytest.fixture(scope='module')
-def hawk():
+def hawk() -> RigConfig:
     return load_rig_config(RIGS / 'hawk_1dof.yaml')
 
 

@@ -17,6 +17,7 @@ from psr_ros.core.continuation.types import (
     ContinuationProblem,
     ContinuationResult,
 )
+from psr_ros.core.limit_cycle.table import LimitCycleTable, load_table
 from psr_ros.paths import config_directory
 
 DEG = math.pi / 180.0
@@ -37,7 +38,7 @@ BAUTIN = ContinuationProblem(_bautin, 2, (1.0, 1.0), 0.1, (-1.0, 1.0), 0, 'Bauti
 
 
 @pytest.fixture(scope='module')
-def bautin():
+def bautin() -> ContinuationResult:
     opts = ContinuationOptions(user_parameters=(-0.1, 0.0))
     return bifurcation_diagram(BAUTIN, [0.0, 0.0], -0.5, (-0.5, 0.3), opts)
 
@@ -103,14 +104,12 @@ def test_switch_at_hopf_alone(bautin):
 
 
 @pytest.fixture(scope='module')
-def table():
-    from psr_ros.core.limit_cycle.table import load_table
-
+def table() -> LimitCycleTable:
     return load_table(config_directory() / 'models' / 'hawk_table1.yaml')
 
 
 @pytest.fixture(scope='module')
-def estimator_diagram(table):
+def estimator_diagram(table: LimitCycleTable) -> ContinuationResult:
     setup = estimator_problem(table)
     lo, hi = table.delta_e_range
     opts = ContinuationOptions(user_parameters=tuple(r.delta_e for r in table.rows))
