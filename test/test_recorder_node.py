@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 
 from psr_ros.core.bag.columns import read_columns
 from psr_ros.core.bag.recover import recover_bag
+from psr_ros.core.bag.sample_loss import SampleLoss
 from psr_ros.nodes.common import SAMPLE_QOS
 from psr_ros.nodes.recorder_node import RecorderNode
 
@@ -53,6 +54,7 @@ def test_records_every_message_in_process(ros, tmp_path: Path) -> None:
     np.testing.assert_allclose(columns.theta, 0.001 * np.arange(500))
     np.testing.assert_allclose(columns.stamp, np.arange(500) * 0.01)
     assert '/elsewhere/command' not in recorder._recorded
+    assert recorder.frame_loss() == SampleLoss(received=500)
     from rosbags.highlevel import AnyReader
     with AnyReader([out]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
@@ -93,6 +95,48 @@ def test_lifecycle_creates_records_pauses_resumes_and_closes_the_bag(ros, tmp_pa
     columns = read_columns(out)
     np.testing.assert_array_equal(columns.seq, np.r_[np.arange(100), np.arange(150, 250)])
     assert recorder.paused_messages >= 50   # and any /diagnostics report meanwhile
+    assert recorder.frame_loss() == SampleLoss(received=200), 'a pause loses no frames'
+
+
+def test_lost_rig_frames_are_counted_and_a_loss_after_the_driver_warns(ros, tmp_path: Path) -> None:
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'bag')), Parameter('discovery_period', value=0.1),
+        Parameter('diagnostics_period', value=60.0)]))
+    samples = ros.probe.create_publisher(RigSample, '/psr/rig/sample', SAMPLE_QOS)
+    assert ros.spin_until(lambda: '/psr/rig/sample' in recorder._recorded, 10.0)
+    ros.spin_for(0.3)
+    received = 0
+
+    def publish(seqs: list[int], flagged: int | None = None) -> None:
+        nonlocal received
+        for seq in seqs:
+            status = RigSample.STATUS_SEQ_GAP if seq == flagged else 0
+            samples.publish(RigSample(seq=seq, status=status))
+        received += len(seqs)
+        assert ros.spin_until(lambda: recorder.frame_loss().received >= received, 5.0)
+
+    def report() -> DiagnosticStatus:
+        status = recorder.diagnostics().status[0]
+        recorder.publish_diagnostics()   # starts the next period
+        return status
+
+    def value(status: DiagnosticStatus, key: str) -> str:
+        return next(v.value for v in status.values if v.key == key)
+
+    # 5 frames lost on the link: the driver flagged the sample after them; not the recorder's.
+    publish([*range(0, 50), *range(55, 100)], flagged=55)
+    status = report()
+    assert status.level == DiagnosticStatus.OK, status.message
+    assert value(status, 'rig_frames_lost') == value(status, 'rig_frames_lost_on_link') == '5'
+    # 3 frames the driver published never reached the bag: WARN for that period only.
+    publish([*range(100, 120), *range(123, 150)])
+    status = report()
+    assert status.level == DiagnosticStatus.WARN
+    assert 'lost 3 of 50 rig frames on the way to the bag' in status.message
+    assert value(status, 'rig_frames_lost') == '8'
+    assert value(status, 'rig_frames_lost_fraction') == f'{8 / 150:.4f}'
+    publish(list(range(150, 160)))
+    assert report().level == DiagnosticStatus.OK
 
 
 def test_killed_recorder_loses_at_most_a_second(ros_env: dict[str, str], tmp_path: Path) -> None:

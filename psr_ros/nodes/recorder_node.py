@@ -4,6 +4,11 @@ Subscriptions are raw (serialized CDR straight into the bag, no Python message o
 1 kHz rig samples cost little. The bag is checkpointed every ~1000 messages or 0.5 s, so a
 `kill -9` loses at most about a second and `psr bag recover` makes the rest readable.
 
+Every RigSample topic's frame counter is watched as it is recorded: frames that never reached
+the recorder are counted (``rig_frames_lost``; the part the driver flagged as lost on the rig
+link is ``rig_frames_lost_on_link``), and the report WARNs for a period in which frames the
+driver published were lost on the way to the bag (a machine too busy for the recorder).
+
 A failing disk (ENOSPC, EIO) does not take the node down: the recording stops at the failure,
 the node reports ERROR on /diagnostics naming the errno and file, and keeps counting the
 messages it can no longer store (`dropped_messages`). Everything up to the last checkpoint
@@ -25,7 +30,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from psr_ros.core.bag.types import psr_typestore
+from psr_ros.core.bag.sample_loss import SampleLoss, SampleLossCounter
+from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
 from psr_ros.core.bag.writer import BagRecorder, BagStorageError, TopicQos
 from psr_ros.nodes.common import (
     COMMAND_QOS,
@@ -79,6 +85,8 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
         self._closed = False
         self._recorded: dict[str, Any] = {}
         self._skipped: set[str] = set()
+        self._frame_loss: dict[str, SampleLossCounter] = {}
+        self._frame_loss_reported = SampleLoss()
         self._failure_reported = False
         self.paused_messages = 0
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, COMMAND_QOS)
@@ -121,6 +129,8 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Pause: stop storing messages and checkpoint what was recorded."""
         self._active = False
+        for counter in self._frame_loss.values():
+            counter.forget_last()   # the frames that pass while paused are not lost
         if self.recorder is not None:
             try:
                 self.recorder.checkpoint()
@@ -170,8 +180,13 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
         except BagStorageError as error:
             self._storage_failed(error)
 
+    def frame_loss(self) -> SampleLoss:
+        """Rig frames missing from the RigSample topics recorded so far (all topics summed)."""
+        return sum((counter.counts for counter in self._frame_loss.values()), SampleLoss())
+
     def diagnostics(self) -> DiagnosticArray:
-        """The recorder's state: ERROR naming errno and file once the storage has failed."""
+        """The recorder's state: ERROR naming errno and file once the storage has failed, WARN
+        for a period in which rig frames were lost between the driver and the bag."""
         if self.recorder is None:
             status = DiagnosticStatus(name=f'{self.get_name()}: bag', hardware_id='',
                                       level=DiagnosticStatus.OK,
@@ -192,8 +207,19 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
             ('lifecycle', 'active' if self._active else 'inactive'),
             ('paused_messages', self.paused_messages),
         ]
+        loss = self.frame_loss()
+        period = loss.since(self._frame_loss_reported)
+        if self._frame_loss:
+            values += [('rig_frames_received', loss.received), ('rig_frames_lost', loss.lost),
+                       ('rig_frames_lost_on_link', loss.lost_on_link),
+                       ('rig_frames_lost_fraction', f'{loss.lost_fraction:.4f}')]
         error = st.error
-        if error is None:
+        if error is None and period.lost_after_link > 0:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f'lost {period.lost_after_link} of {period.received + period.lost} '
+                              'rig frames on the way to the bag since the last report (the '
+                              'recorder or the machine cannot keep up)')
+        elif error is None:
             status.level = DiagnosticStatus.OK
             status.message = 'recording' if self._active else 'paused'
         else:
@@ -207,6 +233,7 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
 
     def publish_diagnostics(self) -> None:
         self.diagnostics_pub.publish(self.diagnostics())
+        self._frame_loss_reported = self.frame_loss()
 
     def _discover(self) -> None:
         if not self._active or self.recorder is None or self.recorder.error is not None:
@@ -242,11 +269,16 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
         module, _, name = msgtype.replace('/msg/', '/').partition('/')
         message_class = getattr(__import__(f'{module}.msg', fromlist=[name]), name)
         clock = self.get_clock()
+        frame_loss = None
+        if msgtype == RIG_SAMPLE:
+            frame_loss = self._frame_loss[topic] = SampleLossCounter(self._typestore)
 
         def write(data: bytes) -> None:
             if not self._active:
                 self.paused_messages += 1
                 return
+            if frame_loss is not None:
+                frame_loss.add(data)
             try:
                 recorder.write(handle, clock.now().nanoseconds, data)
             except BagStorageError as error:  # the node stays up and counts what is lost
@@ -270,6 +302,13 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
         except BagStorageError as error:
             self._storage_failed(error)
         stats = self.recorder.stats
+        loss = self.frame_loss()
+        if loss.lost:
+            self.get_logger().warning(
+                f'{loss.lost} of {loss.received + loss.lost} rig frames '
+                f'({100 * loss.lost_fraction:.1f} %) are missing from {self.recorder.path}: '
+                f'{loss.lost_on_link} lost on the rig link, {loss.lost_after_link} between the '
+                'driver and the bag')
         if stats.error is None:
             self.get_logger().info(f'closed {self.recorder.path}: {stats.total_messages} '
                                    f'messages, {stats.dropped_messages} dropped')

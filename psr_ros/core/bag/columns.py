@@ -246,9 +246,31 @@ class _Codec:
         self._cache[strlen] = lay
         return lay
 
+    def fits(self, lay: _Layout, payload_size: int) -> bool:
+        """Whether a payload of this size has the layout."""
+        # rclpy's serializer pads a message to a multiple of 4 bytes (a RigSample with frame
+        # 'psr_rig': 94 bytes, recorded as 96); the padding holds no field.
+        return payload_size in (lay.size, lay.size + -lay.size % 4)
+
+    def payload_offsets(self, data: bytes, fields: tuple[str, ...]) -> tuple[int, ...] | None:
+        """Byte offsets of ``fields`` in one payload, or None if it has no fixed layout."""
+        if (self.tokens is None or len(data) < self.strlen_offset + 4
+                or (data[0], data[1]) != _CDR_LE):
+            return None
+        lay = self.layout(int.from_bytes(data[self.strlen_offset:self.strlen_offset + 4],
+                                         'little'))
+        if not self.fits(lay, len(data)):
+            return None
+        return tuple(lay.offsets[self.paths.get(f, f)][0] for f in fields)
+
     def decode_one(self, data: bytes) -> dict[str, float | int]:
         """Decode one payload with rosbags' generic deserializer."""
         return _message_columns(self.store.deserialize_cdr(data, self.msgtype))
+
+
+def fixed_layout_codec(store: Typestore, msgtype: str = RIG_SAMPLE) -> _Codec:
+    """The fixed-layout CDR codec of a RigSample type (``payload_offsets`` per message)."""
+    return _Codec(store, msgtype)
 
 
 def _message_columns(msg: object) -> dict[str, float | int]:
@@ -306,9 +328,7 @@ class _Acc:
             lengths = np.unique(strlen[le]) if le.any() else ()
             for n in lengths:
                 lay = codec.layout(int(n))
-                # rclpy's serializer pads a message to a multiple of 4 bytes (a RigSample
-                # with frame 'psr_rig': 94 bytes, recorded as 96); the padding holds no field.
-                if payload_size not in (lay.size, lay.size + -lay.size % 4):
+                if not codec.fits(lay, payload_size):
                     continue
                 rows = le & (strlen == n)
                 fit |= rows
