@@ -18,6 +18,7 @@ Everything lands in one run folder, printed at the end.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -36,6 +37,7 @@ from psr_ros.launcher import GraphLauncher, LaunchResult
 if TYPE_CHECKING:
     from collections.abc import Callable
 
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
@@ -64,6 +66,16 @@ CBC_SETTLE = 3.0              # rig s before each measurement
 CBC_EQUILIBRIUM_RECORD = 12.0  # rig s per point
 CBC_THETA_TOLERANCE_DEG = 0.1  # the equilibria's accuracy target
 CBC_UNSTABLE_POINTS = 2       # at least this many points on the open-loop unstable trims
+# The sweep record must hold the rig's frames. A machine too slow for the time scale loses
+# them on the way to the bag (a 2-core machine 1.4 times slower than the one the time scale
+# was chosen on lost 31-35 % at 12x, which left spurious and missing points in the diagram,
+# while 6-17 % still gave every point). The demo follows the recorder's count of lost frames
+# and, once it exceeds MAX_FRAME_LOSS over at least LOSS_JUDGED_FRAMES, restarts the sweep at
+# half the time scale, down to MIN_TIME_SCALE.
+MAX_FRAME_LOSS = 0.05
+LOSS_JUDGED_FRAMES = 3000
+MIN_TIME_SCALE = 3.0
+RECORDER_STATUS = 'recorder_node: bag'
 
 
 @dataclass(frozen=True)
@@ -89,6 +101,33 @@ class DemoOptions:
     settle_time: float = 30.0
     impulse_deg: float = 10.0
     impulse_record_time: float = 12.0
+
+
+class LossyRecordError(AnalysisError):
+    """The sweep record lost more rig frames than the analysis should be given."""
+
+    def __init__(self, lost: int, frames: int, time_scale: float) -> None:
+        super().__init__(f'the sweep record lost {lost} of {frames} rig frames '
+                         f'({100 * lost / frames:.0f} %) at {time_scale:g}x real time')
+        self.fraction = lost / frames
+
+
+def recorder_frame_loss(array: DiagnosticArray) -> tuple[int, int] | None:
+    """(lost, frames the rig sent) from the recorder's report in a /diagnostics message."""
+    for status in array.status:
+        if status.name.endswith(RECORDER_STATUS):
+            values = {v.key: v.value for v in status.values}
+            try:
+                lost = int(values['rig_frames_lost'])
+                return lost, int(values['rig_frames_received']) + lost
+            except (KeyError, ValueError):
+                return None
+    return None
+
+
+def too_lossy(lost: int, frames: int) -> bool:
+    """Whether a record with this loss is to be abandoned for a slower one."""
+    return frames >= LOSS_JUDGED_FRAMES and lost > MAX_FRAME_LOSS * frames
 
 
 def _say(text: str) -> None:
@@ -137,8 +176,33 @@ class _BackgroundGraph:
                                 f'{self.outcome if self._result else "timeout"}')
 
 
+def run_sweep_at_a_time_scale_that_holds(options: DemoOptions, run_dir: Path,
+                                          run: Callable[[DemoOptions, Path], Path]) -> Path:
+    """``run`` the sweep, again at half the time scale while its record loses frames."""
+    time_scale = options.time_scale
+    while True:
+        try:
+            return run(dataclasses.replace(options, time_scale=time_scale), run_dir)
+        except LossyRecordError as lossy:
+            slower = time_scale / 2
+            if slower < MIN_TIME_SCALE:
+                raise AnalysisError(f'{lossy}: this machine cannot run the graph fast enough; '
+                                    f'the demo gives up below {MIN_TIME_SCALE:g}x (free some '
+                                    'CPU, or see the logs of the lossy runs)') from lossy
+            for name in ('sweep_bag', 'logs'):
+                if (run_dir / name).exists():
+                    (run_dir / name).rename(run_dir / f'{name}_lossy_{time_scale:g}x')
+            _say(f'{lossy}: more than this machine can record; restarting the sweep at '
+                 f'{slower:g}x')
+            time_scale = slower
+
+
 def _run_sweep(options: DemoOptions, run_dir: Path) -> Path:
-    """Run the graph and the sweep; returns the bag path."""
+    """Run the graph and the sweep; returns the bag path.
+
+    Raises:
+        LossyRecordError: The recorder lost too many rig frames (the sweep is stopped).
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -163,11 +227,20 @@ def _run_sweep(options: DemoOptions, run_dir: Path) -> Path:
 def _sweep(options: DemoOptions, graph: _BackgroundGraph, node: Node,
            executor: SingleThreadedExecutor) -> None:
     """Start the round trip on the running graph and follow it to its end."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from psr_interfaces.msg import SweepStatus
     from psr_interfaces.srv import StartSweep
 
     status: list[SweepStatus] = []
     node.create_subscription(SweepStatus, '/psr/sweep/status', status.append, 10)
+    frame_loss: list[tuple[int, int]] = []
+
+    def on_diagnostics(array: DiagnosticArray) -> None:
+        loss = recorder_frame_loss(array)
+        if loss is not None:
+            frame_loss.append(loss)
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 50)
     client = node.create_client(StartSweep, '/psr/sweep/start')
     deadline = time.monotonic() + 60
     while not client.service_is_ready():
@@ -197,6 +270,8 @@ def _sweep(options: DemoOptions, graph: _BackgroundGraph, node: Node,
         executor.spin_once(timeout_sec=0.2)
         if not graph.running:
             raise AnalysisError(f'the graph stopped during the sweep: {graph.outcome}')
+        if frame_loss and too_lossy(*frame_loss[-1]):
+            raise LossyRecordError(*frame_loss[-1], options.time_scale)
         if status and status[-1].run_id == response.run_id:
             latest = status[-1]
             if time.monotonic() - last_report > 10:
@@ -419,7 +494,7 @@ def run_demo(options: DemoOptions) -> int:
     run_dir.mkdir(parents=True)
     started = time.monotonic()
     _say(f'output folder: {run_dir}')
-    bag = _run_sweep(options, run_dir)
+    bag = run_sweep_at_a_time_scale_that_holds(options, run_dir, _run_sweep)
     analysis, model, validation = run_dir / 'analysis', run_dir / 'model', run_dir / 'validation'
     _psr('bag', 'info', str(bag))
     _psr('analyze', 'sweep', str(bag), '--out', str(analysis))

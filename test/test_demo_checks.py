@@ -9,8 +9,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from psr_ros.demo import VERDICT_Z, compare_with_ground_truth, derivative_check, estimate_check
+from psr_ros.demo import (
+    LOSS_JUDGED_FRAMES,
+    MAX_FRAME_LOSS,
+    MIN_TIME_SCALE,
+    VERDICT_Z,
+    DemoOptions,
+    LossyRecordError,
+    compare_with_ground_truth,
+    derivative_check,
+    estimate_check,
+    recorder_frame_loss,
+    run_sweep_at_a_time_scale_that_holds,
+    too_lossy,
+)
+from psr_ros.errors import AnalysisError
 
 DEG = math.pi / 180.0
 
@@ -158,3 +173,48 @@ def test_cbc_verdict_holds_the_trim_and_needs_the_unstable_part(tmp_path: Path) 
     assert not compare_cbc_with_ground_truth(_cbc_report(tmp_path, 0.2))[0], 'θ off the trim'
     short, lines = compare_cbc_with_ground_truth(_cbc_report(tmp_path, 0.0, low_deg=-7.6))
     assert not short and any('range' in line and 'OUT' in line for line in lines)
+
+
+def _recorder_report(received: int, lost: int) -> DiagnosticArray:
+    values = [KeyValue(key='rig_frames_received', value=str(received)),
+              KeyValue(key='rig_frames_lost', value=str(lost))]
+    return DiagnosticArray(status=[
+        DiagnosticStatus(name='daq_node: rig link', values=[KeyValue(key='x', value='1')]),
+        DiagnosticStatus(name='recorder_node: bag', values=values)])
+
+
+def test_the_recorders_frame_loss_is_read_from_its_report_and_judged() -> None:
+    assert recorder_frame_loss(_recorder_report(received=950, lost=50)) == (50, 1000)
+    assert recorder_frame_loss(DiagnosticArray(status=[DiagnosticStatus(name='x: y')])) is None
+    assert not too_lossy(lost=400, frames=LOSS_JUDGED_FRAMES - 1), 'too few frames to judge'
+    assert not too_lossy(lost=int(MAX_FRAME_LOSS * 10_000), frames=10_000)
+    assert too_lossy(lost=int(MAX_FRAME_LOSS * 10_000) + 1, frames=10_000)
+
+
+def test_a_lossy_sweep_record_is_run_again_at_half_the_time_scale(tmp_path: Path) -> None:
+    scales: list[float] = []
+
+    def run(options: DemoOptions, run_dir: Path) -> Path:
+        scales.append(options.time_scale)
+        (run_dir / 'sweep_bag').mkdir()
+        (run_dir / 'logs').mkdir()
+        if options.time_scale > 4:
+            raise LossyRecordError(900, 9000, options.time_scale)
+        return run_dir / 'sweep_bag'
+
+    options = DemoOptions(out=tmp_path, time_scale=12.0, rate_deg=0.0139)
+    assert run_sweep_at_a_time_scale_that_holds(options, tmp_path, run) == tmp_path / 'sweep_bag'
+    assert scales == [12.0, 6.0, 3.0]
+    assert {p.name for p in tmp_path.iterdir()} == {
+        'sweep_bag', 'logs', 'sweep_bag_lossy_12x', 'logs_lossy_12x', 'sweep_bag_lossy_6x',
+        'logs_lossy_6x'}
+
+
+def test_a_machine_too_slow_even_below_the_floor_gets_the_reason(tmp_path: Path) -> None:
+    def run(options: DemoOptions, run_dir: Path) -> Path:
+        raise LossyRecordError(3000, 9000, options.time_scale)
+
+    options = DemoOptions(out=tmp_path, time_scale=MIN_TIME_SCALE * 1.5, rate_deg=0.0139)
+    with pytest.raises(AnalysisError, match='lost 3000 of 9000 rig frames .33 %. at 4.5x.*'
+                                            'cannot run the graph fast enough'):
+        run_sweep_at_a_time_scale_that_holds(options, tmp_path, run)

@@ -44,25 +44,13 @@ def analyze_bag(bag: Path, topic: str = POINTS_TOPIC) -> tuple[list[Any], list[A
     Raises:
         InputError: The bag cannot be read or holds no such topic.
     """
-    from rosbags.highlevel import AnyReader
-
-    from psr_ros.core.bag.types import psr_typestore
+    from psr_ros.core.bag.columns import read_topic
     from psr_ros.core.cbc.report import branches_from_points, point_from_message, special_points_of
 
-    try:
-        with AnyReader([Path(bag)], default_typestore=psr_typestore()) as reader:
-            connections = [c for c in reader.connections if c.topic == topic]
-            if not connections:
-                topics = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
-                raise InputError(f'{bag}: no {topic} topic (CbcPoint); topics: {topics}. Fix: '
-                                 'record the cbc_node points, or name the topic with --topic')
-            # The bag's CbcPoint definition is the interface's, so it has every field read.
-            points = [point_from_message(cast('PointMessage', reader.deserialize(raw, c.msgtype)))
-                      for c, _, raw in reader.messages(connections=connections)]
-    except InputError:
-        raise
-    except Exception as error:  # rosbags raises many kinds for an unreadable bag
-        raise InputError(f'{bag}: not a readable bag ({error})') from error
+    # The bag's CbcPoint definition is the interface's, so it has every field read.
+    messages = read_topic(bag, topic, 'record the cbc_node points, or name the topic with '
+                                      '--topic')
+    points = [point_from_message(cast('PointMessage', m)) for m in messages]
     branches = branches_from_points(points)
     return branches, special_points_of(branches), len(points)
 

@@ -21,6 +21,7 @@ from psr_ros.core.bag.columns import (
     TopicError,
     read_columns,
     read_sweep_states,
+    read_topic,
     reported_ramping,
 )
 from psr_ros.core.bag.types import (
@@ -360,3 +361,16 @@ def test_sweep_states_of_the_sweep_manager(tmp_path: Path) -> None:
     assert reported_ramping(tmp_path / 'dwell') is False
     # The samples are still read as before.
     assert len(read_columns(tmp_path / 'sweep')) == 50
+
+
+def test_read_topic_gives_one_topics_messages_and_names_the_others(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    write_bag(bag, make_msgs(20), other_topic=True)
+    assert [m.seq for m in read_topic(bag, DEFAULT_TOPIC, 'unused')] == list(range(20))
+    with pytest.raises(TopicError, match=r'no /psr/x topic; topics: /chatter, /psr/rig/sample\. '
+                                         'Fix: record it'):
+        read_topic(bag, '/psr/x', 'record it')
+    (tmp_path / 'junk').mkdir()
+    (tmp_path / 'junk' / 'a.mcap').write_bytes(b'not a bag')
+    with pytest.raises(BagFormatError, match='not a readable bag'):
+        read_topic(tmp_path / 'junk', DEFAULT_TOPIC, 'unused')

@@ -934,6 +934,34 @@ def read_columns(
                    acc.codec.rig_stamped)
 
 
+def read_topic(bag_path: str | Path, topic: str, fix: str) -> list[object]:
+    """Every message of one topic of a bag, deserialized, in receive order.
+
+    Args:
+        bag_path: Bag directory, or one .mcap / .db3 file.
+        topic: Topic to read.
+        fix: What to do when the bag has no such topic (ends the error message).
+
+    Raises:
+        TopicError: The bag has no such topic (the message lists the topics it has).
+        BagFormatError: The bag cannot be read.
+    """
+    from rosbags.highlevel import AnyReader
+
+    try:
+        with AnyReader([Path(bag_path)], default_typestore=psr_typestore()) as reader:
+            connections = [c for c in reader.connections if c.topic == topic]
+            if not connections:
+                topics = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
+                raise TopicError(f'{bag_path}: no {topic} topic; topics: {topics}. Fix: {fix}')
+            return [reader.deserialize(raw, c.msgtype)
+                    for c, _, raw in reader.messages(connections=connections)]
+    except BagError:
+        raise
+    except Exception as error:  # rosbags raises many kinds for an unreadable bag
+        raise BagFormatError(f'{bag_path}: not a readable bag ({error})') from error
+
+
 class _SweepStatus(Protocol):
     """The field of psr_interfaces/msg/SweepStatus that the readers use."""
 
