@@ -109,6 +109,8 @@ def test_run_end_to_end_on_the_emulated_rig(psr, tmp_path: Path, ros_domain: int
     report = json.loads((out / 'cbc.json').read_text())
     points = report['branches'][0]['points']
     assert len(points) >= 3 and report['success']
-    assert min(p['delta_e_deg'] for p in points) < -5.9
+    # On failure the run's own words: how each side of the branch ended, and whether the bag
+    # holds every point the node converged.
+    assert min(p['delta_e_deg'] for p in points) < -5.9, stdout
     assert (out / 'cbc.png').is_file() and (out / 'bag').is_dir()
     assert os.environ['ROS_DOMAIN_ID'] == str(ros_domain)
