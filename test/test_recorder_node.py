@@ -61,6 +61,21 @@ def test_records_every_message_in_process(ros, tmp_path: Path) -> None:
     assert topics['/psr/tailplane/command'] == 10
 
 
+def test_a_stop_stores_the_messages_that_arrived_but_were_not_yet_delivered(
+        ros, tmp_path: Path) -> None:
+    out = tmp_path / 'bag'
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('discovery_period', value=0.1)]))
+    samples = ros.probe.create_publisher(RigSample, '/psr/rig/sample', SAMPLE_QOS)
+    assert ros.spin_until(lambda: '/psr/rig/sample' in recorder._recorded, 10.0)
+    ros.spin_for(0.5)
+    for i in range(300):
+        samples.publish(RigSample(seq=i))
+    time.sleep(1.0)   # delivered to the recorder's queue; its executor does not spin again
+    recorder.close()
+    np.testing.assert_array_equal(read_columns(out).seq, np.arange(300))
+
+
 def test_lifecycle_creates_records_pauses_resumes_and_closes_the_bag(ros, tmp_path: Path) -> None:
     out = tmp_path / 'bag'
     recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[

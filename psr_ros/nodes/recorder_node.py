@@ -288,12 +288,31 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
                                                               raw=True)
         self.get_logger().info(f'recording {topic} [{msgtype}]')
 
+    def _store_pending(self) -> None:
+        """Store the messages the subscriptions hold that the executor has not delivered yet.
+
+        A stop (Ctrl-C, the launcher's SIGINT, a lifecycle shutdown) ends the spinning with
+        the last messages still in the subscriptions' queues: a sweep's last status, a
+        continuation run's last point. They are taken here the way the executor takes them.
+        """
+        for subscription in self._recorded.values():
+            while True:
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, True)
+                if taken is None:
+                    break
+                subscription.callback(taken[0])
+
     def close(self) -> None:
-        """Close the bag (idempotent); the node stays up, unconfigured."""
-        self._active = False
+        """Store what has arrived, then close the bag (idempotent); the node stays up,
+        unconfigured."""
+        was_active, self._active = self._active, False
         if self.recorder is None or self._closed:
             return
         self._closed = True
+        self._active = was_active
+        self._store_pending()
+        self._active = False
         for subscription in self._recorded.values():
             self.destroy_subscription(subscription)
         self._recorded.clear()
