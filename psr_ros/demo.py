@@ -109,7 +109,6 @@ class LossyRecordError(AnalysisError):
     def __init__(self, lost: int, frames: int, time_scale: float) -> None:
         super().__init__(f'the sweep record lost {lost} of {frames} rig frames '
                          f'({100 * lost / frames:.0f} %) at {time_scale:g}x real time')
-        self.fraction = lost / frames
 
 
 def recorder_frame_loss(array: DiagnosticArray) -> tuple[int, int] | None:
