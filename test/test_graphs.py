@@ -47,3 +47,26 @@ def test_rig_graph_streams_samples_and_stops_cleanly(ros, ros_env: dict[str, str
     assert '[rig_emulator] rig emulator: hawk_1dof' in output
     assert '[daq_node]' in output and 'stopped cleanly' in output
     assert (tmp_path / 'logs' / 'daq_node.log').read_text()
+
+
+def test_ctrl_c_stops_the_demo_and_its_graph(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """Ctrl-C in the middle of the sweep ends the demo (exit 130) and every node of its
+    graph: nothing is left driving the emulated rig."""
+    demo = subprocess.Popen(
+        [sys.executable, '-m', 'psr_ros.cli.main', 'demo', '--out', str(tmp_path)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    try:
+        assert demo.stdout is not None
+        for line in demo.stdout:
+            lines.append(line)
+            if 'starting the sweep' in line:
+                break
+        demo.send_signal(signal.SIGINT)
+        output, _ = demo.communicate(timeout=40)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    assert demo.returncode == 130, ''.join(lines) + output
+    left = subprocess.run(['pgrep', '-f', str(tmp_path)], capture_output=True, text=True).stdout
+    assert not left, f'graph processes left running: {left}'

@@ -256,6 +256,20 @@ async def wait_until_async(node: Node, predicate: Callable[[], bool], timeout: f
     return True
 
 
+def events_executor() -> Executor:
+    """rclpy's EventsExecutor, for the nodes that take every rig sample.
+
+    SingleThreadedExecutor rebuilds its wait set in Python for every callback: about 0.4 ms
+    of CPU a message, half a core at a 1200 Hz sample stream, where the EventsExecutor
+    (callbacks dispatched from C++) takes 0.08 ms raw and 0.14 ms deserialized
+    (bench/bench_executors.py). Still marked experimental in Jazzy; used by the nodes whose
+    entities it covers (subscriptions, timers, services, the lifecycle).
+    """
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
     """The body of every node's main(): init, spin, clean shutdown on Ctrl-C or SIGTERM.

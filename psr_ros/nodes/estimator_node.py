@@ -47,6 +47,7 @@ from psr_ros.nodes.common import (
     SAMPLE_QOS,
     ParameterizedNode,
     ParameterSpec,
+    events_executor,
     run_node,
 )
 from psr_ros.nodes.diagnostics import OK, STALE, WARN, RigRateMonitor, StatusBuilder
@@ -301,7 +302,7 @@ def _cm_per_theta_ddot(rig: RigConfig) -> float:
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run psr_ros estimator_node``; returns the exit code."""
-    return run_node(lambda: EstimatorNode(), args)
+    return run_node(lambda: EstimatorNode(), args, executor_factory=events_executor)
 
 
 if __name__ == '__main__':

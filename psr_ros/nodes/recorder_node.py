@@ -40,6 +40,7 @@ from psr_ros.nodes.common import (
     ParameterizedNode,
     ParameterSpec,
     diagnostic_array,
+    events_executor,
     run_node,
 )
 
@@ -339,7 +340,7 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(RecorderNode, args)
+    return run_node(RecorderNode, args, executor_factory=events_executor)
 
 
 if __name__ == '__main__':
