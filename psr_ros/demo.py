@@ -1,6 +1,6 @@
 """The demo: both rigs emulated, driven through the node graph, recorded and analysed.
 
-    psr demo [--out demo_output] [--time-scale 12] [--rate-deg 0.0139]
+    psr demo [--out demo_output] [--time-scale 8] [--rate-deg 0.0139]
 
 1. Hawk 1-DOF rig (Davidson et al.): the `demo_hawk` graph — rig emulator (faster than real
    time), daq_node, sweep_node, estimator_node, recorder_node — runs a quasi-static round trip

@@ -4,7 +4,7 @@
 graph:
   name: demo_hawk
   namespace: psr
-  variables: {time_scale: '12', bag: '${log}/sweep_bag'}
+  variables: {time_scale: '8', bag: '${log}/sweep_bag'}
   shutdown_timeout: 10.0
   nodes:
     - name: rig_emulator

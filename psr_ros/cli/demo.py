@@ -20,8 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description=demo.__doc__.split('\n\n')[0])
     add_output_folder(parser, 'folder for the run folder (default demo_output)',
                       required=False, default=Path('demo_output'))
-    parser.add_argument('--time-scale', type=float, default=12.0,
-                        help='Hawk rig seconds per wall second (default 12); halved, down to '
+    parser.add_argument('--time-scale', type=float, default=8.0,
+                        help='Hawk rig seconds per wall second (default %(default)g); halved, down to '
                              f'{demo.MIN_TIME_SCALE:g}, while the sweep record loses more than '
                              f'{100 * demo.MAX_FRAME_LOSS:g} %% of its frames')
     parser.add_argument('--rate-deg', type=float, default=0.0139,
