@@ -21,9 +21,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_output_folder(parser, 'folder for the run folder (default demo_output)',
                       required=False, default=Path('demo_output'))
     parser.add_argument('--time-scale', type=float, default=8.0,
-                        help='Hawk rig seconds per wall second (default %(default)g); halved, down to '
-                             f'{demo.MIN_TIME_SCALE:g}, while the sweep record loses more than '
-                             f'{100 * demo.MAX_FRAME_LOSS:g} %% of its frames')
+                        help='Hawk rig seconds per wall second (default %(default)g); halved, '
+                             f'down to {demo.MIN_TIME_SCALE:g}, while the sweep record loses more '
+                             f'than {100 * demo.MAX_FRAME_LOSS:g} %% of its frames')
     parser.add_argument('--rate-deg', type=float, default=0.0139,
                         help='sweep rate, deg per rig second (default 0.0139: twice the '
                              "paper's 25 deg per hour)")

@@ -64,3 +64,8 @@ def test_the_recorders_payloads_take_the_fixed_layout_path() -> None:
     padded = rig_sample_cdr(seq=7, frame_id='psr_rig') + b'\0\0'   # 94 bytes, sent as 96
     assert codec.payload_offsets(padded, ('seq', 'status')) is not None
     assert codec.payload_offsets(padded + b'\0\0\0\0', ('seq',)) is None   # not its size
+
+
+def test_a_payload_that_is_no_rig_sample_is_counted_unreadable_and_counting_goes_on() -> None:
+    counts = _count([rig_sample_cdr(seq=1), b'\x00\x01\x00\x00garbage', rig_sample_cdr(seq=3)])
+    assert counts == SampleLoss(received=2, lost=1, unreadable=1)

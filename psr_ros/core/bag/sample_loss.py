@@ -37,12 +37,14 @@ class SampleLoss:
         lost_on_link: The part of ``lost`` in gaps the driver flagged (lost before it).
         restarts: Times ``seq`` did not increase (a rig restart, or a reordered sample);
             no frames are counted across one.
+        unreadable: Payloads that are no RigSample (not counted in ``received``).
     """
 
     received: int = 0
     lost: int = 0
     lost_on_link: int = 0
     restarts: int = 0
+    unreadable: int = 0
 
     @property
     def lost_after_link(self) -> int:
@@ -58,37 +60,41 @@ class SampleLoss:
     def __add__(self, other: SampleLoss) -> SampleLoss:
         """The counts of two streams together."""
         return SampleLoss(self.received + other.received, self.lost + other.lost,
-                          self.lost_on_link + other.lost_on_link, self.restarts + other.restarts)
+                          self.lost_on_link + other.lost_on_link, self.restarts + other.restarts,
+                          self.unreadable + other.unreadable)
 
     def since(self, earlier: SampleLoss) -> SampleLoss:
         """The counts between an earlier reading of the same counter and this one."""
         return SampleLoss(self.received - earlier.received, self.lost - earlier.lost,
                           self.lost_on_link - earlier.lost_on_link,
-                          self.restarts - earlier.restarts)
+                          self.restarts - earlier.restarts, self.unreadable - earlier.unreadable)
 
 
 class SampleLossCounter:
     """Counts the frames missing from serialized RigSample payloads fed in arrival order.
 
     ``add`` reads ``seq`` and ``status`` at their fixed CDR offsets (a few microseconds a
-    message); a payload without a fixed layout (another encapsulation) is deserialized.
+    message); a payload without a fixed layout (another encapsulation) is deserialized, and
+    one that is no RigSample at all is counted as unreadable: counting never stops a recording.
 
     Args:
         store: Type store with the RigSample definition (default: psr_interfaces').
     """
 
     def __init__(self, store: Typestore | None = None) -> None:
-        self._store = store or psr_typestore()
-        self._codec = fixed_layout_codec(self._store, RIG_SAMPLE)
-        constants = {name: value for name, _, value in self._store.fielddefs[RIG_SAMPLE][0]}
+        store = store or psr_typestore()
+        self._codec = fixed_layout_codec(store, RIG_SAMPLE)
+        constants = {name: value for name, _, value in store.fielddefs[RIG_SAMPLE][0]}
         self._seq_gap_bit = int(constants['STATUS_SEQ_GAP'])
         self._last_seq: int | None = None
         self._received = self._lost = self._lost_on_link = self._restarts = 0
+        self._unreadable = 0
 
     @property
     def counts(self) -> SampleLoss:
         """The counts so far."""
-        return SampleLoss(self._received, self._lost, self._lost_on_link, self._restarts)
+        return SampleLoss(self._received, self._lost, self._lost_on_link, self._restarts,
+                          self._unreadable)
 
     def forget_last(self) -> None:
         """Start afresh at the next sample: frames skipped meanwhile (a pause) are not lost."""
@@ -104,7 +110,11 @@ class SampleLossCounter:
 
     def add(self, data: bytes) -> None:
         """Count one serialized RigSample."""
-        seq, status = self._fields(data)
+        try:
+            seq, status = self._fields(data)
+        except Exception:  # rosbags' deserializer raises many kinds on a foreign payload
+            self._unreadable += 1
+            return
         last = self._last_seq
         self._last_seq = seq
         self._received += 1
