@@ -312,7 +312,10 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
             return
         self._closed = True
         self._active = was_active
-        self._store_pending()
+        try:
+            self._store_pending()
+        except Exception as error:  # the bag must close, whatever the middleware says
+            self.get_logger().warning(f'messages waiting at the stop not stored: {error}')
         self._active = False
         for subscription in self._recorded.values():
             self.destroy_subscription(subscription)
