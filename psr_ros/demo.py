@@ -22,6 +22,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -133,10 +134,17 @@ def _say(text: str) -> None:
     print(f'[psr demo] {text}', flush=True)
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 class _BackgroundGraph:
     """A graph file run by the launcher on a thread: started on entry, stopped on exit.
 
-    Leaving the block without an error also checks that the graph stopped cleanly.
+    Leaving the block without an error also checks that the graph stopped cleanly. Inside the
+    block SIGTERM raises KeyboardInterrupt as Ctrl-C does: the graph's nodes run in sessions
+    of their own, and a terminated caller would leave them running (a continuation run
+    driving the rig with nobody to cancel it).
     """
 
     def __init__(self, name: str, log_dir: Path, variables: dict[str, str], label: str,
@@ -150,6 +158,7 @@ class _BackgroundGraph:
         self._launcher = GraphLauncher(graph, self.log_dir, echo=None)
         self._result: LaunchResult | None = None
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._previous_sigterm: signal._HANDLER = None
 
     def _run(self) -> None:
         self._result = self._launcher.run()
@@ -164,12 +173,16 @@ class _BackgroundGraph:
         return self._result.message if self._result is not None else 'no result'
 
     def __enter__(self) -> _BackgroundGraph:
+        if threading.current_thread() is threading.main_thread():
+            self._previous_sigterm = signal.signal(signal.SIGTERM, _interrupt)
         self._thread.start()
         return self
 
     def __exit__(self, exc_type: object, *_: object) -> None:
         self._launcher.request_stop()
         self._thread.join(timeout=60)
+        if self._previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, self._previous_sigterm)
         if exc_type is None and (self._result is None or not self._result.success):
             raise AnalysisError(f'the {self.label} did not stop cleanly: '
                                 f'{self.outcome if self._result else "timeout"}')

@@ -49,9 +49,11 @@ def test_rig_graph_streams_samples_and_stops_cleanly(ros, ros_env: dict[str, str
     assert (tmp_path / 'logs' / 'daq_node.log').read_text()
 
 
-def test_ctrl_c_stops_the_demo_and_its_graph(ros_env: dict[str, str], tmp_path: Path) -> None:
-    """Ctrl-C in the middle of the sweep ends the demo (exit 130) and every node of its
-    graph: nothing is left driving the emulated rig."""
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['ctrl_c', 'sigterm'])
+def test_ctrl_c_or_sigterm_stops_the_demo_and_its_graph(ros_env: dict[str, str], tmp_path: Path,
+                                                        signum: int) -> None:
+    """Ctrl-C or SIGTERM in the middle of the sweep ends the demo (exit 130) and every node of
+    its graph: nothing is left driving the emulated rig (SIGTERM left them all running)."""
     demo = subprocess.Popen(
         [sys.executable, '-m', 'psr_ros.cli.main', 'demo', '--out', str(tmp_path)],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -62,7 +64,7 @@ def test_ctrl_c_stops_the_demo_and_its_graph(ros_env: dict[str, str], tmp_path: 
             lines.append(line)
             if 'starting the sweep' in line:
                 break
-        demo.send_signal(signal.SIGINT)
+        demo.send_signal(signum)
         output, _ = demo.communicate(timeout=40)
     finally:
         if demo.poll() is None:
