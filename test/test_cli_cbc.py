@@ -108,7 +108,7 @@ def test_run_end_to_end_on_the_emulated_rig(psr, tmp_path: Path, ros_domain: int
     assert code == 0, stdout + err
     report = json.loads((out / 'cbc.json').read_text())
     points = report['branches'][0]['points']
-    assert len(points) >= 3 and report['success']
+    assert len(points) >= 3 and report['success'], stdout
     # On failure the run's own words: how each side of the branch ended, and whether the bag
     # holds every point the node converged.
     assert min(p['delta_e_deg'] for p in points) < -5.9, stdout

@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from psr_ros.core.bag.columns import read_columns
 from psr_ros.core.bag.recover import recover_bag
 from psr_ros.core.bag.sample_loss import SampleLoss
-from psr_ros.nodes.common import SAMPLE_QOS
+from psr_ros.nodes.common import RESULT_QOS, SAMPLE_QOS
 from psr_ros.nodes.recorder_node import RecorderNode
 
 REPO = Path(__file__).resolve().parent.parent
@@ -59,6 +59,28 @@ def test_records_every_message_in_process(ros, tmp_path: Path) -> None:
     with AnyReader([out]) as reader:
         topics = {c.topic: c.msgcount for c in reader.connections}
     assert topics['/psr/tailplane/command'] == 10
+
+
+def test_a_latched_topic_is_recorded_from_before_the_recorder_joined(ros, tmp_path: Path) -> None:
+    """A continuation run's first points, published before the recorder discovered the topic
+    (under load), were lost; a transient-local topic is recorded from its history."""
+    points = ros.probe.create_publisher(TailplaneCommand, '/psr/cbc/points', RESULT_QOS)
+    for i in range(5):
+        points.publish(TailplaneCommand(delta_e=0.01 * i, source='early'))
+    ros.spin_for(0.3)
+    out = tmp_path / 'bag'
+    recorder = ros.add(RecorderNode(context=ros.context, namespace='psr', parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('discovery_period', value=0.1)]))
+    assert ros.spin_until(lambda: '/psr/cbc/points' in recorder._recorded, 10.0)
+    ros.spin_for(1.0)
+    points.publish(TailplaneCommand(delta_e=0.05, source='late'))
+    ros.spin_for(0.5)
+    recorder.close()
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out]) as reader:
+        (connection,) = [c for c in reader.connections if c.topic == '/psr/cbc/points']
+        assert connection.msgcount == 6
+        assert connection.ext.offered_qos_profiles[0].durability.name == 'TRANSIENT_LOCAL'
 
 
 def test_a_stop_stores_the_messages_that_arrived_but_were_not_yet_delivered(

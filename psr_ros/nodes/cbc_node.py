@@ -48,6 +48,7 @@ from psr_ros.errors import InputError, PsrError
 from psr_ros.nodes.common import (
     COMMAND_QOS,
     DIAGNOSTICS,
+    RESULT_QOS,
     RIG_ARM,
     RIG_SAMPLE,
     SAMPLE_QOS,
@@ -213,7 +214,7 @@ class CbcNode(ParameterizedNode):
 
         group = ReentrantCallbackGroup()
         self.command_pub = self.create_publisher(TailplaneCommand, TAILPLANE_COMMAND, COMMAND_QOS)
-        self.points_pub = self.create_publisher(CbcPoint, CBC_POINTS, SAMPLE_QOS)
+        self.points_pub = self.create_publisher(CbcPoint, CBC_POINTS, RESULT_QOS)
         self.create_subscription(RigSample, RIG_SAMPLE, self._on_sample, SAMPLE_QOS,
                                  callback_group=MutuallyExclusiveCallbackGroup())
         self.arm_client = self.create_client(SetBool, RIG_ARM, callback_group=group)

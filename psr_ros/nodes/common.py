@@ -63,6 +63,11 @@ SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
 # Commands and status: reliable, shallow; only the latest matters.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE)
+# Results of a run (continuation points): reliable and kept for late joiners, so a recorder
+# or a plot that subscribes after the first points (discovery under load) still gets them.
+RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Mirrors for plotting tools: best effort, never back-pressure the driver.
 MIRROR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -28,7 +28,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from psr_ros.core.bag.sample_loss import SampleLoss, SampleLossCounter
 from psr_ros.core.bag.types import RIG_SAMPLE, psr_typestore
@@ -254,12 +254,20 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
         publishers = self.get_publishers_info_by_topic(topic)
         reliable = all(info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                        for info in publishers) and bool(publishers)
+        # As rosbag2 does: transient local when every publisher offers it, so the messages
+        # published before the recorder joined are recorded too.
+        latched = all(info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                      for info in publishers) and bool(publishers)
         depth = max([info.qos_profile.depth for info in publishers] + [10])
         qos = QoSProfile(depth=max(depth, SAMPLE_QOS.depth), reliability=(
-            ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT))
+            ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                        else DurabilityPolicy.VOLATILE))
         offered = [TopicQos(depth=info.qos_profile.depth, reliability='reliable'
                             if info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-                            else 'best_effort') for info in publishers]
+                            else 'best_effort', durability='transient_local'
+                            if info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                            else 'volatile') for info in publishers]
         recorder = self.recorder
         assert recorder is not None
         try:
