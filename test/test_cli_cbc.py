@@ -114,3 +114,40 @@ def test_run_end_to_end_on_the_emulated_rig(psr, tmp_path: Path, ros_domain: int
     assert min(p['delta_e_deg'] for p in points) < -5.9, stdout
     assert (out / 'cbc.png').is_file() and (out / 'bag').is_dir()
     assert os.environ['ROS_DOMAIN_ID'] == str(ros_domain)
+
+
+@pytest.mark.skipif(not _installed(), reason='cbc_node is not installed: run `make setup`')
+def test_sigterm_cancels_the_run_disarms_the_rig_and_stops_the_graph(
+        ros_env: dict[str, str], tmp_path: Path) -> None:
+    """SIGTERM used to kill the client and leave cbc_node driving the rig with nobody to
+    cancel the run; it must end as Ctrl-C does: run canceled, rig disarmed, graph stopped."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from psr_ros.core.bag.columns import read_columns
+
+    out = tmp_path / 'run'
+    run = subprocess.Popen(
+        [sys.executable, '-m', 'psr_ros.cli.main', 'cbc', 'run', '--emulate', str(HAWK),
+         '--time-scale', '3', '--from', '-5', '--to', '-8', '--settle', '1',
+         '--equilibrium-record', '4', '--out', str(out), '--quiet'],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / 'bag').exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(8.0)   # the run is under way: the rig armed and stepping
+        run.send_signal(signal.SIGTERM)
+        output, _ = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert 'canceling; the rig returns to safe' in output, output
+    left = subprocess.run(['pgrep', '-f', str(tmp_path)], capture_output=True, text=True).stdout
+    assert not left, f'graph processes left running: {left}'
+    status = read_columns(out / 'bag').status
+    armed = 1   # RigSample.STATUS_ARMED
+    assert np.any(status & armed), 'the run had armed the rig'
+    assert not status[-1] & armed, 'the rig was left armed'

@@ -266,7 +266,7 @@ def events_executor() -> Executor:
 
     SingleThreadedExecutor rebuilds its wait set in Python for every callback: about 0.4 ms
     of CPU a message, half a core at a 1200 Hz sample stream, where the EventsExecutor
-    (callbacks dispatched from C++) takes 0.08 ms raw and 0.14 ms deserialized
+    (callbacks dispatched from C++) takes 0.07 ms raw and 0.15 ms deserialized
     (bench/bench_executors.py). Still marked experimental in Jazzy; used by the nodes whose
     entities it covers (subscriptions, timers, services, the lifecycle).
     """

@@ -315,13 +315,12 @@ class RecorderNode(ParameterizedNode, LifecycleNode):
     def close(self) -> None:
         """Store what has arrived, then close the bag (idempotent); the node stays up,
         unconfigured."""
-        was_active, self._active = self._active, False
         if self.recorder is None or self._closed:
+            self._active = False
             return
         self._closed = True
-        self._active = was_active
         try:
-            self._store_pending()
+            self._store_pending()   # stored only if active, as any message is
         except Exception as error:  # the bag must close, whatever the middleware says
             self.get_logger().warning(f'messages waiting at the stop not stored: {error}')
         self._active = False
