@@ -75,16 +75,11 @@ def _delta_e_error(gt, p) -> float:
     The continuation holds A near a Hopf point and reports δe with its standard error, so
     this is the error its error bar is for.
     """
-    grid = np.linspace(-30.0, 10.0, 8001) * DEG
     best = math.nan
     for name in ('small', 'large_stable', 'large_unstable'):
-        offset = gt.branch_amplitude(name, grid) - p.amplitude
-        ok = np.isfinite(offset)
-        x, d = grid[ok], offset[ok]
-        for i in np.flatnonzero(np.sign(d[:-1]) != np.sign(d[1:])):
-            at = x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i])
+        for at in gt.delta_e_at_amplitude(name, p.amplitude, -30.0 * DEG, 10.0 * DEG, 8001):
             if math.isnan(best) or abs(p.delta_e - at) < abs(best):
-                best = p.delta_e - at
+                best = p.delta_e - float(at)
     return float(best)
 
 

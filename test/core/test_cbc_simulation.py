@@ -133,19 +133,6 @@ def test_a_branch_wholly_inside_the_hopf_fit_range_gives_one_hopf_point() -> Non
     assert found[0].kind == BifurcationKind.HOPF_SUBCRITICAL
 
 
-def _delta_e_on_branch(gt, branch: str, amplitude: float, lo: float, hi: float) -> float:
-    """δe (rad) where a true cycle branch has the given amplitude (nan if it never does)."""
-    grid = np.linspace(lo, hi, 4001)
-    offset = gt.branch_amplitude(branch, grid) - amplitude
-    ok = np.isfinite(offset)
-    x, d = grid[ok], offset[ok]
-    cross = np.flatnonzero(np.sign(d[:-1]) != np.sign(d[1:]))
-    if not cross.size:
-        return math.nan
-    i = cross[0]
-    return float(x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i]))
-
-
 def test_a_cycle_branch_from_a_hopf_point_keeps_its_amplitude_and_honest_errors() -> None:
     """Near the Hopf point A is held (a corrector free in A slid to A = 0, the equilibrium,
     noninvasive everywhere), and each point's δe error bar covers the true branch."""
@@ -163,7 +150,8 @@ def test_a_cycle_branch_from_a_hopf_point_keeps_its_amplitude_and_honest_errors(
     assert amplitudes[-1] > 2.0 * DEG
     z, bars = [], []
     for p in branch.points:
-        truth = _delta_e_on_branch(gt, 'large_unstable', p.amplitude, -15.0 * DEG, hopf)
+        crossings = gt.delta_e_at_amplitude('large_unstable', p.amplitude, -15.0 * DEG, hopf)
+        truth = float(crossings[0]) if crossings.size else math.nan
         z.append((p.delta_e - truth) / p.delta_e_stderr)
         bars.append(p.delta_e_stderr)
     # The bars cover the truth (they were the deflection's record noise alone, 0.01 deg,

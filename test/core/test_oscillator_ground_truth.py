@@ -187,6 +187,23 @@ def test_subcritical_fold() -> None:
     assert down[::-1][np.argmax(amp > 0.0)] / DEG == pytest.approx(sec['hopf_deg'], abs=0.011)
 
 
+def test_delta_e_at_amplitude_inverts_the_cycle_branches() -> None:
+    sec, gt = _section('stuart_landau_sub'), _gt('stuart_landau_sub')
+    lo, hi = -20.0 * DEG, 0.0
+    for branch, amplitude in (('large_unstable', 2.0), ('large_stable', 5.0),
+                              ('large_stable', 7.0)):
+        a = amplitude * DEG
+        found = gt.delta_e_at_amplitude(branch, a, lo, hi)
+        assert found.size == 1, (branch, amplitude, found / DEG)
+        # There the written equation has a cycle of that amplitude (to the grid's resolution).
+        growth = _sl_growth(sec, float(found[0]))
+        slope = abs(growth(1.01 * a) - growth(0.99 * a)) / (0.02 * a)
+        assert abs(growth(a)) / slope < 1e-3 * a
+    # The unstable cycle stays below the fold's amplitude; a range without the branch is empty.
+    assert gt.delta_e_at_amplitude('large_unstable', 4.5 * DEG, lo, hi).size == 0
+    assert gt.delta_e_at_amplitude('large_unstable', 2.0 * DEG, -11.0 * DEG, hi).size == 0
+
+
 def test_subcritical_fixed_point_rate_changes_sign_at_the_hopf() -> None:
     sec, gt = _section('stuart_landau_sub'), _gt('stuart_landau_sub')
     hopf = sec['hopf_deg']

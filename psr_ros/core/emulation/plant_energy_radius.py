@@ -766,6 +766,24 @@ class GroundTruth1Dof:
             ok &= c.w >= 0.0
         return np.where(ok, np.sqrt(np.abs(rho)), np.nan)
 
+    def delta_e_at_amplitude(self, branch: str, amplitude: float, low: float, high: float,
+                             points: int = 4001) -> NDArray[np.float64]:
+        """Every δe in [low, high] where a branch has the given cycle amplitude, rad, ascending.
+
+        The inverse of ``branch_amplitude``, by linear interpolation between the crossings
+        of a grid of ``points`` deflections (a branch may reach an amplitude more than once,
+        e.g. on both sides of a fold); empty if it never does.
+        """
+        grid = np.linspace(low, high, points)
+        offset = self.branch_amplitude(branch, grid) - amplitude
+        ok = np.isfinite(offset)
+        x, d = grid[ok], offset[ok]
+        # Crossings between neighbours of the grid only: a gap (the branch absent) is no crossing.
+        adjacent = np.diff(np.flatnonzero(ok)) == 1
+        above = d > 0.0   # a grid point exactly on the amplitude counts on one side only
+        i = np.flatnonzero((above[:-1] != above[1:]) & adjacent)
+        return x[i] - d[i] * (x[i + 1] - x[i]) / (d[i + 1] - d[i])
+
     def sweep(self, delta_e: ArrayLike) -> tuple[NDArray[np.float64], list[str]]:
         """Attractor followed by a quasi-static sweep through the given δe sequence.
 
