@@ -367,7 +367,10 @@ def test_dwell_plan_needs_the_rig_configs_doublets(ros, tmp_path: Path) -> None:
 
 def test_dwell_plan_on_the_emulated_rig(ros, tmp_path: Path) -> None:
     config = short_dwells_rig(tmp_path)
-    rig = Emulator(tmp_path / 'rig', config=config, time_scale=4.0)
+    # 2x, not 4x: the analysis refuses a doublet whose two halves differ by more than a
+    # tenth, and at 4x a tenth of the 0.5 s half period is a 12 ms host stall of the command
+    # path, which a loaded machine made twice in one plan.
+    rig = Emulator(tmp_path / 'rig', config=config, time_scale=2.0)
     rig.start()
     try:
         samples = ros.collect(RigSample, 'rig/sample', depth=100000)

@@ -298,7 +298,7 @@ AnyOscillatorPlant = OscillatorPlant[Any]
 class OscillatorGroundTruth(GroundTruth1Dof):
     """Analytic bifurcation diagram of an ``OscillatorPlant``, in rad (the same interface as
     ``GroundTruth1Dof``: trim, omega, sets, attractors, fixed_point_stable, branch_amplitude,
-    sweep).
+    delta_e_at_amplitude, sweep).
 
     Attributes:
         points: The bifurcation points, highest δe first.
