@@ -310,13 +310,19 @@ def test_lifecycle_walk_disarms_on_deactivate_and_reactivates(ros, emulator: Emu
     assert samples[-1].status & RigSample.STATUS_ARMED
 
     assert _transition(ros, Transition.TRANSITION_DEACTIVATE)
+    deactivated_ns = ros.probe.get_clock().now().nanoseconds
     assert _lifecycle_state(ros) == 'inactive'
     assert not node.guard.armed
     # The rig itself disarms: told at once, and it would on the command watchdog anyway.
     assert ros.spin_until(lambda: not node._rig_status & p.Status.ARMED, 3.0)
     count = len(samples)
     command_stream(ros, node, math.radians(-15), 0.5)
-    assert len(samples) == count, 'inactive: nothing published'
+    # On a loaded machine samples published before the transition still reach this
+    # subscriber after it; none may have been acquired after it (a stamp is never later
+    # than the frame's arrival, so such a sample was published by an inactive node).
+    after = [m for m in samples[count:]
+             if m.header.stamp.sec * 10**9 + m.header.stamp.nanosec > deactivated_ns]
+    assert not after, f'inactive: {len(after)} samples acquired after deactivation published'
 
     assert _transition(ros, Transition.TRANSITION_ACTIVATE)
     assert ros.wait_for_messages(samples, count + 20, timeout=10)
