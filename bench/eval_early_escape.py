@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -121,20 +122,33 @@ def correlation_time(envelope_deg: np.ndarray, sample_rate: float) -> float:
     return (k - 1 + (ac[k - 1] - math.exp(-1.0)) / (ac[k - 1] - ac[k])) / sample_rate
 
 
-def predict(bins: Sequence[BinSummary], level: float, rate: float, hopf: float, fold: float,
+@dataclass(frozen=True)
+class FixedSide:
+    """What the fixed side's bins measure, whatever the Hopf: δe, E[A²] (deg, deg²) and the
+    wander power's correlation time (s, nan where too short)."""
+
+    delta_e: np.ndarray
+    mean_square: np.ndarray
+    correlation: np.ndarray
+
+    @classmethod
+    def of(cls, bins: Sequence[BinSummary]) -> FixedSide:
+        return cls(np.array([b.delta_e / DEG for b in bins]),
+                   np.array([(b.amplitude_rms / DEG) ** 2 for b in bins]),
+                   np.array([correlation_time(b.trace.envelope / DEG, 10.0) for b in bins]))
+
+
+def predict(side: FixedSide, level: float, rate: float, hopf: float, fold: float,
             fold_amplitude: float) -> tuple[float, float]:
     """Offset (mean, SD, deg) predicted for a Hopf at ``hopf`` with this fold (deg)."""
     x_f, r_f = hopf - fold, fold_amplitude ** 2
     beta = 2.0 * x_f / r_f
     gamma = beta / (2.0 * r_f)
-    de = np.array([b.delta_e / DEG for b in bins])
-    ms = np.array([(b.amplitude_rms / DEG) ** 2 for b in bins])
-    x = hopf - de
+    x = hopf - side.delta_e
     fit = (x > 1.0) & (x < 20.0)
-    noise = tail_noise(x[fit], ms[fit], beta)
-    tau = np.array([correlation_time(b.trace.envelope / DEG, 10.0) for b in bins])
-    ok = np.isfinite(tau)
-    slope = damping_slope(de[ok], tau[ok], hopf)
+    noise = tail_noise(x[fit], side.mean_square[fit], beta)
+    ok = np.isfinite(side.correlation)
+    slope = damping_slope(side.delta_e[ok], side.correlation[ok], hopf)
     return escape_offset(noise, slope, beta, gamma, level, rate)
 
 
@@ -155,16 +169,16 @@ def evaluate(rig_path: Path, rate_mult: float, seed: int) -> dict[str, float]:
     jump, fold = up[0], down[0]
     j = jump.delta_e / DEG
     level = (0.5 * (jump.amplitude_before + jump.amplitude_after) / DEG) ** 2
-    bins = [b for b in res.direction_bins(1) if b.delta_e / DEG < j - 0.25
-            and b.kind == 'fixed_point']
+    side = FixedSide.of([b for b in res.direction_bins(1) if b.delta_e / DEG < j - 0.25
+                         and b.kind == 'fixed_point'])
     rate = rate_mult * PAPER_RATE / DEG
     truth = hopf_t.delta_e / DEG
-    mean, sd = predict(bins, level, rate, truth, fold_t.delta_e / DEG,
+    mean, sd = predict(side, level, rate, truth, fold_t.delta_e / DEG,
                        fold_t.amplitude / DEG)
     # From the record alone: δe_H = J + offset(δe_H), with the fold the record shows.
     hopf = j
     for _ in range(8):
-        offset, _ = predict(bins, level, rate, hopf, fold.delta_e / DEG,
+        offset, _ = predict(side, level, rate, hopf, fold.delta_e / DEG,
                             fold.amplitude_before / DEG)
         hopf = 0.5 * hopf + 0.5 * (j + offset)
     return {'jump': j - truth, 'oracle_mean': -mean, 'oracle_sd': sd, 'record': hopf - truth}
