@@ -12,12 +12,14 @@ from helpers.sweep_cases import DEG, PAPER_RATE, round_trip, round_trip_analysis
 
 from psr_ros.core.bag.columns import read_columns
 from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
+from psr_ros.core.emulation.plant_family import plant_from_config
 from psr_ros.core.emulation.sweep_simulation import (
     SweepProfile,
     default_rig,
     simulate_record,
     write_bag,
 )
+from psr_ros.core.rig.config import load_rig_config
 from psr_ros.core.sweep.analysis import analyze_sweep
 from psr_ros.core.sweep.events import analyze_bins
 from psr_ros.core.sweep.features import sweep_direction
@@ -28,6 +30,7 @@ from psr_ros.core.sweep.phase_plane import phase_portrait
 from psr_ros.core.sweep.quasi_static import max_quasi_static_rate
 from psr_ros.core.sweep.results import BifurcationEvent, BinSummary, BinTrace, OnsetFit
 from psr_ros.errors import AnalysisError, InputError
+from psr_ros.paths import config_directory
 
 
 def _events(kind: str, direction: int) -> list[float]:
@@ -266,6 +269,26 @@ def test_an_onset_of_either_shape_lies_inside_its_interval(shape: str) -> None:
         assert low <= -7.5 * DEG <= high
         assert e.error.standard_error == pytest.approx(math.hypot(e.error.statistical,
                                                                   e.error.model))
+
+
+def test_a_normal_form_onset_is_found_behind_its_wanders_tail() -> None:
+    # The Stuart-Landau plant slows down critically at its Hopf point: the turbulence-driven
+    # wander keeps the envelope above three floors for 1.5 deg before the onset, and its
+    # cycles become steady 1-2 deg past it. On this record a line through A² started in that
+    # tail and led to no onset (as on 8 of 30 records at this rate); the noisy normal form
+    # fitted over the look-back finds it, inside its interval.
+    rig = load_rig_config(config_directory() / 'rigs' / 'stuart_landau_super.yaml')
+    (hopf,) = [p.delta_e for p in plant_from_config(rig).ground_truth().points
+               if p.kind == 'hopf_supercritical']
+    profile = SweepProfile.round_trip(0.0, -25.0 * DEG, 2.0 * PAPER_RATE)
+    res = analyze_sweep(simulate_record(profile, rig, seed=5).columns())
+    onsets = [e for e in res.bifurcations
+              if e.type == 'hopf_supercritical' and abs(e.delta_e - hopf) < 3.0 * DEG]
+    assert {e.direction for e in onsets} == {-1, 1}
+    for e in onsets:
+        assert e.error is not None
+        low, high = e.error.ci95
+        assert low <= hopf <= high
 
 
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:

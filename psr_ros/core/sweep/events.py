@@ -113,6 +113,44 @@ def _onset_data(bins: Sequence[BinSummary], x_t: float, side: int,
     return float(-c[1] / c[0])
 
 
+def _normal_form_start(bins: Sequence[BinSummary], x_t: float, side: int,
+                       opts: SweepAnalysisOptions, lo: float, hi: float) -> float | None:
+    """First estimate of an onset first seen at x_t: the noisy normal form over the look-back.
+
+    Where the fixed point slows down critically, as a Hopf normal form's does, the wander the
+    turbulence drives has a long tail on the fixed-point side (E[A²] − floor ∝ 1/|Δ|) which
+    keeps the envelope above the line's threshold well before the onset, so that the line of
+    ``_onset_data`` starts in the tail and its zero lands 1-2 deg on the fixed-point side
+    (``docs/test_plants.md``). The noisy normal form (``onset_fit``), fitted to every bin from
+    twice the look-back behind x_t to ``onset_window`` past it, follows that tail. Its onset
+    is looked for within the look-back, and kept only if it lies at least a blur width w (and
+    a bin) behind the transition: the noisy normal form's envelope becomes steady enough for
+    a cycle bin only that far past its onset. An onset closer to the transition had no tail
+    behind it; the cycle branch left the square-root law inside the window and pulled the
+    fit to where it steepens (the Hawk twin's large cycle stays small for 2.5 deg and then
+    grows fast, the tanh-envelope plant's bends at the table's row 2 deg past its onset).
+    Measured on 30 records per plant at 1x and 2x (``bench/eval_sweep_accuracy.py``): the
+    Stuart-Landau plant's onset lies 1.0-3.8 w behind its transition, the large onsets of the
+    Hawk twin and of the tanh-envelope plant at most 0.8 w.
+
+    Returns:
+        The fit's onset, rad, or None if there are fewer than 6 bins or it lies closer to the
+        transition than that or within a bin of the look-back's far end.
+    """
+    back = _onset_lookback(opts)
+    xs = np.array([b.delta_e for b in bins])
+    ys = np.array([b.amplitude_rms for b in bins]) ** 2
+    u = side * (xs - x_t)
+    sel = (xs >= lo) & (xs <= hi) & (u >= -2.0 * back) & (u <= opts.onset_window)
+    if np.count_nonzero(sel) < 6:
+        return None
+    curve = fit_curve(NORMAL_FORM, xs[sel], ys[sel], side, x_t - side * 0.5 * back, 0.5 * back)
+    behind = side * (x_t - curve.delta_e)
+    if not max(opts.bin_width, curve.width) <= behind <= back - opts.bin_width:
+        return None
+    return curve.delta_e
+
+
 def _fit_rounded_onset(x: NDArray[np.float64], y: NDArray[np.float64], side: int, x0: float,
                        gain: float, floor: float, max_width: float) -> OnsetFit:
     """Least-squares fit of A² = g·R(side (δe − δe_H); w) + floor to bins (rad, rad²)."""
@@ -241,18 +279,22 @@ def _onset(bins: Sequence[BinSummary], k: int, direction: int,
             lo = max(lo, s + opts.bin_width)
         elif s > x_t + 0.5 * opts.bin_width:
             hi = min(hi, s - opts.bin_width)
-    # The onset lies behind where the cycles became visible, as far back as the line through
-    # A² looks; a line through flickering bins can extrapolate far outside that, and then the
-    # fit starts midway instead. Where the line finds no branch, or its start leads to no
-    # located onset, the fit starts half a degree behind the transition (the small cycles of
-    # a turbulent record are often visible only from there); an onset the line did not point
-    # to must then be located twice as tightly, so that a class flicker far from any onset
-    # (a fast sweep's lagging transient) does not become one.
+    # The onset lies behind where the cycles became visible, as far back as the look-back
+    # reaches. The first estimate is the noisy normal form's over that region or, where it
+    # finds none, the line through A²; a line through flickering bins can extrapolate far
+    # outside the region, and then the fit starts midway instead. Where neither finds a
+    # branch, or its start leads to no located onset, the fit starts half a degree behind the
+    # transition (the small cycles of a turbulent record are often visible only from there);
+    # an onset the first estimate did not point to must then be located twice as tightly, so
+    # that a class flicker far from any onset (a fast sweep's lagging transient) does not
+    # become one.
     back = _onset_lookback(opts)
-    line = _onset_data(bins, x_t, side, opts, lo, hi)
+    first = _normal_form_start(bins, x_t, side, opts, lo, hi)
+    if first is None:
+        first = _onset_data(bins, x_t, side, opts, lo, hi)
     starts = []
-    if line is not None:
-        starts.append((line if -back <= side * (line - x_t) <= opts.bin_width
+    if first is not None:
+        starts.append((first if -back <= side * (first - x_t) <= opts.bin_width
                        else x_t - side * 0.5 * back, 1.0))
     starts.append((x_t - side * _ONSET_FALLBACK_START, 0.5))
     fit = x0 = None

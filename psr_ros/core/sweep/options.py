@@ -54,9 +54,10 @@ class SweepAnalysisOptions:
         jump_min: Smallest amplitude change within two bins that counts as a jump, rad.
         fold_theta_min: Smallest fixed-point θ change within two bins that counts as a fold,
             rad.
-        onset_window: Reach of an onset's first estimate (a line through A²) on the cycle
-            side of where the class changed, rad; transitions closer than this are one onset,
-            and onsets of the two directions closer than this are one Hopf point.
+        onset_window: Reach of an onset's first estimate (the noisy normal form, or a line
+            through A²) on the cycle side of where the class changed, rad; transitions closer
+            than this are one onset, and onsets of the two directions closer than this are
+            one Hopf point.
         onset_cycle_window: Extent of the onset fit (``OnsetFit``) on the cycle side, rad.
         onset_fixed_window: Extent of the onset fit on the fixed-point side, rad.
         onset_rounding_max: Largest rounding width w of the onset fit, rad (``OnsetFit``):
