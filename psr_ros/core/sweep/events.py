@@ -121,11 +121,12 @@ def _normal_form_start(bins: Sequence[BinSummary], x_t: float, side: int,
     turbulence drives has a long tail on the fixed-point side (E[A²] − floor ∝ 1/|Δ|) which
     keeps the envelope above the line's threshold well before the onset, so that the line of
     ``_onset_data`` starts in the tail and its zero lands 1-2 deg on the fixed-point side
-    (``docs/test_plants.md``). The noisy normal form (``onset_fit``), fitted to every bin from
-    twice the look-back behind x_t to ``onset_window`` past it, follows that tail. Its onset
-    is looked for within the look-back, and kept only if it lies at least a blur width w (and
-    a bin) behind the transition: the noisy normal form's envelope becomes steady enough for
-    a cycle bin only that far past its onset. An onset closer to the transition had no tail
+    (the Stuart-Landau plant of ``docs/test_plants.md``). The noisy normal form
+    (``onset_fit``), fitted to every bin from twice the look-back behind x_t to
+    ``onset_window`` past it, follows that tail. Its onset is looked for within the
+    look-back, and kept only if it lies at least a blur width w (and a bin) behind the
+    transition: the noisy normal form's envelope becomes steady enough for a cycle bin only
+    that far past its onset. An onset closer to the transition had no tail
     behind it; the cycle branch left the square-root law inside the window and pulled the
     fit to where it steepens (the Hawk twin's large cycle stays small for 2.5 deg and then
     grows fast, the tanh-envelope plant's bends at the table's row 2 deg past its onset).
