@@ -26,7 +26,9 @@ distribution of the jump's offset. Two variants per record:
   with the fold the decreasing leg shows.
 
     PYTHONPATH=. python bench/eval_early_escape.py [--rigs PATH ...] [--seeds 1 2 ...]
-        [--rates 1 2]
+        [--rates 1 2] [--cache DIR]
+
+(``--cache`` shares the simulated records with ``bench/eval_sweep_accuracy.py --cache``.)
 
 Per rig and rate it prints the jump's bias and spread against the truth, the oracle
 prediction of both, and the bias and spread of the record-only corrected location.
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,13 +48,13 @@ from scipy.integrate import cumulative_trapezoid
 
 from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.emulation.plant_family import plant_from_config
-from psr_ros.core.emulation.sweep_simulation import SweepProfile, simulate_record
 from psr_ros.core.rig.config import load_rig_config
 from psr_ros.core.sweep.analysis import analyze_sweep
-from psr_ros.core.sweep.results import BinSummary
+from psr_ros.core.sweep.results import BinSummary, BinTrace
 
-DEG = math.pi / 180.0
-PAPER_RATE = 25.0 * DEG / 3600.0
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_sweep_accuracy import DEG, PAPER_RATE, record_columns  # noqa: E402
+
 RIGS = Path(__file__).resolve().parents[1] / 'config' / 'rigs'
 DEFAULT_RIGS = (RIGS / 'stuart_landau_sub.yaml', RIGS / 'hawk_1dof.yaml')
 
@@ -108,9 +111,9 @@ def damping_slope(delta_e: np.ndarray, correlation: np.ndarray, hopf: float) -> 
     return float(np.median(1.0 / (2.0 * correlation[keep] * x[keep]))) if keep.any() else 0.4
 
 
-def correlation_time(envelope_deg: np.ndarray, sample_rate: float) -> float:
-    """1/e time of the autocorrelation of the envelope's square, s (nan if too short)."""
-    e = envelope_deg ** 2
+def correlation_time(trace: BinTrace) -> float:
+    """1/e time of the autocorrelation of a bin's squared envelope, s (nan if too short)."""
+    e = (trace.envelope / DEG) ** 2
     e = e - e.mean()
     if e.size < 50 or not np.any(e):
         return math.nan
@@ -119,7 +122,8 @@ def correlation_time(envelope_deg: np.ndarray, sample_rate: float) -> float:
     k = int(np.argmax(ac < math.exp(-1.0)))
     if k < 1:
         return math.nan
-    return (k - 1 + (ac[k - 1] - math.exp(-1.0)) / (ac[k - 1] - ac[k])) / sample_rate
+    step = float(np.median(np.diff(trace.t)))
+    return (k - 1 + (ac[k - 1] - math.exp(-1.0)) / (ac[k - 1] - ac[k])) * step
 
 
 @dataclass(frozen=True)
@@ -135,7 +139,7 @@ class FixedSide:
     def of(cls, bins: Sequence[BinSummary]) -> FixedSide:
         return cls(np.array([b.delta_e / DEG for b in bins]),
                    np.array([(b.amplitude_rms / DEG) ** 2 for b in bins]),
-                   np.array([correlation_time(b.trace.envelope / DEG, 10.0) for b in bins]))
+                   np.array([correlation_time(b.trace) for b in bins]))
 
 
 def predict(side: FixedSide, level: float, rate: float, hopf: float, fold: float,
@@ -152,14 +156,13 @@ def predict(side: FixedSide, level: float, rate: float, hopf: float, fold: float
     return escape_offset(noise, slope, beta, gamma, level, rate)
 
 
-def evaluate(rig_path: Path, rate_mult: float, seed: int) -> dict[str, float]:
+def evaluate(rig_path: Path, rate_mult: float, seed: int,
+             cache: Path | None = None) -> dict[str, float]:
     rig = load_rig_config(rig_path)
     gt = plant_from_config(rig).ground_truth()
     hopf_t = next(p for p in gt.points if p.kind == BifurcationKind.HOPF_SUBCRITICAL)
     fold_t = next(p for p in gt.points if p.kind == BifurcationKind.CYCLIC_FOLD)
-    cols = simulate_record(SweepProfile.round_trip(0.0, -25.0 * DEG, rate_mult * PAPER_RATE),
-                           rig, seed=seed).columns()
-    res = analyze_sweep(cols)
+    res = analyze_sweep(record_columns(rig, rate_mult, seed, cache))  # type: ignore[arg-type]
     up = [e for e in res.bifurcations if e.type == BifurcationKind.HOPF_SUBCRITICAL
           and e.direction == 1]
     down = [e for e in res.bifurcations if e.type == BifurcationKind.CYCLIC_FOLD
@@ -189,12 +192,15 @@ def main() -> None:
     ap.add_argument('--rigs', nargs='+', type=Path, default=list(DEFAULT_RIGS))
     ap.add_argument('--seeds', nargs='+', type=int, default=list(range(1, 9)))
     ap.add_argument('--rates', nargs='+', type=float, default=[1.0, 2.0])
+    ap.add_argument('--cache', type=Path, default=None,
+                    help='keep the simulated records here (.npz, shared with '
+                         'eval_sweep_accuracy.py)')
     args = ap.parse_args()
     print('rig                 rate  records  jump bias/spread  oracle predicted bias/SD  '
           'record-only corrected bias/spread')
     for rig_path in args.rigs:
         for rate in args.rates:
-            rows = [r for r in (evaluate(rig_path, rate, s) for s in args.seeds) if r]
+            rows = [r for r in (evaluate(rig_path, rate, s, args.cache) for s in args.seeds) if r]
             if not rows:
                 continue
             jump = np.array([r['jump'] for r in rows])
