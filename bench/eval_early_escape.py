@@ -170,7 +170,7 @@ def evaluate(rig_path: Path, rate_mult: float, seed: int,
     if not up or not down:
         return {}
     jump, fold = up[0], down[0]
-    j = jump.delta_e / DEG
+    j = jump.jump / DEG
     level = (0.5 * (jump.amplitude_before + jump.amplitude_after) / DEG) ** 2
     side = FixedSide.of([b for b in res.direction_bins(1) if b.delta_e / DEG < j - 0.25
                          and b.kind == 'fixed_point'])

@@ -330,7 +330,7 @@ def compare_with_ground_truth(bifurcation_json: Path) -> tuple[bool, list[str]]:
 
     Every point of the ground truth must be found, with its type, in the sweep direction(s)
     that show it, and hold the truth within VERDICT_Z of its own standard error. The
-    hysteresis band (its edges are the jumps already checked) must be found.
+    hysteresis band (it ends where the state jumped) must be found.
     """
     from psr_ros.core.emulation.plant_energy_radius import Plant1Dof
     from psr_ros.core.rig.config import load_rig_config

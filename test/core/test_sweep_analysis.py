@@ -28,7 +28,13 @@ from psr_ros.core.sweep.onset_fit import NORMAL_FORM, ROUNDED_RAMP, onset_shape
 from psr_ros.core.sweep.options import SweepAnalysisOptions
 from psr_ros.core.sweep.phase_plane import phase_portrait
 from psr_ros.core.sweep.quasi_static import max_quasi_static_rate
-from psr_ros.core.sweep.results import BifurcationEvent, BinSummary, BinTrace, OnsetFit
+from psr_ros.core.sweep.results import (
+    BifurcationEvent,
+    BinSummary,
+    BinTrace,
+    OnsetFit,
+    SweepAnalysis,
+)
 from psr_ros.errors import AnalysisError, InputError
 from psr_ros.paths import config_directory
 
@@ -130,7 +136,8 @@ def test_json_document_contract() -> None:
         low, high = b['ci95_deg']
         assert low < b['delta_e_deg'] < high
         assert high - low == pytest.approx(2 * 1.96 * b['standard_error_deg'], abs=5e-4)
-        assert b['error_method'] in ('bootstrap+model', 'bins+transit', 'bins')
+        assert b['error_method'] in ('bootstrap+model', 'precursor+bootstrap', 'bins+transit',
+                                     'bins')
 
 
 def test_pooled_records_are_counted_and_narrow_the_onset() -> None:
@@ -289,6 +296,46 @@ def test_a_normal_form_onset_is_found_behind_its_wanders_tail() -> None:
         assert e.error is not None
         low, high = e.error.ci95
         assert low <= hopf <= high
+
+
+def _subcritical_on(rig_name: str, seed: int) -> tuple[float, BifurcationEvent, SweepAnalysis]:
+    """The true subcritical Hopf of a test plant and the increasing leg's, at twice the
+    paper's rate."""
+    rig = load_rig_config(config_directory() / 'rigs' / f'{rig_name}.yaml')
+    (hopf,) = [p.delta_e for p in plant_from_config(rig).ground_truth().points
+               if p.kind == 'hopf_subcritical']
+    profile = SweepProfile.round_trip(0.0, -25.0 * DEG, 2.0 * PAPER_RATE)
+    res = analyze_sweep(simulate_record(profile, rig, seed=seed).columns())
+    (sub,) = [e for e in res.bifurcations if e.type == 'hopf_subcritical']
+    return hopf, sub, res
+
+
+def test_a_subcritical_hopf_is_located_where_the_wander_diverges_not_at_the_early_jump(
+) -> None:
+    # The Stuart-Landau plant's fixed point slows down critically: the turbulence carries the
+    # state over the shrinking unstable cycle 0.6 deg before the Hopf, where the bin rule's
+    # interval (0.15 deg) does not reach it. The wander's growth still points at the Hopf.
+    hopf, sub, res = _subcritical_on('stuart_landau_sub', 6)
+    assert sub.error is not None and sub.error.method == 'precursor+bootstrap'
+    low, high = sub.error.ci95
+    assert low <= hopf <= high
+    assert sub.jump < hopf - 3.0 * 0.145 * DEG < sub.delta_e - 0.2 * DEG
+    # The hysteresis band ends where the directions part, at the jump, and the document
+    # keeps both locations.
+    (band,) = res.hysteresis
+    assert band.delta_e_high == pytest.approx(sub.jump)
+    (doc,) = [b for b in res.to_dict()['bifurcations'] if b['type'] == 'hopf_subcritical']
+    assert doc['jump_delta_e_deg'] == pytest.approx(math.degrees(sub.jump), abs=1e-4)
+    assert doc['delta_e_deg'] == pytest.approx(math.degrees(sub.delta_e), abs=1e-4)
+
+
+def test_a_jump_without_critical_slowing_stays_the_hopf() -> None:
+    # The tanh-envelope plant's fixed point keeps its damping up to the Hopf: its wander does
+    # not grow, the jump is the Hopf (within 0.02 deg) and the bin rule its error.
+    hopf, sub, _ = _subcritical_on('hawk_tanh_envelope', 1)
+    assert sub.error is not None and sub.error.method == 'bins+transit'
+    assert sub.delta_e == sub.jump
+    assert abs(sub.delta_e - hopf) < 0.05 * DEG
 
 
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:

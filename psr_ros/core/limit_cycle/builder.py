@@ -330,12 +330,13 @@ def _transients(records: Sequence[SweepColumns], analysis: SweepAnalysis,
             # fold's ghost, which is no envelope of the model.
             grows = e.amplitude_after > e.amplitude_before
             w = (t >= e.t - (20.0 if grows else 0.0)) & (t <= e.t + 30.0)
-            sets = sets_at(e.delta_e + e.direction * 0.3 * _DEG)
+            jump = e.jump if math.isfinite(e.jump) else e.delta_e
+            sets = sets_at(jump + e.direction * 0.3 * _DEG)
             a, a_u = _pick_pair(sets, e.amplitude_before, e.amplitude_after, opts.a_max)
             noise = 0.5 * min(e.amplitude_before, e.amplitude_after) + 0.2 * _DEG
             fit = fit_logistic_envelope(t[w], env_s[w], a, a_u, noise)
             if fit is not None:
-                out.append(EnvelopeFit(e.delta_e, 'jump', *fit[:2], a, a_u, fit[2], fit[3],
+                out.append(EnvelopeFit(jump, 'jump', *fit[:2], a, a_u, fit[2], fit[3],
                                        float(t[w][0])))
         # Dwells: stationary command for at least dwell_min.
         d = sweep_direction(t, np.asarray(cols.delta_e_cmd, float), 4.0, ao.direction_threshold)

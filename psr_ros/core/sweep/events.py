@@ -18,6 +18,7 @@ from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.sweep.features import _TRACE_RATE, classify, replaced
 from psr_ros.core.sweep.onset_fit import NORMAL_FORM, OnsetCurve, block_resamples, fit_curve
 from psr_ros.core.sweep.options import SweepAnalysisOptions
+from psr_ros.core.sweep.precursor import fit_precursor
 from psr_ros.core.sweep.results import (
     FIXED_POINT,
     BifurcationEvent,
@@ -490,6 +491,66 @@ def _locate_jump(bins: Sequence[BinSummary], k: int, a_old: float,
     return float(de[i]), float(t[i]), transit
 
 
+# Subcritical Hopf from the fixed point's wander (``precursor``): the bins from this far
+# behind the jump up to a bin before it; the Hopf looked for from _PRECURSOR_GRID[0] behind
+# the jump to _PRECURSOR_GRID[1] past it (rad); the divergence must carry an F statistic of
+# at least _PRECURSOR_MIN_F against a constant wander. Measured on 30 records per plant at
+# 1x and 2x (bench/eval_sweep_accuracy.py): 31-1300 where the fixed point slows down (the
+# Hawk twin, the Stuart-Landau plant), at most 15 where it does not (the tanh-envelope
+# plant, whose jump is its Hopf).
+_PRECURSOR_REACH = 8.0 * _DEG
+_PRECURSOR_GRID = (0.5 * _DEG, 3.0 * _DEG)
+_PRECURSOR_MIN_F = 20.0
+_PRECURSOR_MIN_LOCATED = 0.9  # share of the bootstrap resamples that must locate the Hopf
+
+
+def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: int,
+                    floor_index: int, opts: SweepAnalysisOptions,
+                    ) -> tuple[float, LocationUncertainty] | None:
+    """A subcritical Hopf where the wander of the fixed point left at bins[k] diverges.
+
+    The turbulence carries the state over the shrinking unstable cycle before the Hopf, so
+    the jump is early where the fixed point slows down critically; its wander still points
+    at the Hopf (``precursor``). Fitted to this direction's fixed-point bins from
+    ``_PRECURSOR_REACH`` behind the jump (not before bins[floor_index], past the previous
+    jump) up to a bin before it; the statistical error is the moving-block bootstrap of
+    those bins, the fit repeated on each resample.
+
+    Returns:
+        The Hopf and its error, or None where the wander shows no divergence (too few bins,
+        an F statistic below ``_PRECURSOR_MIN_F``, the Hopf at an end of its grid, or
+        located by fewer than ``_PRECURSOR_MIN_LOCATED`` of the resamples).
+    """
+    chosen = [b for b in bins[floor_index:k + 1] if b.kind == FIXED_POINT
+              and -_PRECURSOR_REACH <= direction * (b.delta_e - jump) <= -opts.bin_width]
+    if len(chosen) < 6:
+        return None
+    xs = np.array([b.delta_e for b in chosen])
+    ys = np.array([b.amplitude_rms for b in chosen]) ** 2
+    if not np.all(ys > 0.0):
+        return None
+    near, far = _PRECURSOR_GRID
+    low, high = (jump - near, jump + far) if direction > 0 else (jump - far, jump + near)
+    fit = fit_precursor(xs, ys, direction, low, high)
+    if fit is None or fit.at_edge or fit.significance < _PRECURSOR_MIN_F:
+        return None
+    statistical = math.nan
+    found = 0
+    if opts.onset_bootstrap:
+        rng = np.random.default_rng(opts.bootstrap_seed)
+        rows = block_resamples(np.zeros(xs.size, np.int64), opts.onset_bootstrap,
+                               opts.bootstrap_block, rng)
+        located = [f.hopf for f in (fit_precursor(xs[r], ys[r], direction, low, high)
+                                    for r in rows) if f is not None and not f.at_edge]
+        found = len(located)
+        # Resamples that put the Hopf at an end of the grid would be cut off the spread.
+        if found < max(2, math.ceil(_PRECURSOR_MIN_LOCATED * opts.onset_bootstrap)):
+            return None
+        statistical = float(np.std(located, ddof=1))
+    return fit.hopf, LocationUncertainty.combine(fit.hopf, statistical, 0.0,
+                                                 'precursor+bootstrap', found)
+
+
 def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             searches: dict[int, _OnsetSearch] | None = None) -> list[BifurcationEvent]:
     """Jumps and onsets of one direction's classified bins (in sweep order)."""
@@ -528,12 +589,14 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             typ, side = BifurcationKind.CYCLIC_FOLD, ''
         spread = math.hypot(opts.jump_transit_fraction * transit, opts.bin_width / math.sqrt(3.0))
         records = max(b.records for b in bins[max(0, k - 1): k + 2])
-        events.append(BifurcationEvent(typ, x, _trim_at(bins, x), direction, a_old, a_new,
+        located = x, LocationUncertainty.combine(x, spread, 0.0, 'bins+transit')
+        if typ == BifurcationKind.HOPF_SUBCRITICAL:
+            floor_index = max((j + 3 for j in jumps if j < k), default=0)
+            located = _precursor_hopf(bins, k, x, direction, floor_index, opts) or located
+        events.append(BifurcationEvent(typ, located[0], _trim_at(bins, located[0]), direction,
+                                       a_old, a_new,
                                        side if typ == BifurcationKind.HOPF_SUBCRITICAL else '',
-                                       t=t_j,
-                                       error=LocationUncertainty.combine(x, spread, 0.0,
-                                                                         'bins+transit'),
-                                       n_records=records))
+                                       t=t_j, error=located[1], n_records=records, jump=x))
     # Folds of the fixed-point branch: θ jumps between consecutive fixed-point bins.
     for k in range(n - 2):
         b0, b2 = bins[k], bins[k + 2]
@@ -551,7 +614,7 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
     # small cycles sit in the turbulence, so transitions closer than onset_window to one that
     # located an onset are that onset; a transition where none was found leaves the next one
     # of the flicker to try.
-    stops = [e.delta_e for e in events]
+    stops = [e.jump if math.isfinite(e.jump) else e.delta_e for e in events]
     visible: list[tuple[BifurcationEvent, float]] = []  # onsets and where their cycles appeared
     last = -math.inf
     for k in range(n - 1):
@@ -596,7 +659,8 @@ def _hysteresis(by_dir: dict[int, list[BinSummary]], events: Sequence[Bifurcatio
         else:
             runs.append([i])
     w = opts.bin_width
-    jumps = [e.delta_e for e in events if BifurcationKind(e.type).is_jump]
+    jumps = [e.jump if math.isfinite(e.jump) else e.delta_e for e in events
+             if BifurcationKind(e.type).is_jump]
     out = []
     for run in runs:
         lo = (run[0] - 0.5) * w

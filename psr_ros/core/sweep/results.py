@@ -198,7 +198,10 @@ class LocationUncertainty:
     plant, whose fixed point does not slow down), taken as uniform over the two bins around
     it (w/√3), with the part ``jump_transit_fraction`` of the δe the envelope took to cross
     between the attractors in quadrature. No record measures the escape's spread itself, so
-    this rule is conservative where the noise is weak. Folds of the fixed-point branch
+    this rule is conservative where the noise is weak. A subcritical Hopf located where the
+    fixed point's wander diverges (``method='precursor+bootstrap'``, ``precursor``): the
+    standard deviation of the divergence over a moving-block bootstrap of the fixed-point
+    bins, the fit repeated on each resample. Folds of the fixed-point branch
     (``method='bins'``): uniform over the two bins around it.
 
     ``bench/eval_sweep_accuracy.py`` measures the calibration of both (z-scores, coverage)
@@ -209,8 +212,8 @@ class LocationUncertainty:
         ci95: δe ∓ 1.96 standard errors, rad.
         statistical: Statistical part, rad.
         model: Model part, rad (0 for jumps).
-        method: ``bootstrap+model``, ``bins+transit`` or ``bins``.
-        replicates: Bootstrap resamples that located the onset (0 for jumps).
+        method: ``bootstrap+model``, ``precursor+bootstrap``, ``bins+transit`` or ``bins``.
+        replicates: Bootstrap resamples that located the point (0 for the bin rules).
     """
 
     standard_error: float
@@ -247,6 +250,10 @@ class BifurcationEvent:
         fit_single: This direction's own fit when ``fit`` is the joint one, else None.
         error: The location's uncertainty (None until ``analyze_bins`` computes it).
         n_records: Records whose bins located the event (several when records are pooled).
+        jump: Where the state jumped between attractors (jumps), rad, else nan. A cyclic
+            fold is located there; a subcritical Hopf beyond it where the fixed point's
+            wander shows where it diverges (``precursor``), since the turbulence carries the
+            state across early.
     """
 
     type: str
@@ -261,6 +268,7 @@ class BifurcationEvent:
     fit_single: OnsetFit | None = None
     error: LocationUncertainty | None = None
     n_records: int = 1
+    jump: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -349,6 +357,7 @@ class SweepAnalysis:
                  'amplitude_before_deg': deg(e.amplitude_before),
                  'amplitude_after_deg': deg(e.amplitude_after),
                  **({'cycles_on': e.cycles_on} if e.cycles_on else {}),
+                 **({'jump_delta_e_deg': deg(e.jump)} if math.isfinite(e.jump) else {}),
                  **error(e),
                  **({'onset_gain_deg2_per_deg': round(e.fit.gain / _DEG, 5),
                      'onset_standard_error_deg': error(e)['standard_error_deg'],
