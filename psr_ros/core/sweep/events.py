@@ -494,10 +494,10 @@ def _locate_jump(bins: Sequence[BinSummary], k: int, a_old: float,
 # Subcritical Hopf from the fixed point's wander (``precursor``): the bins from this far
 # behind the jump up to a bin before it; the Hopf looked for from _PRECURSOR_GRID[0] behind
 # the jump to _PRECURSOR_GRID[1] past it (rad); the divergence must carry an F statistic of
-# at least _PRECURSOR_MIN_F against a constant wander. Measured on 30 records per plant at
-# 1x and 2x (bench/eval_sweep_accuracy.py): 31-1300 where the fixed point slows down (the
-# Hawk twin, the Stuart-Landau plant), at most 15 where it does not (the tanh-envelope
-# plant, whose jump is its Hopf).
+# at least _PRECURSOR_MIN_F against a constant wander. On the records of
+# bench/eval_sweep_accuracy.py (30 per plant at 1x and 2x) it is 31-1750 where the fixed
+# point slows down (the Hawk twin, the Stuart-Landau plant), at most 15 where it does not
+# (the tanh-envelope plant, whose jump is its Hopf).
 _PRECURSOR_REACH = 8.0 * _DEG
 _PRECURSOR_GRID = (0.5 * _DEG, 3.0 * _DEG)
 _PRECURSOR_MIN_F = 20.0
