@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from helpers.sweep_cases import round_trip_analysis
 
 from psr_ros.figures.sweep import bifurcation_figure
@@ -25,3 +27,17 @@ def test_orbit_diagram_runs_as_the_sweep_and_shows_the_onset_fits() -> None:
     floor = bottom.get_ylim()[0]
     for line in fits:
         assert min(line.get_ydata()) > floor
+
+
+def test_the_wander_a_subcritical_hopf_was_located_from_is_drawn_up_to_it() -> None:
+    analysis = round_trip_analysis()
+    located = [e for e in analysis.bifurcations if e.precursor is not None]
+    assert located  # the Hawk twin's fixed point slows down towards its subcritical Hopf
+    bottom = bifurcation_figure(analysis).axes[1]
+    dashed = [line for line in bottom.get_lines() if line.get_linestyle() == '--']
+    assert len(dashed) == len(located)
+    for line, e in zip(dashed, located):
+        x = line.get_xdata()
+        # From the farthest bin fitted to just short of the Hopf, rising towards it.
+        assert abs(x[-1] - math.degrees(e.delta_e)) < 0.2
+        assert line.get_ydata()[-1] > 3.0 * line.get_ydata()[0]

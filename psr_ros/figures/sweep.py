@@ -99,6 +99,12 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
             if f.alternative is not None:  # the normal-form shape: the onset's model error
                 ax2.plot(np.degrees(xs), np.degrees(np.degrees(f.alternative.mean_square(xs))),
                          ':', color=color, lw=1.0)
+        if e.precursor is not None:  # the fixed point's wander up to where it diverges
+            p = e.precursor
+            far = p.delta_e_range[0] if p.side > 0 else p.delta_e_range[1]
+            xs = np.linspace(far, p.hopf - p.side * math.radians(0.1), 200)
+            ax2.plot(np.degrees(xs), np.degrees(np.degrees(p.mean_square(xs))), '--',
+                     color=color, lw=1.0)
         if e.error is not None and math.isfinite(e.error.standard_error):
             low, high = (math.degrees(v) for v in e.error.ci95)
             ax.plot([low, high], [math.degrees(e.theta)] * 2, '-', color=color, lw=2.0,

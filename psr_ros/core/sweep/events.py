@@ -18,7 +18,7 @@ from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.sweep.features import _TRACE_RATE, classify, replaced
 from psr_ros.core.sweep.onset_fit import NORMAL_FORM, OnsetCurve, block_resamples, fit_curve
 from psr_ros.core.sweep.options import SweepAnalysisOptions
-from psr_ros.core.sweep.precursor import fit_precursor
+from psr_ros.core.sweep.precursor import PrecursorFit, fit_precursor
 from psr_ros.core.sweep.results import (
     FIXED_POINT,
     BifurcationEvent,
@@ -506,7 +506,7 @@ _PRECURSOR_MIN_LOCATED = 0.9  # share of the bootstrap resamples that must locat
 
 def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: int,
                     floor_index: int, opts: SweepAnalysisOptions,
-                    ) -> tuple[float, LocationUncertainty] | None:
+                    ) -> tuple[float, LocationUncertainty, PrecursorFit | None] | None:
     """A subcritical Hopf where the wander of the fixed point left at bins[k] diverges.
 
     The turbulence carries the state over the shrinking unstable cycle before the Hopf, so
@@ -517,7 +517,7 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: 
     those bins, the fit repeated on each resample.
 
     Returns:
-        The Hopf and its error, or None where the wander shows no divergence (too few bins,
+        The Hopf, its error and the fit, or None where the wander shows no divergence (too few bins,
         an F statistic below ``_PRECURSOR_MIN_F``, the Hopf at an end of its grid, or
         located by fewer than ``_PRECURSOR_MIN_LOCATED`` of the resamples).
     """
@@ -548,7 +548,7 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: 
             return None
         statistical = float(np.std(located, ddof=1))
     return fit.hopf, LocationUncertainty.combine(fit.hopf, statistical, 0.0,
-                                                 'precursor+bootstrap', found)
+                                                 'precursor+bootstrap', found), fit
 
 
 def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
@@ -589,14 +589,17 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             typ, side = BifurcationKind.CYCLIC_FOLD, ''
         spread = math.hypot(opts.jump_transit_fraction * transit, opts.bin_width / math.sqrt(3.0))
         records = max(b.records for b in bins[max(0, k - 1): k + 2])
-        located = x, LocationUncertainty.combine(x, spread, 0.0, 'bins+transit')
+        located: tuple[float, LocationUncertainty, PrecursorFit | None] = (
+            x, LocationUncertainty.combine(x, spread, 0.0, 'bins+transit'), None)
         if typ == BifurcationKind.HOPF_SUBCRITICAL:
             floor_index = max((j + 3 for j in jumps if j < k), default=0)
             located = _precursor_hopf(bins, k, x, direction, floor_index, opts) or located
-        events.append(BifurcationEvent(typ, located[0], _trim_at(bins, located[0]), direction,
+        where, error, precursor = located
+        events.append(BifurcationEvent(typ, where, _trim_at(bins, where), direction,
                                        a_old, a_new,
                                        side if typ == BifurcationKind.HOPF_SUBCRITICAL else '',
-                                       t=t_j, error=located[1], n_records=records, jump=x))
+                                       t=t_j, error=error, n_records=records, jump=x,
+                                       precursor=precursor))
     # Folds of the fixed-point branch: θ jumps between consecutive fixed-point bins.
     for k in range(n - 2):
         b0, b2 = bins[k], bins[k + 2]

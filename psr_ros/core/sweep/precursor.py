@@ -41,7 +41,7 @@ __all__ = [
 ]
 
 _DEG = math.pi / 180.0
-_REWEIGHTS = 3  # IRLS passes after the first (weights from the data): enough to settle μ
+_REWEIGHTS = 3  # IRLS passes after the first, whose weights come from the data
 _NEAREST = 0.05 * _DEG  # a candidate δe_H at least this far past the nearest bin
 
 
@@ -57,6 +57,7 @@ class PrecursorFit:
         significance: F statistic of the divergence against a constant E[A²].
         at_edge: Whether δe_H is the first or last valid point of the grid (not located).
         n: Bins fitted.
+        delta_e_range: Lowest and highest bin fitted, rad.
     """
 
     hopf: float
@@ -66,6 +67,7 @@ class PrecursorFit:
     significance: float
     at_edge: bool
     n: int
+    delta_e_range: tuple[float, float]
 
     def mean_square(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """The fitted E[A²] on the bins' side of the Hopf, rad²."""
@@ -104,7 +106,7 @@ def _profile(x: NDArray[np.float64], y: NDArray[np.float64], side: int,
 
 def fit_precursor(delta_e: NDArray[np.float64], mean_square: NDArray[np.float64], side: int,
                   low: float, high: float, step: float = 0.01 * _DEG) -> PrecursorFit | None:
-    """Locate where the fixed point's wander diverges, δe_H in side·[low, high] of the bins.
+    """Locate where the fixed point's wander diverges: δe_H on a grid over [low, high].
 
     Args:
         delta_e: Fixed-point bins' centres, rad (all on one side of the Hopf).
@@ -118,7 +120,7 @@ def fit_precursor(delta_e: NDArray[np.float64], mean_square: NDArray[np.float64]
         The fit, or None if no δe_H of the grid lies past every bin.
 
     Raises:
-        InputError: For fewer than 4 bins, a non-positive mean square or an empty grid.
+        InputError: For fewer than 4 bins, a non-positive mean square or high ≤ low.
     """
     x = np.asarray(delta_e, float)
     y = np.asarray(mean_square, float)
@@ -140,4 +142,4 @@ def fit_precursor(delta_e: NDArray[np.float64], mean_square: NDArray[np.float64]
     finite = np.flatnonzero(np.isfinite(cost))
     at_edge = i in (int(finite[0]), int(finite[-1]))
     return PrecursorFit(float(grid[i]), float(floor[i]), float(gain[i]), side, significance,
-                        at_edge, int(x.size))
+                        at_edge, int(x.size), (float(x.min()), float(x.max())))

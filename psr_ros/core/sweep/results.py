@@ -12,6 +12,7 @@ import numpy as np
 
 from psr_ros.core.sweep.onset_fit import ROUNDED_RAMP, OnsetCurve, onset_shape
 from psr_ros.core.sweep.options import SweepAnalysisOptions
+from psr_ros.core.sweep.precursor import PrecursorFit
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -254,6 +255,7 @@ class BifurcationEvent:
             fold is located there; a subcritical Hopf beyond it where the fixed point's
             wander shows where it diverges (``precursor``), since the turbulence carries the
             state across early.
+        precursor: That divergence's fit where it located the subcritical Hopf, else None.
     """
 
     type: str
@@ -269,6 +271,7 @@ class BifurcationEvent:
     error: LocationUncertainty | None = None
     n_records: int = 1
     jump: float = math.nan
+    precursor: PrecursorFit | None = None
 
 
 @dataclass(frozen=True)
