@@ -338,6 +338,33 @@ def test_a_jump_without_critical_slowing_stays_the_hopf() -> None:
     assert abs(sub.delta_e - hopf) < 0.05 * DEG
 
 
+def test_a_merged_bin_that_holds_cycles_is_left_out_of_the_precursor() -> None:
+    # Pooled records escape at different δe: the merged bins just before the pooled jump
+    # hold some records' cycles. Their mean square belongs to neither attractor; kept, it
+    # pulls the divergence onto the end of its grid at the jump, and the early jump stays.
+    import psr_ros.core.sweep.events as ev
+
+    hopf, jump, floor, gain = -12.0 * DEG, -12.6 * DEG, 0.01 * DEG ** 2, 0.3 * DEG ** 3
+    cycle, wander = 5.7 * DEG, 0.5 * DEG
+    bins = []
+    for i, x in enumerate(np.arange(-20.0, -12.74, 0.25) * DEG):
+        mixed = x > jump - 0.6 * DEG  # the last two bins: one record already on the cycle
+        envelope = np.full(40, wander)
+        if mixed:
+            envelope[20:] = cycle
+        mean_square = floor + gain / (hopf - x) + (0.5 * cycle ** 2 if mixed else 0.0)
+        bins.append(BinSummary(1, i, float(x), 1800, 18.0, 0.0, 0.0, 0.0, 0.5,
+                               amplitude=wander, amplitude_rms=math.sqrt(mean_square),
+                               steadiness=0.4, amplitude_periodic=wander, omega=7.0,
+                               theta_max=math.nan, theta_min=math.nan, kind='fixed_point',
+                               trace=BinTrace(np.arange(40.0), np.full(40, x), envelope,
+                                              np.zeros(40)), records=2))
+    found = ev._precursor_hopf(bins, len(bins) - 1, jump, 0.5 * (wander + cycle), 1, 0,
+                               SweepAnalysisOptions())
+    assert found is not None
+    assert found[0] == pytest.approx(hopf, abs=0.011 * DEG)
+
+
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:
     # A live record: the small cycle's own fit strayed to -3.97 deg, within onset_window of
     # the large cycle's -6.39, though their cycles appeared 7 deg apart (-1.76, -8.76).

@@ -504,8 +504,16 @@ _PRECURSOR_MIN_F = 20.0
 _PRECURSOR_MIN_LOCATED = 0.9  # share of the bootstrap resamples that must locate the Hopf
 
 
-def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: int,
-                    floor_index: int, opts: SweepAnalysisOptions,
+def _reaches(trace: BinTrace, level: float) -> bool:
+    """Whether a bin's envelope, averaged over 1 s, reaches ``level`` (rad)."""
+    if trace.envelope.size == 0:
+        return False
+    width = max(1, int(round(_TRACE_RATE)))
+    return bool(np.any(uniform_filter1d(trace.envelope, size=width, mode='nearest') >= level))
+
+
+def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, midway: float,
+                    direction: int, floor_index: int, opts: SweepAnalysisOptions,
                     ) -> tuple[float, LocationUncertainty, PrecursorFit | None] | None:
     """A subcritical Hopf where the wander of the fixed point left at bins[k] diverges.
 
@@ -513,8 +521,10 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: 
     the jump is early where the fixed point slows down critically; its wander still points
     at the Hopf (``precursor``). Fitted to this direction's fixed-point bins from
     ``_PRECURSOR_REACH`` behind the jump (not before bins[floor_index], past the previous
-    jump) up to a bin before it; the statistical error is the moving-block bootstrap of
-    those bins, the fit repeated on each resample.
+    jump) up to a bin before it, leaving out any bin whose envelope (1-s average) reached
+    ``midway`` between the attractors: pooled records escape at different δe, so their
+    merged bins before the pooled jump may hold some records' cycles. The statistical error
+    is the moving-block bootstrap of those bins, the fit repeated on each resample.
 
     Returns:
         The Hopf, its error and the fit, or None where the wander shows no divergence (too few bins,
@@ -522,7 +532,8 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, direction: 
         located by fewer than ``_PRECURSOR_MIN_LOCATED`` of the resamples).
     """
     chosen = [b for b in bins[floor_index:k + 1] if b.kind == FIXED_POINT
-              and -_PRECURSOR_REACH <= direction * (b.delta_e - jump) <= -opts.bin_width]
+              and -_PRECURSOR_REACH <= direction * (b.delta_e - jump) <= -opts.bin_width
+              and not _reaches(b.trace, midway)]
     if len(chosen) < 6:
         return None
     xs = np.array([b.delta_e for b in chosen])
@@ -593,7 +604,8 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             x, LocationUncertainty.combine(x, spread, 0.0, 'bins+transit'), None)
         if typ == BifurcationKind.HOPF_SUBCRITICAL:
             floor_index = max((j + 3 for j in jumps if j < k), default=0)
-            located = _precursor_hopf(bins, k, x, direction, floor_index, opts) or located
+            located = _precursor_hopf(bins, k, x, 0.5 * (a_old + a_new), direction,
+                                      floor_index, opts) or located
         where, error, precursor = located
         events.append(BifurcationEvent(typ, where, _trim_at(bins, where), direction,
                                        a_old, a_new,
