@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import pytest
 from helpers.sweep_cases import round_trip_analysis
 
 from psr_ros.figures.sweep import bifurcation_figure
@@ -37,7 +39,10 @@ def test_the_wander_a_subcritical_hopf_was_located_from_is_drawn_up_to_it() -> N
     dashed = [line for line in bottom.get_lines() if line.get_linestyle() == '--']
     assert len(dashed) == len(located)
     for line, e in zip(dashed, located):
-        x = line.get_xdata()
-        # From the farthest bin fitted to just short of the Hopf, rising towards it.
-        assert abs(x[-1] - math.degrees(e.delta_e)) < 0.2
-        assert line.get_ydata()[-1] > 3.0 * line.get_ydata()[0]
+        assert e.precursor is not None
+        x, y = line.get_xdata(), line.get_ydata()
+        # From the farthest bin fitted, on the fixed point's side, rising towards the Hopf.
+        far = e.precursor.delta_e_range[0 if e.direction > 0 else 1]
+        assert x[0] == pytest.approx(math.degrees(far))
+        assert np.all(e.direction * (x - math.degrees(e.delta_e)) < 0.0)
+        assert np.all(np.diff(y) > 0.0)

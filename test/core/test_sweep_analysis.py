@@ -338,31 +338,61 @@ def test_a_jump_without_critical_slowing_stays_the_hopf() -> None:
     assert abs(sub.delta_e - hopf) < 0.05 * DEG
 
 
-def test_a_merged_bin_that_holds_cycles_is_left_out_of_the_precursor() -> None:
-    # Pooled records escape at different δe: the merged bins just before the pooled jump
-    # hold some records' cycles. Their mean square belongs to neither attractor; kept, it
-    # pulls the divergence onto the end of its grid at the jump, and the early jump stays.
-    import psr_ros.core.sweep.events as ev
-
-    hopf, jump, floor, gain = -12.0 * DEG, -12.6 * DEG, 0.01 * DEG ** 2, 0.3 * DEG ** 3
+def _wander_bins(direction: int, hopf: float, jump: float, mixed_within: float,
+                 ) -> tuple[list[BinSummary], float]:
+    """Fixed-point bins of one direction up to a subcritical jump: E[A²] = c + K/x exactly,
+    except that the bins within ``mixed_within`` of the jump hold a record on the cycle (as
+    merged bins of pooled records do). Returns the bins and the midway envelope."""
+    floor, gain = 0.01 * DEG ** 2, 0.3 * DEG ** 3
     cycle, wander = 5.7 * DEG, 0.5 * DEG
     bins = []
-    for i, x in enumerate(np.arange(-20.0, -12.74, 0.25) * DEG):
-        mixed = x > jump - 0.6 * DEG  # the last two bins: one record already on the cycle
+    for i, u in enumerate(np.arange(-7.5, -0.24, 0.25) * DEG):  # behind the jump
+        x = jump + direction * u
+        mixed = u > -mixed_within
         envelope = np.full(40, wander)
         if mixed:
             envelope[20:] = cycle
-        mean_square = floor + gain / (hopf - x) + (0.5 * cycle ** 2 if mixed else 0.0)
-        bins.append(BinSummary(1, i, float(x), 1800, 18.0, 0.0, 0.0, 0.0, 0.5,
+        mean_square = floor + gain / (direction * (hopf - x)) + (0.5 * cycle ** 2 if mixed
+                                                                   else 0.0)
+        bins.append(BinSummary(direction, i, float(x), 1800, 18.0, 0.0, 0.1 * x, 0.1 * x, 0.5,
                                amplitude=wander, amplitude_rms=math.sqrt(mean_square),
                                steadiness=0.4, amplitude_periodic=wander, omega=7.0,
                                theta_max=math.nan, theta_min=math.nan, kind='fixed_point',
                                trace=BinTrace(np.arange(40.0), np.full(40, x), envelope,
                                               np.zeros(40)), records=2))
-    found = ev._precursor_hopf(bins, len(bins) - 1, jump, 0.5 * (wander + cycle), 1, 0,
+    return bins, 0.5 * (wander + cycle)
+
+
+@pytest.mark.parametrize('direction', [1, -1])
+def test_a_merged_bin_that_holds_cycles_is_left_out_of_the_precursor(direction: int) -> None:
+    # Pooled records escape at different δe: the merged bins just before the pooled jump
+    # hold some records' cycles. Their mean square belongs to neither attractor; kept, it
+    # pulls the divergence onto the end of its grid at the jump, and the early jump stays.
+    import psr_ros.core.sweep.events as ev
+
+    hopf = -12.0 * DEG
+    jump = hopf - direction * 0.6 * DEG
+    bins, midway = _wander_bins(direction, hopf, jump, 0.8 * DEG)
+    found = ev._precursor_hopf(bins, len(bins) - 1, jump, midway, direction, 0,
                                SweepAnalysisOptions())
     assert found is not None
-    assert found[0] == pytest.approx(hopf, abs=0.011 * DEG)
+    where, theta, error, fit = found
+    assert where == pytest.approx(hopf, abs=0.011 * DEG)
+    assert theta == pytest.approx(0.1 * hopf, abs=1e-6)  # the trim's line, extrapolated
+    assert fit is not None and error.method == 'precursor+bootstrap'
+    low, high = error.ci95
+    assert low < where < high  # exact data still leave the grid's quantisation
+
+
+def test_without_a_bootstrap_the_precursor_is_not_trusted() -> None:
+    import psr_ros.core.sweep.events as ev
+
+    bins, midway = _wander_bins(1, -12.0 * DEG, -12.6 * DEG, 0.0)
+    for replicates in (0, 1):
+        assert ev._precursor_hopf(bins, len(bins) - 1, -12.6 * DEG, midway, 1, 0,
+                                  SweepAnalysisOptions(onset_bootstrap=replicates)) is None
+    assert ev._precursor_hopf(bins, len(bins) - 1, -12.6 * DEG, midway, 1, 0,
+                              SweepAnalysisOptions(onset_bootstrap=20)) is not None
 
 
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -331,7 +331,10 @@ def _transients(records: Sequence[SweepColumns], analysis: SweepAnalysis,
             grows = e.amplitude_after > e.amplitude_before
             w = (t >= e.t - (20.0 if grows else 0.0)) & (t <= e.t + 30.0)
             jump = e.jump if math.isfinite(e.jump) else e.delta_e
-            sets = sets_at(jump + e.direction * 0.3 * _DEG)
+            # Past the model's bifurcation too: a subcritical Hopf located from its precursor
+            # lies beyond the early jump, and the band of the unstable cycle reaches it.
+            past = e.direction * max(e.direction * jump, e.direction * e.delta_e)
+            sets = sets_at(past + e.direction * 0.3 * _DEG)
             a, a_u = _pick_pair(sets, e.amplitude_before, e.amplitude_after, opts.a_max)
             noise = 0.5 * min(e.amplitude_before, e.amplitude_after) + 0.2 * _DEG
             fit = fit_logistic_envelope(t[w], env_s[w], a, a_u, noise)
@@ -577,8 +580,9 @@ def build_model(records: SweepColumns | Sequence[SweepColumns],
         elif set(pair) == {_C, _FC}:
             bif_docs.append({'delta_e_deg': math.degrees(x), 'kind': 'hopf',
                              'cycles_on': 'higher' if b.kind == _FC else 'lower',
-                             'provenance': 'subcritical Hopf: jump of the sweep; the unstable '
-                                           'cycle is born here'})
+                             'provenance': 'subcritical Hopf: where the sweep\'s fixed point '
+                                           'diverges, else its jump; the unstable cycle is '
+                                           'born here'})
         elif set(pair) == {_F, _FC}:
             k = next(i for i, bd in enumerate(bands) if bd[0] in (a, b))
             a_node, how = fold_amplitudes[k]

@@ -29,7 +29,9 @@ Pipeline (one function per step, SI units and radians throughout):
 5. Events per direction: a jump of the amplitude by more than ``jump_min`` (1.5 deg) within
    two bins is a subcritical Hopf (fixed point -> cycle) or a cyclic fold (cycle -> fixed
    point or smaller cycle); it is located in time on the envelope, where it crosses midway
-   between the two attractors (``_locate_jump``), not at a bin. A continuous change between
+   between the two attractors (``_locate_jump``), not at a bin. Where the fixed point's wander
+   grows towards a subcritical jump, the turbulence carried the state across early, and the
+   Hopf is where that wander diverges (``precursor``). A continuous change between
    fixed point and cycle is a supercritical Hopf, located by the square-root law:
    ``A²(δe) = g max(0, ±(δe − δe_H))`` (onset gain g) is fitted over the bins near the onset
    and extrapolated to zero amplitude, not read from the first visible bin. Near the onset the

@@ -502,6 +502,7 @@ _PRECURSOR_REACH = 8.0 * _DEG
 _PRECURSOR_GRID = (0.5 * _DEG, 3.0 * _DEG)
 _PRECURSOR_MIN_F = 20.0
 _PRECURSOR_MIN_LOCATED = 0.9  # share of the bootstrap resamples that must locate the Hopf
+_PRECURSOR_STEP = 0.01 * _DEG  # grid step of the Hopf; its quantisation floors the error
 
 
 def _reaches(trace: BinTrace, level: float) -> bool:
@@ -514,7 +515,7 @@ def _reaches(trace: BinTrace, level: float) -> bool:
 
 def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, midway: float,
                     direction: int, floor_index: int, opts: SweepAnalysisOptions,
-                    ) -> tuple[float, LocationUncertainty, PrecursorFit | None] | None:
+                    ) -> tuple[float, float, LocationUncertainty, PrecursorFit | None] | None:
     """A subcritical Hopf where the wander of the fixed point left at bins[k] diverges.
 
     The turbulence carries the state over the shrinking unstable cycle before the Hopf, so
@@ -524,17 +525,20 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, midway: flo
     jump) up to a bin before it, leaving out any bin whose envelope (1-s average) reached
     ``midway`` between the attractors: pooled records escape at different δe, so their
     merged bins before the pooled jump may hold some records' cycles. The statistical error
-    is the moving-block bootstrap of those bins, the fit repeated on each resample.
+    is the moving-block bootstrap of those bins, the fit repeated on each resample; without
+    a bootstrap (``onset_bootstrap`` below 2) the gate cannot be checked and the jump stays.
+    The trim θ at the Hopf is extrapolated along the last 2 deg of fixed-point bins.
 
     Returns:
-        The Hopf, its error and the fit, or None where the wander shows no divergence (too few bins,
-        an F statistic below ``_PRECURSOR_MIN_F``, the Hopf at an end of its grid, or
-        located by fewer than ``_PRECURSOR_MIN_LOCATED`` of the resamples).
+        The Hopf, the trim there, its error and the fit, or None where the wander shows no
+        divergence (too few bins, an F statistic below ``_PRECURSOR_MIN_F``, the Hopf at an
+        end of its grid, or located by fewer than ``_PRECURSOR_MIN_LOCATED`` of the
+        resamples).
     """
     chosen = [b for b in bins[floor_index:k + 1] if b.kind == FIXED_POINT
               and -_PRECURSOR_REACH <= direction * (b.delta_e - jump) <= -opts.bin_width
               and not _reaches(b.trace, midway)]
-    if len(chosen) < 6:
+    if len(chosen) < 6 or opts.onset_bootstrap < 2:
         return None
     xs = np.array([b.delta_e for b in chosen])
     ys = np.array([b.amplitude_rms for b in chosen]) ** 2
@@ -542,24 +546,25 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, midway: flo
         return None
     near, far = _PRECURSOR_GRID
     low, high = (jump - near, jump + far) if direction > 0 else (jump - far, jump + near)
-    fit = fit_precursor(xs, ys, direction, low, high)
+    fit = fit_precursor(xs, ys, direction, low, high, _PRECURSOR_STEP)
     if fit is None or fit.at_edge or fit.significance < _PRECURSOR_MIN_F:
         return None
-    statistical = math.nan
-    found = 0
-    if opts.onset_bootstrap:
-        rng = np.random.default_rng(opts.bootstrap_seed)
-        rows = block_resamples(np.zeros(xs.size, np.int64), opts.onset_bootstrap,
-                               opts.bootstrap_block, rng)
-        located = [f.hopf for f in (fit_precursor(xs[r], ys[r], direction, low, high)
-                                    for r in rows) if f is not None and not f.at_edge]
-        found = len(located)
-        # Resamples that put the Hopf at an end of the grid would be cut off the spread.
-        if found < max(2, math.ceil(_PRECURSOR_MIN_LOCATED * opts.onset_bootstrap)):
-            return None
-        statistical = float(np.std(located, ddof=1))
-    return fit.hopf, LocationUncertainty.combine(fit.hopf, statistical, 0.0,
-                                                 'precursor+bootstrap', found), fit
+    rng = np.random.default_rng(opts.bootstrap_seed)
+    rows = block_resamples(np.zeros(xs.size, np.int64), opts.onset_bootstrap,
+                           opts.bootstrap_block, rng)
+    located = [f.hopf for f in (fit_precursor(xs[r], ys[r], direction, low, high,
+                                              _PRECURSOR_STEP) for r in rows)
+               if f is not None and not f.at_edge]
+    # Resamples that put the Hopf at an end of the grid would be cut off the spread.
+    if len(located) < max(2, math.ceil(_PRECURSOR_MIN_LOCATED * opts.onset_bootstrap)):
+        return None
+    statistical = math.hypot(float(np.std(located, ddof=1)), _PRECURSOR_STEP / math.sqrt(12.0))
+    near_jump = direction * (xs - xs[-1]) >= -2.0 * _DEG
+    thetas = np.array([b.theta_centre for b in chosen])[near_jump]
+    theta = (float(np.polyval(np.polyfit(xs[near_jump], thetas, 1), fit.hopf))
+             if np.count_nonzero(near_jump) >= 2 else float(thetas[-1]))
+    return fit.hopf, theta, LocationUncertainty.combine(
+        fit.hopf, statistical, 0.0, 'precursor+bootstrap', len(located)), fit
 
 
 def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
@@ -600,14 +605,15 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
             typ, side = BifurcationKind.CYCLIC_FOLD, ''
         spread = math.hypot(opts.jump_transit_fraction * transit, opts.bin_width / math.sqrt(3.0))
         records = max(b.records for b in bins[max(0, k - 1): k + 2])
-        located: tuple[float, LocationUncertainty, PrecursorFit | None] = (
-            x, LocationUncertainty.combine(x, spread, 0.0, 'bins+transit'), None)
+        located: tuple[float, float, LocationUncertainty, PrecursorFit | None] = (
+            x, _trim_at(bins, x), LocationUncertainty.combine(x, spread, 0.0, 'bins+transit'),
+            None)
         if typ == BifurcationKind.HOPF_SUBCRITICAL:
             floor_index = max((j + 3 for j in jumps if j < k), default=0)
             located = _precursor_hopf(bins, k, x, 0.5 * (a_old + a_new), direction,
                                       floor_index, opts) or located
-        where, error, precursor = located
-        events.append(BifurcationEvent(typ, where, _trim_at(bins, where), direction,
+        where, theta, error, precursor = located
+        events.append(BifurcationEvent(typ, where, theta, direction,
                                        a_old, a_new,
                                        side if typ == BifurcationKind.HOPF_SUBCRITICAL else '',
                                        t=t_j, error=error, n_records=records, jump=x,

@@ -15,9 +15,10 @@ while the wander's growth still points at δe_H. ``fit_precursor`` locates the d
 The fit is a gamma quasi-likelihood, since a bin's E[A²] averages a few independent
 stretches of the wander and so has a relative error: for each δe_H on a grid, (c, K) ≥ 0 by
 iteratively reweighted least squares with weights 1/μ², the residuals measured relative to
-μ. (Weights 1/y from the data, measured on the same 30 records per plant: the Hawk twin's
-Hopf at twice the paper's rate +0.22 instead of +0.15 deg late, the Stuart-Landau plant's at
-the paper's rate +0.01 instead of −0.08.) A rig whose fixed point does not slow down (the
+μ. (Weights 1/y from the data instead, in a diagnostic fit of the precursor alone on the 30
+records per plant of ``bench/eval_sweep_accuracy.py``: the Hawk twin's Hopf at twice the
+paper's rate +0.22 instead of +0.15 deg late, the Stuart-Landau plant's at the paper's rate
++0.01 instead of −0.08.) A rig whose fixed point does not slow down (the
 tanh-envelope plant) shows no divergence; ``PrecursorFit.significance``, the F statistic of
 K/x against a constant, tells the two apart.
 """
@@ -54,7 +55,8 @@ class PrecursorFit:
         floor: c, rad².
         gain: K, rad³ (the noise intensity over the damping slope).
         side: +1 if the Hopf lies above the bins, −1 below.
-        significance: F statistic of the divergence against a constant E[A²].
+        significance: F statistic of the divergence against E[A²] constant at the bins' mean
+            (one degree of freedom; a screening number, not a calibrated test).
         at_edge: Whether δe_H is the first or last valid point of the grid (not located).
         n: Bins fitted.
         delta_e_range: Lowest and highest bin fitted, rad.

@@ -251,10 +251,10 @@ class BifurcationEvent:
         fit_single: This direction's own fit when ``fit`` is the joint one, else None.
         error: The location's uncertainty (None until ``analyze_bins`` computes it).
         n_records: Records whose bins located the event (several when records are pooled).
-        jump: Where the state jumped between attractors (jumps), rad, else nan. A cyclic
-            fold is located there; a subcritical Hopf beyond it where the fixed point's
-            wander shows where it diverges (``precursor``), since the turbulence carries the
-            state across early.
+        jump: Where the state jumped between attractors (a subcritical Hopf or a cyclic
+            fold), rad, else nan. A cyclic fold is located there; a subcritical Hopf beyond
+            it where the fixed point's wander shows where it diverges (``precursor``), since
+            the turbulence carries the state across early.
         precursor: That divergence's fit where it located the subcritical Hopf, else None.
     """
 
