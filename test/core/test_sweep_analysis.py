@@ -395,6 +395,21 @@ def test_without_a_bootstrap_the_precursor_is_not_trusted() -> None:
                               SweepAnalysisOptions(onset_bootstrap=20)) is not None
 
 
+def test_merged_bins_keep_the_mean_square_of_their_records() -> None:
+    # The onset and precursor fits read A² = amplitude_rms²: a merged bin must carry the
+    # records' mean square, not the square of their mean RMS (low by Jensen's inequality).
+    import psr_ros.core.sweep.events as ev
+
+    trace = BinTrace(*(np.zeros(2) for _ in range(4)))
+    bins = [BinSummary(1, 3, 0.75 * DEG, 1800, duration, 0.0, 0.0, 0.0, 0.5, amplitude=rms,
+                       amplitude_rms=rms, steadiness=0.4, amplitude_periodic=rms, omega=7.0,
+                       theta_max=math.nan, theta_min=math.nan, kind='', trace=trace)
+            for rms, duration in ((1.0 * DEG, 10.0), (3.0 * DEG, 30.0))]
+    merged = ev._merge(bins)
+    assert merged.amplitude_rms ** 2 == pytest.approx((0.25 * 1.0 + 0.75 * 9.0) * DEG ** 2)
+    assert merged.amplitude == pytest.approx(2.5 * DEG) and merged.records == 2
+
+
 def test_onsets_whose_cycles_appear_far_apart_stay_two(monkeypatch: pytest.MonkeyPatch) -> None:
     # A live record: the small cycle's own fit strayed to -3.97 deg, within onset_window of
     # the large cycle's -6.39, though their cycles appeared 7 deg apart (-1.76, -8.76).

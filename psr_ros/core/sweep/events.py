@@ -752,8 +752,8 @@ def _merge(group: list[BinSummary]) -> BinSummary:
     w = np.array([b.duration for b in group])
     w = w / w.sum()
 
-    def avg(name: str) -> float:
-        v = np.array([getattr(b, name) for b in group], dtype=float)
+    def avg(name: str, power: int = 1) -> float:
+        v = np.array([getattr(b, name) for b in group], dtype=float) ** power
         ok = np.isfinite(v)
         return float(np.sum(v[ok] * w[ok]) / np.sum(w[ok])) if ok.any() else math.nan
 
@@ -764,6 +764,6 @@ def _merge(group: list[BinSummary]) -> BinSummary:
         first.direction, first.index, avg('delta_e'), sum(b.n for b in group),
         sum(b.duration for b in group), first.t_start, avg('theta_centre'), avg('theta_fixed'),
         avg('stationary_fraction'), avg('amplitude'),
-        math.sqrt(avg('amplitude_rms') ** 2), avg('steadiness'), avg('amplitude_periodic'),
+        math.sqrt(avg('amplitude_rms', 2)), avg('steadiness'), avg('amplitude_periodic'),
         avg('omega'), avg('theta_max'),
         avg('theta_min'), '', trace, sum(b.records for b in group))
