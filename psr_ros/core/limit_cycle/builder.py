@@ -330,7 +330,7 @@ def _transients(records: Sequence[SweepColumns], analysis: SweepAnalysis,
             # fold's ghost, which is no envelope of the model.
             grows = e.amplitude_after > e.amplitude_before
             w = (t >= e.t - (20.0 if grows else 0.0)) & (t <= e.t + 30.0)
-            jump = e.jump if math.isfinite(e.jump) else e.delta_e
+            jump = e.jumped_at
             # Past the model's bifurcation too: a subcritical Hopf located from its precursor
             # lies beyond the early jump, and the band of the unstable cycle reaches it.
             past = e.direction * max(e.direction * jump, e.direction * e.delta_e)

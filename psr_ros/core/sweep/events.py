@@ -635,7 +635,7 @@ def _events(bins: list[BinSummary], direction: int, opts: SweepAnalysisOptions,
     # small cycles sit in the turbulence, so transitions closer than onset_window to one that
     # located an onset are that onset; a transition where none was found leaves the next one
     # of the flicker to try.
-    stops = [e.jump if math.isfinite(e.jump) else e.delta_e for e in events]
+    stops = [e.jumped_at for e in events]
     visible: list[tuple[BifurcationEvent, float]] = []  # onsets and where their cycles appeared
     last = -math.inf
     for k in range(n - 1):
@@ -680,8 +680,7 @@ def _hysteresis(by_dir: dict[int, list[BinSummary]], events: Sequence[Bifurcatio
         else:
             runs.append([i])
     w = opts.bin_width
-    jumps = [e.jump if math.isfinite(e.jump) else e.delta_e for e in events
-             if BifurcationKind(e.type).is_jump]
+    jumps = [e.jumped_at for e in events if BifurcationKind(e.type).is_jump]
     out = []
     for run in runs:
         lo = (run[0] - 0.5) * w

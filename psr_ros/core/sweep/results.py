@@ -273,6 +273,11 @@ class BifurcationEvent:
     jump: float = math.nan
     precursor: PrecursorFit | None = None
 
+    @property
+    def jumped_at(self) -> float:
+        """Where the state left its attractor: the jump, or the location if there was none."""
+        return self.jump if math.isfinite(self.jump) else self.delta_e
+
 
 @dataclass(frozen=True)
 class HysteresisBand:
