@@ -6,17 +6,21 @@ the plant's exact bifurcation diagram, with the rig time used. Nothing is tuned 
 the run sees the plant only through the rig interface.
 
     PYTHONPATH=. python bench/eval_cbc.py [--seeds 0 1] [--rigs hawk_1dof stuart_landau_sub]
-        [--starts -2 -8 -19] [--tracking-error 6]
+        [--starts -2 -8 -19] [--tracking-error 6] [--set amplitude_start=0.8 ...] [--save DIR]
 
 ``--starts`` gives the cycle branches' starting deflections (deg; e.g. a prior sweep's Hopf
 points or the model table's), instead of the equilibrium branch's eigenvalue crossings;
-``--tracking-error`` overrides the rig's ``cbc.max_tracking_error_deg``.
+``--tracking-error`` overrides the rig's ``cbc.max_tracking_error_deg``; ``--set`` overrides a
+field of ``ContinuationOptions`` (angles in deg, as the bench prints them); ``--save`` writes
+each run's result (``CbcResult.to_dict``, SI units) to ``DIR/RIG_seedN.json``, so that special
+point fits can be compared offline on the same branches.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import time
 from pathlib import Path
@@ -34,6 +38,24 @@ RANGES = {'hawk_1dof': (-25.0, 0.0), 'stuart_landau_sub': (-20.0, -11.0),
           'stuart_landau_super': (-10.5, -4.0)}
 TARGETS = {'hopf_supercritical': 0.15, 'hopf_subcritical': 0.1, 'cyclic_fold': 0.1}
 OPEN_LOOP_BUDGET_MIN = 120.0  # two 60-minute open-loop sweeps
+# ContinuationOptions fields in rad, given in deg on the command line.
+ANGLE_OPTIONS = {'theta_step', 'max_delta_e_step', 'small_amplitude', 'amplitude_start',
+                 'amplitude_min', 'amplitude_max'}
+
+
+def continuation_overrides(settings: list[str]) -> dict[str, float | int]:
+    """``NAME=VALUE`` settings as ContinuationOptions keyword arguments (angles to rad)."""
+    fields = {f.name: f for f in dataclasses.fields(ContinuationOptions)}
+    out: dict[str, float | int] = {}
+    for setting in settings:
+        name, sep, text = setting.partition('=')
+        if not sep or name not in fields or name == 'delta_e_range':
+            known = ', '.join(n for n in fields if n != 'delta_e_range')
+            raise SystemExit(f'--set {setting!r}: expected NAME=VALUE with NAME one of {known}')
+        value = float(text)
+        out[name] = int(value) if fields[name].type in (int, 'int') else \
+            value * DEG if name in ANGLE_OPTIONS else value
+    return out
 
 
 def _curve_distance(gt, p) -> float:
@@ -84,19 +106,24 @@ def _delta_e_error(gt, p) -> float:
 
 
 def evaluate(name: str, seed: int, starts: list[float] | None = None,
-             tracking_error: float | None = None) -> dict[str, float]:
+             tracking_error: float | None = None,
+             options: dict[str, float | int] | None = None,
+             save: Path | None = None) -> dict[str, float]:
     rig = load_rig_config(RIGS / f'{name}.yaml')
     if tracking_error is not None:
         assert rig.cbc is not None
         rig = dataclasses.replace(rig, cbc=dataclasses.replace(
             rig.cbc, max_tracking_error=tracking_error * DEG))
     lo, hi = RANGES[name]
-    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG)),
+    plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG), **(options or {})),  # type: ignore[arg-type]
                    cycle_starts=None if starts is None else tuple(
                        s * DEG for s in starts if lo <= s <= hi))
     t0 = time.time()
     res = simulate_cbc(rig, plan, seed=seed)
     wall = time.time() - t0
+    if save is not None:
+        save.mkdir(parents=True, exist_ok=True)
+        (save / f'{name}_seed{seed}.json').write_text(json.dumps(res.to_dict()))
     gt = plant_from_config(rig).ground_truth()
     print(f'\n=== {name}, seed {seed}: rig time {res.rig_time / 60:.1f} min '
           f'(budget {OPEN_LOOP_BUDGET_MIN:.0f}), wall {wall:.0f} s, success {res.success}')
@@ -173,11 +200,17 @@ def main() -> None:
                     help='cycle-branch starts, deg (default: eigenvalue crossings)')
     ap.add_argument('--tracking-error', type=float, metavar='DEG',
                     help='loss-of-lock limit, deg (default: the rig config)')
+    ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                    help='override a ContinuationOptions field (angles in deg); repeatable')
+    ap.add_argument('--save', type=Path, metavar='DIR',
+                    help='write each run\'s result to DIR/RIG_seedN.json')
     args = ap.parse_args()
+    options = continuation_overrides(args.set)
     rows = {}
     for name in args.rigs:
         for seed in args.seeds:
-            rows[(name, seed)] = evaluate(name, seed, args.starts, args.tracking_error)
+            rows[(name, seed)] = evaluate(name, seed, args.starts, args.tracking_error, options,
+                                          args.save)
     print('\nsummary (errors in deg of δe; rig time in min, budget 120):')
     for (name, seed), row in rows.items():
         print(f'  {name} seed {seed}: ' + ', '.join(
