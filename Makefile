@@ -41,8 +41,11 @@ demo: setup
 # module fixtures are built once). The live tests mostly wait on the emulated rig, and the
 # niced workers fill that idle time without starving them. The niced group's report follows.
 # Exit status 5 (nothing collected, e.g. PYTEST_ARGS naming one group's tests) is no failure.
+# One BLAS thread per process: the test processes already fill both cores, and OpenBLAS's
+# threads would only spin against them (test/core/test_identification.py alone: 71 -> 62 s
+# wall, 118 -> 58 s CPU).
 test: setup
-	@log=$$(mktemp); \
+	@export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1; log=$$(mktemp); \
 	nice -n 19 $(VPY) -m pytest -m 'not live' -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS) \
 		> $$log 2>&1 & background=$$!; \
 	$(VPY) -m pytest -m live $(PYTEST_ARGS); live=$$?; \

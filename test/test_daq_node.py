@@ -61,11 +61,14 @@ def test_header_stamps_are_ros_time_at_1_khz_and_rig_stamps_keep_the_spacing(
         assert ros.wait_for_messages(received, 500, timeout=20)
         ros.spin_for(2.0)   # the clock mapping settles on its first windows
         first = len(received)
+        # 2 s of samples, longer if a loaded host's subscriber missed many (the seq gaps
+        # below): the test is about their stamps, not about how many this subscriber kept.
         ros.spin_for(2.0)
+        assert ros.wait_for_messages(received, first + 1000, timeout=10.0), len(received) - first
     finally:
         emulator.stop()
     window = received[first:]
-    assert len(window) > 1000
+    assert len(window) >= 1000
     rig_ns = np.array([m.rig_stamp.sec * 10**9 + m.rig_stamp.nanosec for m, _ in window])
     header_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
                           for m, _ in window])

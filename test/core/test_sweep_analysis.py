@@ -298,13 +298,14 @@ def test_a_normal_form_onset_is_found_behind_its_wanders_tail() -> None:
         assert low <= hopf <= high
 
 
-def _subcritical_on(rig_name: str, seed: int) -> tuple[float, BifurcationEvent, SweepAnalysis]:
-    """The true subcritical Hopf of a test plant and the increasing leg's, at twice the
-    paper's rate."""
+def _subcritical_on(rig_name: str, seed: int, start: float = 0.0,
+                    ) -> tuple[float, BifurcationEvent, SweepAnalysis]:
+    """The true subcritical Hopf of a test plant and the increasing leg's, from a round trip
+    start → −25 deg → start (rad) at twice the paper's rate."""
     rig = load_rig_config(config_directory() / 'rigs' / f'{rig_name}.yaml')
     (hopf,) = [p.delta_e for p in plant_from_config(rig).ground_truth().points
                if p.kind == 'hopf_subcritical']
-    profile = SweepProfile.round_trip(0.0, -25.0 * DEG, 2.0 * PAPER_RATE)
+    profile = SweepProfile.round_trip(start, -25.0 * DEG, 2.0 * PAPER_RATE)
     res = analyze_sweep(simulate_record(profile, rig, seed=seed).columns())
     (sub,) = [e for e in res.bifurcations if e.type == 'hopf_subcritical']
     return hopf, sub, res
@@ -331,8 +332,9 @@ def test_a_subcritical_hopf_is_located_where_the_wander_diverges_not_at_the_earl
 
 def test_a_jump_without_critical_slowing_stays_the_hopf() -> None:
     # The tanh-envelope plant's fixed point keeps its damping up to the Hopf: its wander does
-    # not grow, the jump is the Hopf (within 0.02 deg) and the bin rule its error.
-    hopf, sub, _ = _subcritical_on('hawk_tanh_envelope', 1)
+    # not grow, the jump is the Hopf (within 0.05 deg) and the bin rule its error. The round
+    # trip covers the cycles' band and 4-5 deg on either side, not the onsets.
+    hopf, sub, _ = _subcritical_on('hawk_tanh_envelope', 1, start=-14.0 * DEG)
     assert sub.error is not None and sub.error.method == 'bins+transit'
     assert sub.delta_e == sub.jump
     assert abs(sub.delta_e - hopf) < 0.05 * DEG
