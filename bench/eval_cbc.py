@@ -52,7 +52,10 @@ def continuation_overrides(settings: list[str]) -> dict[str, float | int]:
         if not sep or name not in fields or name == 'delta_e_range':
             known = ', '.join(n for n in fields if n != 'delta_e_range')
             raise SystemExit(f'--set {setting!r}: expected NAME=VALUE with NAME one of {known}')
-        value = float(text)
+        try:
+            value = float(text)
+        except ValueError:
+            raise SystemExit(f'--set {setting!r}: {name} takes a number') from None
         out[name] = int(value) if fields[name].type in (int, 'int') else \
             value * DEG if name in ANGLE_OPTIONS else value
     return out
