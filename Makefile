@@ -20,9 +20,7 @@ setup: $(VENV)/.psr_ros-installed
 $(VENV)/.deps-installed: requirements/lock.txt tools/check_platform.sh
 	@tools/check_platform.sh "$(PYTHON)"
 	@[ -x $(VPY) ] || "$(PYTHON)" -m venv $(VENV)
-	@# --no-compile: bytecode is written on first import, for the modules that are imported,
-	@# instead of for every file of every wheel (the install: 108 -> 59 s on 2 cores).
-	$(VPY) -m pip install --quiet --no-compile --disable-pip-version-check -r requirements/lock.txt
+	$(VPY) -m pip install --quiet --disable-pip-version-check -r requirements/lock.txt
 	@touch $@
 
 $(VENV)/.interfaces-built: $(VENV)/.deps-installed $(INTERFACE_SOURCES) tools/build_interfaces.sh
