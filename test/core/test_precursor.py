@@ -42,6 +42,51 @@ def test_the_divergence_of_a_noisy_wander_is_found_where_it_is(side: int) -> Non
     assert float(np.std(found)) < 0.2
 
 
+def _ornstein_uhlenbeck_bins(hopf_deg: float, side: int, seed: int,
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """Mean |z|² of bins of a noisy linear oscillator whose damping vanishes at the Hopf.
+
+    An oracle that shares nothing with the fit or the emulator plants: each bin (36 s, as a
+    0.25-deg bin at the paper's sweep rate) simulates dz = −σ z dt + √(2D) dW exactly (its
+    AR(1) discretisation), σ = s (δe_H − δe) side, plus a white sensor floor, so that
+    E|z|² = c + D/σ follows from the Fokker-Planck equation, not from the law under test.
+    """
+    rng = np.random.default_rng(seed)
+    x_deg = np.arange(0.5, 8.01, 0.25)
+    sigma = 1.0 * x_deg                     # 1/s: 1 1/s per deg of δe
+    intensity, floor = 0.04 * DEG ** 2, 0.01 * DEG ** 2   # D (rad²/s) and c (rad²)
+    dt, steps = 0.01, 3600
+    decay = np.exp(-sigma * dt)
+    kick = np.sqrt(intensity / sigma * (1.0 - decay ** 2) / 2.0)   # per real component
+    z = np.sqrt(intensity / sigma / 2.0) * (rng.standard_normal(x_deg.size)
+                                            + 1j * rng.standard_normal(x_deg.size))
+    total = np.zeros(x_deg.size)
+    for _ in range(steps):
+        z = decay * z + kick * (rng.standard_normal(x_deg.size)
+                                + 1j * rng.standard_normal(x_deg.size))
+        sensed = z + math.sqrt(floor / 2.0) * (rng.standard_normal(x_deg.size)
+                                               + 1j * rng.standard_normal(x_deg.size))
+        total += np.abs(sensed) ** 2
+    return (hopf_deg - side * x_deg) * DEG, total / steps
+
+
+@pytest.mark.parametrize('side', [1, -1])
+def test_the_hopf_of_a_simulated_linear_wander_is_found(side: int) -> None:
+    hopf = -12.0
+    found = []
+    for seed in range(16):
+        x, y = _ornstein_uhlenbeck_bins(hopf, side, seed)
+        jump = (hopf - side * 0.5) * DEG
+        low, high = sorted((jump - side * 0.5 * DEG, jump + side * 3.0 * DEG))
+        fit = fit_precursor(x, y, side, low, high)
+        assert fit is not None and not fit.at_edge and fit.significance > 20.0
+        found.append(fit.hopf / DEG - hopf)
+    # Unbiased: the mean is within 0.01 deg of the truth, its own standard error 0.04 deg
+    # (spread 0.15 deg over the 16 records).
+    assert abs(float(np.mean(found))) < 0.1, np.round(found, 3)
+    assert float(np.std(found)) < 0.25, np.round(found, 3)
+
+
 def test_a_wander_that_does_not_grow_is_not_significant() -> None:
     rng = np.random.default_rng(3)
     x = np.arange(-27.0, -19.74, 0.25) * DEG
