@@ -18,7 +18,7 @@ from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.sweep.features import _TRACE_RATE, classify, replaced
 from psr_ros.core.sweep.onset_fit import NORMAL_FORM, OnsetCurve, block_resamples, fit_curve
 from psr_ros.core.sweep.options import SweepAnalysisOptions
-from psr_ros.core.sweep.precursor import PrecursorFit, fit_precursor
+from psr_ros.core.sweep.precursor import GRID_STEP, PrecursorFit, fit_precursor
 from psr_ros.core.sweep.results import (
     FIXED_POINT,
     BifurcationEvent,
@@ -502,7 +502,6 @@ _PRECURSOR_REACH = 8.0 * _DEG
 _PRECURSOR_GRID = (0.5 * _DEG, 3.0 * _DEG)
 _PRECURSOR_MIN_F = 20.0
 _PRECURSOR_MIN_LOCATED = 0.9  # share of the bootstrap resamples that must locate the Hopf
-_PRECURSOR_STEP = 0.01 * _DEG  # grid step of the Hopf; its quantisation floors the error
 
 
 def _reaches(trace: BinTrace, level: float) -> bool:
@@ -546,19 +545,19 @@ def _precursor_hopf(bins: Sequence[BinSummary], k: int, jump: float, midway: flo
         return None
     near, far = _PRECURSOR_GRID
     low, high = (jump - near, jump + far) if direction > 0 else (jump - far, jump + near)
-    fit = fit_precursor(xs, ys, direction, low, high, _PRECURSOR_STEP)
+    fit = fit_precursor(xs, ys, direction, low, high)
     if fit is None or fit.at_edge or fit.significance < _PRECURSOR_MIN_F:
         return None
     rng = np.random.default_rng(opts.bootstrap_seed)
     rows = block_resamples(np.zeros(xs.size, np.int64), opts.onset_bootstrap,
                            opts.bootstrap_block, rng)
-    located = [f.hopf for f in (fit_precursor(xs[r], ys[r], direction, low, high,
-                                              _PRECURSOR_STEP) for r in rows)
+    located = [f.hopf for f in (fit_precursor(xs[r], ys[r], direction, low, high)
+                                for r in rows)
                if f is not None and not f.at_edge]
     # Resamples that put the Hopf at an end of the grid would be cut off the spread.
     if len(located) < max(2, math.ceil(_PRECURSOR_MIN_LOCATED * opts.onset_bootstrap)):
         return None
-    statistical = math.hypot(float(np.std(located, ddof=1)), _PRECURSOR_STEP / math.sqrt(12.0))
+    statistical = math.hypot(float(np.std(located, ddof=1)), GRID_STEP / math.sqrt(12.0))
     near_jump = direction * (xs - xs[-1]) >= -2.0 * _DEG
     thetas = np.array([b.theta_centre for b in chosen])[near_jump]
     theta = (float(np.polyval(np.polyfit(xs[near_jump], thetas, 1), fit.hopf))

@@ -37,11 +37,13 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    'GRID_STEP',
     'PrecursorFit',
     'fit_precursor',
 ]
 
 _DEG = math.pi / 180.0
+GRID_STEP = 0.01 * _DEG  # default step of the δe_H grid, rad; its quantisation floors an error
 _REWEIGHTS = 3  # IRLS passes after the first, whose weights come from the data
 _NEAREST = 0.05 * _DEG  # a candidate δe_H at least this far past the nearest bin
 
@@ -107,7 +109,7 @@ def _profile(x: NDArray[np.float64], y: NDArray[np.float64], side: int,
 
 
 def fit_precursor(delta_e: NDArray[np.float64], mean_square: NDArray[np.float64], side: int,
-                  low: float, high: float, step: float = 0.01 * _DEG) -> PrecursorFit | None:
+                  low: float, high: float, step: float = GRID_STEP) -> PrecursorFit | None:
     """Locate where the fixed point's wander diverges: δe_H on a grid over [low, high].
 
     Args:
