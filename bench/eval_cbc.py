@@ -6,12 +6,14 @@ the plant's exact bifurcation diagram, with the rig time used. Nothing is tuned 
 the run sees the plant only through the rig interface.
 
     PYTHONPATH=. python bench/eval_cbc.py [--seeds 0 1] [--rigs hawk_1dof stuart_landau_sub]
-        [--starts -2 -8 -19] [--tracking-error 6] [--set amplitude_start=0.8 ...] [--save DIR]
+        [--starts -2 -8 -19] [--tracking-error 6] [--set amplitude_start=0.8 ...]
+        [--measure z_converged=1 ...] [--save DIR]
 
 ``--starts`` gives the cycle branches' starting deflections (deg; e.g. a prior sweep's Hopf
 points or the model table's), instead of the equilibrium branch's eigenvalue crossings;
 ``--tracking-error`` overrides the rig's ``cbc.max_tracking_error_deg``; ``--set`` overrides a
-field of ``ContinuationOptions`` (angles in deg, as the bench prints them); ``--save`` writes
+field of ``ContinuationOptions`` and ``--measure`` one of ``MeasurementOptions`` (angles in
+deg, as the bench prints them); ``--save`` writes
 each run's result (``CbcResult.to_dict``, SI units) to ``DIR/RIG_seedN.json``, so that special
 point fits can be compared offline on the same branches.
 """
@@ -29,6 +31,7 @@ import numpy as np
 
 from psr_ros.core.cbc.branch import ContinuationOptions
 from psr_ros.core.cbc.run import CbcPlan, simulate_cbc
+from psr_ros.core.cbc.solver import MeasurementOptions
 from psr_ros.core.emulation.plant_family import plant_from_config
 from psr_ros.core.rig.config import load_rig_config
 
@@ -38,26 +41,30 @@ RANGES = {'hawk_1dof': (-25.0, 0.0), 'stuart_landau_sub': (-20.0, -11.0),
           'stuart_landau_super': (-10.5, -4.0)}
 TARGETS = {'hopf_supercritical': 0.15, 'hopf_subcritical': 0.1, 'cyclic_fold': 0.1}
 OPEN_LOOP_BUDGET_MIN = 120.0  # two 60-minute open-loop sweeps
-# ContinuationOptions fields in rad, given in deg on the command line.
+# Option fields in rad, given in deg on the command line.
 ANGLE_OPTIONS = {'theta_step', 'max_delta_e_step', 'small_amplitude', 'amplitude_start',
                  'amplitude_min', 'amplitude_max'}
+ANGLE_MEASUREMENTS = {'step_amplitude', 'tolerance', 'fd_amplitude', 'fd_delta_e',
+                      'max_step_delta_e', 'settled_delta_e', 'probe_amplitude'}
 
 
-def continuation_overrides(settings: list[str]) -> dict[str, float | int]:
-    """``NAME=VALUE`` settings as ContinuationOptions keyword arguments (angles to rad)."""
-    fields = {f.name: f for f in dataclasses.fields(ContinuationOptions)}
+def option_overrides(settings: list[str], options: type = ContinuationOptions,
+                     angles: set[str] = ANGLE_OPTIONS, flag: str = '--set',
+                     ) -> dict[str, float | int]:
+    """``NAME=VALUE`` settings as keyword arguments of an options dataclass (angles to rad)."""
+    fields = {f.name: f for f in dataclasses.fields(options) if f.name != 'delta_e_range'}
     out: dict[str, float | int] = {}
     for setting in settings:
         name, sep, text = setting.partition('=')
-        if not sep or name not in fields or name == 'delta_e_range':
-            known = ', '.join(n for n in fields if n != 'delta_e_range')
-            raise SystemExit(f'--set {setting!r}: expected NAME=VALUE with NAME one of {known}')
+        if not sep or name not in fields:
+            raise SystemExit(f'{flag} {setting!r}: expected NAME=VALUE with NAME one of '
+                             f'{", ".join(fields)}')
         try:
             value = float(text)
         except ValueError:
-            raise SystemExit(f'--set {setting!r}: {name} takes a number') from None
+            raise SystemExit(f'{flag} {setting!r}: {name} takes a number') from None
         out[name] = int(value) if fields[name].type in (int, 'int') else \
-            value * DEG if name in ANGLE_OPTIONS else value
+            value * DEG if name in angles else value
     return out
 
 
@@ -111,7 +118,8 @@ def _delta_e_error(gt, p) -> float:
 def evaluate(name: str, seed: int, starts: list[float] | None = None,
              tracking_error: float | None = None,
              options: dict[str, float | int] | None = None,
-             save: Path | None = None) -> dict[str, float]:
+             save: Path | None = None,
+             measurement: dict[str, float | int] | None = None) -> dict[str, float]:
     rig = load_rig_config(RIGS / f'{name}.yaml')
     if tracking_error is not None:
         assert rig.cbc is not None
@@ -119,6 +127,7 @@ def evaluate(name: str, seed: int, starts: list[float] | None = None,
             rig.cbc, max_tracking_error=tracking_error * DEG))
     lo, hi = RANGES[name]
     plan = CbcPlan(ContinuationOptions((lo * DEG, hi * DEG), **(options or {})),  # type: ignore[arg-type]
+                   measurement=MeasurementOptions(**(measurement or {})),  # type: ignore[arg-type]
                    cycle_starts=None if starts is None else tuple(
                        s * DEG for s in starts if lo <= s <= hi))
     t0 = time.time()
@@ -205,15 +214,19 @@ def main() -> None:
                     help='loss-of-lock limit, deg (default: the rig config)')
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                     help='override a ContinuationOptions field (angles in deg); repeatable')
+    ap.add_argument('--measure', action='append', default=[], metavar='NAME=VALUE',
+                    help='override a MeasurementOptions field (angles in deg); repeatable')
     ap.add_argument('--save', type=Path, metavar='DIR',
                     help='write each run\'s result to DIR/RIG_seedN.json')
     args = ap.parse_args()
-    options = continuation_overrides(args.set)
+    options = option_overrides(args.set)
+    measurement = option_overrides(args.measure, MeasurementOptions, ANGLE_MEASUREMENTS,
+                                   '--measure')
     rows = {}
     for name in args.rigs:
         for seed in args.seeds:
             rows[(name, seed)] = evaluate(name, seed, args.starts, args.tracking_error, options,
-                                          args.save)
+                                          args.save, measurement)
     print('\nsummary (errors in deg of δe; rig time in min, budget 120):')
     for (name, seed), row in rows.items():
         print(f'  {name} seed {seed}: ' + ', '.join(
