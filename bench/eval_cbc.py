@@ -115,6 +115,26 @@ def _delta_e_error(gt, p) -> float:
     return float(best)
 
 
+def match_special_points(truths, found) -> dict[int, object]:
+    """The found point that stands for each true one (keyed by ``id``), if any.
+
+    A found point belongs to the nearest true point of its kind (in δe); of several, a truth
+    keeps the nearest. Matching each truth to its nearest found point instead counted one
+    point for two truths: the small cycle's Hopf point as the large one's too, when the large
+    cycle's branch was missing.
+    """
+    out: dict[int, object] = {}
+    for s in found:
+        owner = min((g for g in truths if g.kind == s.kind),
+                    key=lambda g: abs(g.delta_e - s.delta_e), default=None)
+        if owner is None:
+            continue
+        held = out.get(id(owner))
+        if held is None or abs(s.delta_e - owner.delta_e) < abs(held.delta_e - owner.delta_e):
+            out[id(owner)] = s
+    return out
+
+
 def evaluate(name: str, seed: int, starts: list[float] | None = None,
              tracking_error: float | None = None,
              options: dict[str, float | int] | None = None,
@@ -175,17 +195,15 @@ def evaluate(name: str, seed: int, starts: list[float] | None = None,
                   f'{br:15s} stable {p.stable!s:5} (truth {ts!s:5}) residual '
                   f'{p.residual / DEG:.3f}±{p.noise_level / DEG:.3f} deg')
     print('  special points (deg of δe):')
-    for gp in gt.points:
-        lo_b, hi_b = lo * DEG, hi * DEG
-        if not lo_b <= gp.delta_e <= hi_b:
-            continue
+    truths = [g for g in gt.points if lo * DEG <= g.delta_e <= hi * DEG]
+    matches = match_special_points(truths, res.special_points)
+    for gp in truths:
         kind = gp.kind
-        found = [s for s in res.special_points if s.kind == kind]
-        if not found:
+        s = matches.get(id(gp))
+        if s is None:
             print(f'    {kind:19s} truth {gp.delta_e / DEG:7.2f}: NOT FOUND')
             row[f'{kind}@{gp.delta_e / DEG:g}'] = math.nan
             continue
-        s = min(found, key=lambda s: abs(s.delta_e - gp.delta_e))
         e = (s.delta_e - gp.delta_e) / DEG
         target = TARGETS[kind]
         cc = '' if math.isnan(s.cross_check) else f', eigenvalue cross-check ' \
