@@ -13,9 +13,9 @@ the run sees the plant only through the rig interface.
 points or the model table's), instead of the equilibrium branch's eigenvalue crossings;
 ``--tracking-error`` overrides the rig's ``cbc.max_tracking_error_deg``; ``--set`` overrides a
 field of ``ContinuationOptions`` and ``--measure`` one of ``MeasurementOptions`` (angles in
-deg, as the bench prints them); ``--save`` writes
-each run's result (``CbcResult.to_dict``, SI units) to ``DIR/RIG_seedN.json``, so that special
-point fits can be compared offline on the same branches.
+deg, as the bench prints them); ``--save`` writes each run's result (``CbcResult.to_dict``,
+SI units) to ``DIR/RIG_seedN.json``, so that special point fits can be compared offline on
+the same branches. Each found special point counts for the nearest true one of its kind.
 """
 
 from __future__ import annotations

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from eval_cbc import ANGLE_MEASUREMENTS, option_overrides
 
+# The branch's own conversion of a solution, so that the bench scores what a branch reports.
 from psr_ros.core.cbc.branch import _cycle_point
 from psr_ros.core.cbc.controller import design_controller
 from psr_ros.core.cbc.emulated_rig import SimulatedRig
