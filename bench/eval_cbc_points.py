@@ -103,6 +103,8 @@ def main() -> None:
         converged.append(ok)
         print(f'seed {seed:2d}: error {e / DEG:+.3f} deg, standard error {se / DEG:.3f}'
               f'{"" if ok else " (not converged)"}')
+    if len(errors) < 2:
+        raise SystemExit(f'{len(errors)} seed(s) scored ({aborted} aborted): a spread needs two')
     err, bars = np.array(errors), np.array(stderrs)
     z = err / bars
     print(f'{args.rig} {args.branch}, A = {args.amplitude:g} deg from δe₀ = {args.guess:g} deg'
