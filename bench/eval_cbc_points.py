@@ -74,15 +74,20 @@ def solve_once(rig_name: str, branch: str, amplitude: float, guess: float, seed:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--rig', default='stuart_landau_sub')
-    ap.add_argument('--branch', default='large_unstable', choices=BRANCHES)
-    ap.add_argument('--amplitude', type=float, default=1.0, metavar='DEG')
-    ap.add_argument('--guess', type=float, default=-12.0, metavar='DEG')
-    ap.add_argument('--omega', type=float, metavar='RAD_S')
-    ap.add_argument('--prior', type=float, nargs=2, metavar=('A_DEG', 'DELTA_E_DEG'))
-    ap.add_argument('--seeds', type=int, default=24)
-    ap.add_argument('--calm', action='store_true')
-    ap.add_argument('--measure', action='append', default=[], metavar='NAME=VALUE')
+    ap.add_argument('--rig', default='stuart_landau_sub', help='a config/rigs/ name')
+    ap.add_argument('--branch', default='large_unstable', choices=BRANCHES,
+                    help="the plant's cycle branch the truth is read from")
+    ap.add_argument('--amplitude', type=float, default=1.0, metavar='DEG',
+                    help='the held first-harmonic amplitude')
+    ap.add_argument('--guess', type=float, default=-12.0, metavar='DEG', help='first δe₀')
+    ap.add_argument('--omega', type=float, metavar='RAD_S',
+                    help="first ω (default: the plant's linear frequency at the guess)")
+    ap.add_argument('--prior', type=float, nargs=2, metavar=('A_DEG', 'DELTA_E_DEG'),
+                    help='solve this point first, carrying its state as a branch does')
+    ap.add_argument('--seeds', type=int, default=24, help='rigs 0 .. N-1')
+    ap.add_argument('--calm', action='store_true', help='no turbulence (sensor noise only)')
+    ap.add_argument('--measure', action='append', default=[], metavar='NAME=VALUE',
+                    help='override a MeasurementOptions field (angles in deg); repeatable')
     args = ap.parse_args()
     prior = None if args.prior is None else (args.prior[0] * DEG, args.prior[1] * DEG)
     meas = MeasurementOptions(**option_overrides(args.measure, MeasurementOptions,  # type: ignore[arg-type]
