@@ -31,29 +31,28 @@ from eval_cbc import ANGLE_MEASUREMENTS, option_overrides
 
 # The branch's own conversion of a solution, so that the bench scores what a branch reports.
 from psr_ros.core.cbc.branch import _cycle_point
-from psr_ros.core.cbc.controller import design_controller
+from psr_ros.core.cbc.controller import ControllerDesign, design_controller
 from psr_ros.core.cbc.emulated_rig import SimulatedRig
 from psr_ros.core.cbc.experiment import CbcAbortError, ControlledRig, Reference
 from psr_ros.core.cbc.solver import CycleState, MeasurementOptions, solve_cycle
-from psr_ros.core.rig.config import load_rig_config
+from psr_ros.core.rig.config import RigConfig, load_rig_config
 
 DEG = math.pi / 180.0
 RIGS = Path(__file__).resolve().parents[1] / 'config' / 'rigs'
 BRANCHES = ('small', 'large_stable', 'large_unstable')
 
 
-def solve_once(rig_name: str, branch: str, amplitude: float, guess: float, seed: int, *,
-               omega: float | None = None, prior: tuple[float, float] | None = None,
-               turbulence: bool = True, meas: MeasurementOptions | None = None,
-               ) -> tuple[float, float, bool]:
-    """(error of the reported δe, its standard error, converged), rad.
+def solve_once(rig: RigConfig, design: ControllerDesign, branch: str, amplitude: float,
+               guess: float, seed: int, *, omega: float | None = None,
+               prior: tuple[float, float] | None = None, turbulence: bool = True,
+               meas: MeasurementOptions | None = None) -> tuple[float, float, bool]:
+    """(error of the reported δe, its standard error, converged), rad, on a rig of this seed.
 
     Raises:
         CbcAbortError: If the controlled run lost lock.
     """
-    rig = load_rig_config(RIGS / f'{rig_name}.yaml')
     sim = SimulatedRig(rig, seed=seed, turbulence=turbulence)
-    ctl = ControlledRig(sim, design_controller(rig), rig)
+    ctl = ControlledRig(sim, design, rig)
     ctl.engage(rig.servo.safe)
     gt = sim.plant.ground_truth()
     crossings = gt.delta_e_at_amplitude(branch, amplitude, -30.0 * DEG, 10.0 * DEG, 8001)
@@ -92,11 +91,13 @@ def main() -> None:
     prior = None if args.prior is None else (args.prior[0] * DEG, args.prior[1] * DEG)
     meas = MeasurementOptions(**option_overrides(args.measure, MeasurementOptions,  # type: ignore[arg-type]
                                                  ANGLE_MEASUREMENTS, '--measure'))
+    rig = load_rig_config(RIGS / f'{args.rig}.yaml')
+    design = design_controller(rig)
     errors, stderrs, converged = [], [], []
     aborted = 0
     for seed in range(args.seeds):
         try:
-            e, se, ok = solve_once(args.rig, args.branch, args.amplitude * DEG,
+            e, se, ok = solve_once(rig, design, args.branch, args.amplitude * DEG,
                                    args.guess * DEG, seed, omega=args.omega, prior=prior,
                                    turbulence=not args.calm, meas=meas)
         except CbcAbortError as error:
