@@ -99,6 +99,10 @@ def bifurcation_figure(analysis: SweepAnalysis) -> Figure:
             if f.alternative is not None:  # the normal-form shape: the onset's model error
                 ax2.plot(np.degrees(xs), np.degrees(np.degrees(f.alternative.mean_square(xs))),
                          ':', color=color, lw=1.0)
+            if f.density is not None:  # the envelope density that located the onset
+                xd = np.linspace(f.density.delta_e_range[0], f.density.delta_e_range[1], 200)
+                ax2.plot(np.degrees(xd), np.degrees(np.degrees(f.density.mean_square(xd))),
+                         '-.', color=color, lw=1.5)
         if e.precursor is not None:  # the fixed point's wander up to where it diverges
             p = e.precursor
             far = p.delta_e_range[0] if p.side > 0 else p.delta_e_range[1]

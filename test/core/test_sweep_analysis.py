@@ -136,8 +136,8 @@ def test_json_document_contract() -> None:
         low, high = b['ci95_deg']
         assert low < b['delta_e_deg'] < high
         assert high - low == pytest.approx(2 * 1.96 * b['standard_error_deg'], abs=5e-4)
-        assert b['error_method'] in ('bootstrap+model', 'precursor+bootstrap', 'bins+transit',
-                                     'bins')
+        assert b['error_method'] in ('density+bootstrap+model', 'bootstrap+model',
+                                     'precursor+bootstrap', 'bins+transit', 'bins')
 
 
 def test_pooled_records_are_counted_and_narrow_the_onset() -> None:
@@ -296,6 +296,30 @@ def test_a_normal_form_onset_is_found_behind_its_wanders_tail() -> None:
         assert e.error is not None
         low, high = e.error.ci95
         assert low <= hopf <= high
+        # Its fixed point slows down as the normal form's: the envelope density locates it.
+        assert e.error.method == 'density+bootstrap+model'
+        assert e.fit is not None and e.fit.density is not None
+        assert e.delta_e == e.fit.density.delta_e
+        assert e.fit.density.evidence > 0.0
+
+
+def test_an_onset_without_critical_slowing_keeps_the_shapes() -> None:
+    # The tanh-envelope plant's fixed point keeps its damping up to the small cycle's onset:
+    # the envelope samples are more likely under that than under a fixed point that slows
+    # down, so the analysis does not take the density's onset (0.19 deg late on 30 records)
+    # and keeps the shapes' midpoint (within 0.01 deg on average).
+    rig = load_rig_config(config_directory() / 'rigs' / 'hawk_tanh_envelope.yaml')
+    (hopf,) = [p.delta_e for p in plant_from_config(rig).ground_truth().points
+               if p.kind == 'hopf_supercritical' and p.branch == 'small']
+    profile = SweepProfile.round_trip(0.0, -6.0 * DEG, 2.0 * PAPER_RATE)
+    res = analyze_sweep(simulate_record(profile, rig, seed=2).columns())
+    onsets = [e for e in res.bifurcations
+              if e.type == 'hopf_supercritical' and abs(e.delta_e - hopf) < 1.0 * DEG]
+    assert onsets
+    for e in onsets:
+        assert e.error is not None and e.error.method == 'bootstrap+model'
+        assert e.fit is not None and e.fit.density is None
+        assert abs(e.delta_e - hopf) < 0.1 * DEG
 
 
 def _subcritical_on(rig_name: str, seed: int, start: float = 0.0,

@@ -16,6 +16,11 @@ from scipy.special import ndtr
 
 from psr_ros.core.bifurcation_kind import BifurcationKind
 from psr_ros.core.sweep.features import _TRACE_RATE, classify, replaced
+from psr_ros.core.sweep.onset_density import (
+    DensityOnsetFit,
+    EnvelopeSamples,
+    fit_density_onset,
+)
 from psr_ros.core.sweep.onset_fit import NORMAL_FORM, OnsetCurve, block_resamples, fit_curve
 from psr_ros.core.sweep.options import SweepAnalysisOptions
 from psr_ros.core.sweep.precursor import GRID_STEP, PrecursorFit, fit_precursor
@@ -51,6 +56,20 @@ _ONSET_MAX_SHIFT = 1.0 * _DEG
 _ONSET_FALLBACK_START = 0.5 * _DEG  # behind the transition, when the line finds no start
 
 _MODEL_WINDOWS = (0.75, 1.25)  # cycle-side windows (× the option) of an onset's model error
+
+# Envelope-density onset (onset_density): its window (fixed side, cycle side; rad), the
+# variants whose spread is its model error, and how far it may move from the shapes'
+# midpoint. On the Hawk twin the onsets lie within 0.03 deg on average with a 0.75-deg cycle
+# side, 0.08-0.13 deg off with 1 or 0.5 deg (30 records at 1x, bench/eval_sweep_accuracy.py);
+# on the Stuart-Landau plant within 0.04 deg with any of them.
+_DENSITY_WINDOW = (3.0 * _DEG, 0.75 * _DEG)
+_DENSITY_VARIANTS = ((3.0 * _DEG, 0.5 * _DEG), (3.0 * _DEG, 1.0 * _DEG),
+                     (2.5 * _DEG, 0.75 * _DEG), (3.5 * _DEG, 0.75 * _DEG))
+_DENSITY_REACH = 1.5 * _DEG
+_DENSITY_MAX_SHIFT = 3.0 * _DEG
+_DENSITY_ITERATIONS = 6
+_DENSITY_MIN_BINS = 3  # on each side of the onset
+_DENSITY_MIN_SAMPLES = 10  # envelope samples per bin (1 s of its trace)
 
 
 def _onset_lookback(opts: SweepAnalysisOptions) -> float:
@@ -373,23 +392,125 @@ def _normal_form_onset(bins: Sequence[BinSummary], fit: OnsetFit,
                      _ONSET_MAX_SHIFT)
 
 
-def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions,
-                 ) -> tuple[float, LocationUncertainty, OnsetCurve | None]:
-    """The reported onset, its error (``LocationUncertainty``) and the normal-form fit.
+def _density_data(bins: Sequence[BinSummary], centre: float, side: int, lo: float, hi: float,
+                  window: tuple[float, float],
+                  ) -> tuple[EnvelopeSamples, NDArray[np.int64]] | None:
+    """The envelope samples of the bins within ``window`` of ``centre``, and each one's sweep
+    direction (in the bins' order), or None if too few lie on either side."""
+    fixed, cycle = window
+    chosen = [b for b in bins if lo <= b.delta_e <= hi
+              and b.trace.envelope.size >= _DENSITY_MIN_SAMPLES
+              and -fixed <= side * (b.delta_e - centre) <= cycle]
+    u = np.array([side * (b.delta_e - centre) for b in chosen])
+    if np.count_nonzero(u < 0.0) < _DENSITY_MIN_BINS or \
+            np.count_nonzero(u > 0.0) < _DENSITY_MIN_BINS:
+        return None
+    return (EnvelopeSamples.from_envelopes([b.delta_e for b in chosen],
+                                           [b.trace.envelope for b in chosen]),
+            np.array([b.direction for b in chosen], np.int64))
 
-    The onset is the midpoint of the rounded ramp's and the normal form's (``onset_fit``
-    explains why both). The model error is half the range of the onsets both shapes give on
-    cycle-side windows of 0.75, 1 and 1.25 times ``onset_cycle_window``: how far the cycle
-    branch keeps to the square-root law is a property of the rig that one record does not
-    settle. The bootstrap repeats both default fits on each resample.
+
+def _density_fit(bins: Sequence[BinSummary], start: float, side: int, lo: float, hi: float,
+                 window: tuple[float, float],
+                 ) -> tuple[DensityOnsetFit, EnvelopeSamples, NDArray[np.int64]] | None:
+    """The envelope density's onset, its window re-centred on it until still.
+
+    Each fit looks within ``_DENSITY_REACH`` of the window's centre, so the window can walk
+    from a first estimate far on the fixed-point side (the shapes' midpoint is up to 1.8 deg
+    early on the Stuart-Landau plant at twice the paper's rate), up to ``_DENSITY_MAX_SHIFT``.
+
+    Returns:
+        The fit, the samples it used and their sweep directions, or None if a window holds
+        too few bins on either side, the onset walks further than ``_DENSITY_MAX_SHIFT``
+        or it still lies at the edge of its reach after ``_DENSITY_ITERATIONS`` fits.
+    """
+    centre = start
+    found = None
+    for _ in range(_DENSITY_ITERATIONS):
+        chosen = _density_data(bins, centre, side, lo, hi, window)
+        if chosen is None:
+            return None
+        samples, directions = chosen
+        fit = fit_density_onset(samples, side, centre, _DENSITY_REACH)
+        moved = abs(fit.delta_e - centre)
+        centre = fit.delta_e
+        if abs(centre - start) > _DENSITY_MAX_SHIFT:
+            return None
+        found = None if fit.at_bound else (fit, samples, directions)
+        if found is not None and moved < 0.05 * _DEG:
+            break
+    return found
+
+
+def _density_onset(bins: Sequence[BinSummary], start: float, side: int, lo: float,
+                   hi: float, opts: SweepAnalysisOptions,
+                   ) -> tuple[DensityOnsetFit, LocationUncertainty] | None:
+    """The onset where the envelope density's growth rate crosses zero, with its error.
+
+    The statistical error is a moving-block bootstrap of the fitted bins (each sweep
+    direction a stratum), the fit refitted on each resample from the full fit; the model
+    error is half the range of the onsets on the ``_DENSITY_VARIANTS`` windows.
+
+    Returns:
+        The fit and its error, or None where it finds no onset or the samples are more
+        likely under a fixed point that keeps its damping up to the onset
+        (``fit_density_onset(constant_damping=True)``).
+    """
+    found = _density_fit(bins, start, side, lo, hi, _DENSITY_WINDOW)
+    if found is None:
+        return None
+    fit, data, strata = found
+    constant = fit_density_onset(data, side, fit.delta_e, _DENSITY_REACH,
+                                 constant_damping=True)
+    evidence = (constant.cost - fit.cost) * fit.n_samples
+    if not evidence > 0.0:
+        return None
+    fit = replaced(fit, evidence=evidence)
+    variants = [fit.delta_e]
+    for window in _DENSITY_VARIANTS:
+        again = _density_fit(bins, fit.delta_e, side, lo, hi, window)
+        if again is not None:
+            variants.append(again[0].delta_e)
+    model = 0.5 * (max(variants) - min(variants))
+    statistical = math.nan
+    located: list[float] = []
+    if opts.onset_bootstrap:
+        rng = np.random.default_rng(opts.bootstrap_seed)
+        for row in block_resamples(strata, opts.onset_bootstrap, opts.bootstrap_block, rng):
+            again_fit = fit_density_onset(data.subset(row), side, fit.delta_e, _DENSITY_REACH,
+                                          warm=fit)
+            if not again_fit.at_bound:
+                located.append(again_fit.delta_e)
+        if len(located) >= max(2, opts.onset_bootstrap // 2):
+            statistical = float(np.std(located, ddof=1))
+    return fit, LocationUncertainty.combine(fit.delta_e, statistical, model,
+                                            'density+bootstrap+model', len(located))
+
+
+def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions,
+                 ) -> tuple[float, LocationUncertainty, OnsetCurve | None,
+                            DensityOnsetFit | None]:
+    """The reported onset, its error (``LocationUncertainty``), the normal-form shape's fit
+    and the envelope density's fit (None where it was not used).
+
+    Where the fixed point slows down critically the onset is the envelope density's
+    (``_density_onset``), fitted from the shapes' midpoint. Elsewhere it is the midpoint of
+    the rounded ramp's and the normal form's (``onset_fit`` explains why both). The model
+    error is then half the range of the onsets both shapes give on cycle-side windows of
+    0.75, 1 and 1.25 times ``onset_cycle_window``: how far the cycle branch keeps to the
+    square-root law is a property of the rig that one record does not settle. The bootstrap
+    repeats both default fits on each resample.
     """
     bins = sorted((b for b in search.bins if search.lo <= b.delta_e <= search.hi),
                   key=lambda b: (b.direction, b.direction * b.delta_e))
     alternative = _normal_form_onset(bins, fit, opts)
+    onset = fit.delta_e if alternative is None else 0.5 * (fit.delta_e + alternative.delta_e)
+    density = _density_onset(bins, onset, fit.side, search.lo, search.hi, opts)
+    if density is not None:
+        return density[0].delta_e, density[1], alternative, density[0]
     if alternative is None:
         return fit.delta_e, LocationUncertainty.combine(fit.delta_e, math.nan, math.nan,
-                                                        'bootstrap+model'), None
-    onset = 0.5 * (fit.delta_e + alternative.delta_e)
+                                                        'bootstrap+model'), None, None
     variants = [fit.delta_e, alternative.delta_e]
     for factor in _MODEL_WINDOWS:
         varied = replace(opts, onset_cycle_window=factor * opts.onset_cycle_window)
@@ -414,12 +535,12 @@ def _onset_error(fit: OnsetFit, search: _OnsetSearch, opts: SweepAnalysisOptions
         if found >= max(2, opts.onset_bootstrap // 2):
             statistical = float(np.std(located, ddof=1))
     return onset, LocationUncertainty.combine(onset, statistical, model, 'bootstrap+model',
-                                              found), alternative
+                                              found), alternative, None
 
 
 def _with_errors(events: list[BifurcationEvent], searches: dict[int, _OnsetSearch],
                  opts: SweepAnalysisOptions) -> list[BifurcationEvent]:
-    """Locate every fitted onset at its shapes' midpoint with its error (a joint fit once)."""
+    """Locate every fitted onset (``_onset_error``) with its error (a joint fit once)."""
     done: dict[int, tuple[OnsetFit, float, float, LocationUncertainty, int]] = {}
     out = []
     for e in events:
@@ -428,11 +549,11 @@ def _with_errors(events: list[BifurcationEvent], searches: dict[int, _OnsetSearc
             continue
         if id(e.fit) not in done:
             search = searches[id(e.fit)]
-            onset, err, alternative = _onset_error(e.fit, search, opts)
+            onset, err, alternative, density = _onset_error(e.fit, search, opts)
             u = e.fit.side * (np.array([b.delta_e for b in search.bins]) - onset)
             near = [b.records for b, v in zip(search.bins, u)
                     if -opts.onset_fixed_window <= v <= opts.onset_cycle_window]
-            done[id(e.fit)] = (replaced(e.fit, alternative=alternative), onset,
+            done[id(e.fit)] = (replaced(e.fit, alternative=alternative, density=density), onset,
                                _trim_at(search.bins, onset), err, max(near or [1]))
         fit, onset, theta, err, records = done[id(e.fit)]
         out.append(replaced(e, delta_e=onset, theta=theta, fit=fit, error=err,

@@ -21,7 +21,10 @@ the normal form; two shapes bracket what the test plants show (``docs/test_plant
   onsets of every test plant within 0.05 deg, where the rounded ramp is 0.1-0.2 deg off.
 
 No single record tells the two apart (their fit costs differ by a few per cent), so the sweep
-analysis reports the difference of their onsets as a model error (``sweep.events``).
+analysis reports the difference of their onsets as a model error (``sweep.events``). Where the
+fixed point slows down critically the analysis locates the onset from the envelope's
+stationary density instead (``onset_density``), which does not depend on how the noise rounds
+the mean; the shapes' midpoint is then its first estimate.
 
 ``fit_curve`` fits one shape by profiling: for each onset on a grid and each blur width on a
 logarithmic grid the floor and gain follow by linear least squares (floor ≥ 0, gain ≥ 0), so

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from psr_ros.core.sweep.onset_density import DensityOnsetFit
 from psr_ros.core.sweep.onset_fit import ROUNDED_RAMP, OnsetCurve, onset_shape
 from psr_ros.core.sweep.options import SweepAnalysisOptions
 from psr_ros.core.sweep.precursor import PrecursorFit
@@ -160,6 +161,8 @@ class OnsetFit:
         joint: Fitted to both sweep directions together.
         alternative: The noisy-normal-form shape fitted to the same window (``onset_fit``),
             whose onset sets the model error; None until the error is computed.
+        density: The envelope density's fit (``onset_density``), which locates the onset
+            where the fixed point slows down critically; None where it was not used.
     """
 
     delta_e: float
@@ -173,6 +176,7 @@ class OnsetFit:
     delta_e_se: float
     joint: bool = False
     alternative: OnsetCurve | None = None
+    density: DensityOnsetFit | None = None
 
     def amplitude(self, delta_e: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fitted cycle amplitude √(g max(0, s (δe − δe_H))), rad."""
@@ -188,7 +192,12 @@ class OnsetFit:
 class LocationUncertainty:
     """Uncertainty of a located bifurcation.
 
-    Supercritical Hopf (``method='bootstrap+model'``): the statistical error is the standard
+    Supercritical Hopf where the fixed point slows down critically
+    (``method='density+bootstrap+model'``, ``onset_density``): the statistical error is the
+    standard deviation of the envelope density's onset over a moving-block bootstrap of the
+    bins it was fitted to, refitted on each resample; the model error is half the range of
+    its onsets on a shorter and a longer window on either side. Elsewhere
+    (``method='bootstrap+model'``): the statistical error is the standard
     deviation of the onset over a moving-block bootstrap of the bins of each sweep direction,
     the whole fit (window re-centring included) repeated on each resample; the model error is
     half the range of the onsets of the rounded ramp and the noisy normal form (``onset_fit``:
@@ -213,7 +222,8 @@ class LocationUncertainty:
         ci95: δe ∓ 1.96 standard errors, rad.
         statistical: Statistical part, rad.
         model: Model part, rad (0 for jumps).
-        method: ``bootstrap+model``, ``precursor+bootstrap``, ``bins+transit`` or ``bins``.
+        method: ``density+bootstrap+model``, ``bootstrap+model``, ``precursor+bootstrap``,
+            ``bins+transit`` or ``bins``.
         replicates: Bootstrap resamples that located the point (0 for the bin rules).
     """
 
@@ -371,6 +381,9 @@ class SweepAnalysis:
                      'onset_standard_error_deg': error(e)['standard_error_deg'],
                      'onset_normal_form_deg': deg(e.fit.alternative.delta_e)
                      if e.fit.alternative is not None else None,
+                     'onset_rounded_ramp_deg': deg(e.fit.delta_e),
+                     'onset_density_deg': deg(e.fit.density.delta_e)
+                     if e.fit.density is not None else None,
                      'fit_range_deg': [deg(e.fit.delta_e_range[0]),
                                        deg(e.fit.delta_e_range[1])]} if e.fit else {})}
                 for e in self.bifurcations],
