@@ -22,8 +22,8 @@ the error. The sweep analysis takes that from a moving-block bootstrap of the bi
 (``sweep.events``). Unlike the mean squared envelope's shapes (``onset_fit``), the density
 separates the cycle's bump from the fixed point's wander bin by bin, so the onset does not
 depend on how the noise rounds the mean: on the Hawk twin and on the Stuart–Landau plant of
-``docs/test_plants.md`` it locates the onsets within 0.1 deg where the shapes' midpoint is
-0.3-0.7 deg off (``bench/eval_sweep_accuracy.py``).
+``docs/test_plants.md`` it locates the onsets within 0.1 deg on average, where the shapes'
+midpoint is 0.12-0.67 deg off (``bench/eval_sweep_accuracy.py``).
 
 The premise is a fixed point that slows down as the Hopf point approaches. The alternative,
 ``constant_damping=True``, keeps the fixed point's damping up to the onset, as the
@@ -154,10 +154,10 @@ class DensityOnsetFit:
         beta = self.saturation * _DEG ** 4
         a = np.where(u < 0.0, -1.0 / c, k * u) if self.constant_damping else \
             k * u / (1.0 + c * k * np.maximum(-u, 0.0))
-        # R up to well past the bump (peak + 8 widths) and the exponential's mean (× 20)
+        # R up to well past each bin's bump (peak + 8 widths) or 20 exponential means
         bump = np.maximum(a, 0.0) / (2.0 * beta) + 8.0 / math.sqrt(2.0 * beta)
         tail = 20.0 / np.maximum(-a, 1e-9)
-        top = float(np.max(np.where(a < 0.0, np.minimum(tail, bump + tail), bump)))
+        top = float(np.max(np.where(a < 0.0, np.minimum(tail, bump), bump)))
         grid = np.linspace(0.0, top + 1.0, _GRID)
         e = a[:, None] * grid[None, :] - beta * (grid * grid)[None, :]
         w = np.exp(e - e.max(axis=1, keepdims=True))
