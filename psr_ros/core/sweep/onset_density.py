@@ -152,8 +152,7 @@ class DensityOnsetFit:
         k = self.slope * _DEG ** 3
         c = self.floor / _DEG ** 2
         beta = self.saturation * _DEG ** 4
-        a = np.where(u < 0.0, -1.0 / c, k * u) if self.constant_damping else \
-            k * u / (1.0 + c * k * np.maximum(-u, 0.0))
+        a, _ = _slope_at_zero(u, k, c, self.constant_damping)
         # R up to well past each bin's bump (peak + 8 widths) or 20 exponential means
         bump = np.maximum(a, 0.0) / (2.0 * beta) + 8.0 / math.sqrt(2.0 * beta)
         tail = 20.0 / np.maximum(-a, 1e-9)
@@ -163,6 +162,15 @@ class DensityOnsetFit:
         w = np.exp(e - e.max(axis=1, keepdims=True))
         mean: NDArray[np.float64] = (w * grid).sum(axis=1) / w.sum(axis=1) * _DEG ** 2
         return mean
+
+
+def _slope_at_zero(u: NDArray[np.float64], k: float, c: float, constant_damping: bool,
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """a(u), the log density's slope at R = 0, and the fixed side's 1 + cκ|u| (internal units)."""
+    den = 1.0 + c * k * np.maximum(-u, 0.0)
+    if constant_damping:
+        return np.where(u < 0.0, -1.0 / c, k * u), den
+    return k * u / den, den
 
 
 class _Likelihood:
@@ -188,12 +196,10 @@ class _Likelihood:
         k, c = math.exp(log_k), math.exp(log_c)
         u = self.side * (self.x - xh)
         fixed = u < 0.0
+        a, den = _slope_at_zero(u, k, c, self.constant_damping)
         if self.constant_damping:
-            a = np.where(fixed, -1.0 / c, k * u)
             return (a, np.where(fixed, 0.0, -self.side * k), np.where(fixed, 0.0, a),
                     np.where(fixed, -a, 0.0))
-        den = 1.0 + c * k * np.where(fixed, -u, 0.0)
-        a = k * u / den
         return (a, -self.side * np.where(fixed, k / den ** 2, k), np.where(fixed, a / den, a),
                 np.where(fixed, -a * (den - 1.0) / den, 0.0))
 
